@@ -1,0 +1,1 @@
+"""Reading official PyTorch checkpoints without PyTorch, and orbax checkpoints of this project."""

@@ -1,0 +1,134 @@
+"""`fsnet-jax hypotheses`: the hypothesis pool of one image pair, written as a pool `.npz`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from fsnet_jax.errors import InputError
+
+
+def read_matrix(path: str, shape: tuple[int, int], what: str) -> np.ndarray:
+    """A whitespace-separated text matrix of `shape` (InputError naming the file otherwise)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{path}: no such {what} file")
+    try:
+        m = np.loadtxt(p, dtype=np.float64, ndmin=2)
+    except ValueError as err:
+        raise InputError(
+            f"{path}: expected a {shape[0]}x{shape[1]} {what} of numbers ({err})"
+        ) from err
+    if m.size == shape[0] * shape[1] and m.shape != shape:
+        m = m.reshape(shape)  # tolerate the 9 or 16 values on one line
+    if m.shape != shape or not np.all(np.isfinite(m)):
+        raise InputError(f"{path}: expected a finite {shape[0]}x{shape[1]} {what}, got {m.shape}")
+    return m
+
+
+def read_depth(path: str, scale: float) -> np.ndarray:
+    """A depth map: `.npy` as stored, or a 16-bit `.png` times `scale` (0 = no depth)."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{path}: no such depth file")
+    if p.suffix.lower() == ".npy":
+        try:
+            depth = np.load(p, allow_pickle=False)
+        except (OSError, ValueError) as err:
+            raise InputError(f"{path}: not a readable .npy depth map ({err})") from err
+        depth = np.asarray(depth, dtype=np.float64)
+    else:
+        raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if raw is None:
+            raise InputError(f"{path}: not a depth image OpenCV can read (.png / .npy expected)")
+        depth = raw.astype(np.float64) * float(scale)
+    if depth.ndim != 2:
+        raise InputError(f"{path}: expected an [H, W] depth map, got shape {depth.shape}")
+    return depth
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "hypotheses",
+        help="make the hypothesis pool (F or E) of one image pair",
+        description="Correspondences (SIFT, or --matches), then hypotheses from random minimal "
+        "samples (7-point F / 5-point E), with pose errors when --K-a/--K-b and --T-ab are given.",
+    )
+    p.add_argument("--image-a", required=True, help="image 0")
+    p.add_argument("--image-b", required=True, help="image 1")
+    p.add_argument("--K-a", help="3x3 intrinsics of image 0 (text, whitespace-separated)")
+    p.add_argument("--K-b", help="3x3 intrinsics of image 1")
+    p.add_argument("--T-ab", help="4x4 ground-truth pose T_0to1 (x1 = R x0 + t), text")
+    p.add_argument("--matches", help=".npz with keypoints0, keypoints1 [M, 2] (pixels), scores [M]")
+    p.add_argument("--kind", choices=("fundamental", "essential"), default="fundamental")
+    p.add_argument("--num", type=int, default=500, help="hypotheses per pair (default 500)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--out", required=True, help="output pool .npz")
+    p.add_argument("--depth-a", help="depth of image 0 (.npy, or 16-bit .png times --depth-scale)")
+    p.add_argument("--depth-b", help="depth of image 1, for the depth-consistency check")
+    p.add_argument("--depth-scale", type=float, default=0.001,
+                   help="PNG depth units to T's units (default 0.001: millimetres to metres)")
+    p.add_argument("--add-gt", action="store_true", help="put the ground-truth model in the pool")
+    p.add_argument("--max-keypoints", type=int, default=2048, help="SIFT keypoint cap")
+    p.add_argument("--ratio", type=float, default=0.8, help="Lowe's ratio for SIFT")
+    p.add_argument("--no-mutual", action="store_true", help="skip the mutual-NN check for SIFT")
+    p.add_argument("--index", action="store_true",
+                   help="also record the pool in pools.json next to --out")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fsnet_jax.correspondences import (
+        SiftConfig,
+        load_image_gray,
+        load_matches,
+        sift_correspondences,
+    )
+    from fsnet_jax.pools import add_to_pool_index, generate_pool, pool_index_entry, save_pool
+
+    if args.num < 0:
+        raise InputError(f"--num: expected a non-negative count, got {args.num}")
+    if (args.K_a is None) != (args.K_b is None):
+        raise InputError("--K-a and --K-b: give both intrinsics or neither")
+    K0 = read_matrix(args.K_a, (3, 3), "intrinsics") if args.K_a else None
+    K1 = read_matrix(args.K_b, (3, 3), "intrinsics") if args.K_b else None
+    T = read_matrix(args.T_ab, (4, 4), "pose") if args.T_ab else None
+    if args.kind == "essential" and K0 is None:
+        raise InputError("--kind essential needs --K-a and --K-b")
+    if args.add_gt and (K0 is None or T is None):
+        raise InputError("--add-gt needs --K-a, --K-b and --T-ab")
+    depth0 = read_depth(args.depth_a, args.depth_scale) if args.depth_a else None
+    depth1 = read_depth(args.depth_b, args.depth_scale) if args.depth_b else None
+
+    image0 = load_image_gray(args.image_a)
+    image1 = load_image_gray(args.image_b)
+    if args.matches:
+        kpts0, kpts1, scores = load_matches(args.matches)
+        source = args.matches
+    else:
+        config = SiftConfig(
+            max_keypoints=args.max_keypoints, ratio=args.ratio, mutual=not args.no_mutual
+        )
+        kpts0, kpts1, scores = sift_correspondences(image0, image1, config)
+        source = "SIFT"
+
+    pool = generate_pool(
+        kpts0, kpts1, kind=args.kind, num=args.num, seed=args.seed, K0=K0, K1=K1, T_0to1=T,
+        depth0=depth0, depth1=depth1, add_ground_truth=args.add_gt, scores=scores,
+    )
+    pool["image0"], pool["image1"] = str(args.image_a), str(args.image_b)
+    pool["image_shape0"] = np.array(image0.shape[:2], dtype=np.int64)
+    pool["image_shape1"] = np.array(image1.shape[:2], dtype=np.int64)
+    save_pool(args.out, pool)
+    if args.index:
+        out = Path(args.out)
+        add_to_pool_index(out.parent, pool_index_entry(pool, out.name))
+
+    h, m = len(pool["fundamentals"]), len(kpts0)
+    note = f" (empty: {pool['empty_reason']})" if h == 0 else ""
+    print(f"{args.out}: {h} {args.kind} hypotheses from {m} correspondences ({source}){note}")
+    return 0

@@ -1,0 +1,342 @@
+"""From pair records (any reader) to hypothesis pools on disk, in parallel and resumable.
+
+For each pair: correspondences (SIFT, or external matches from `<matches_dir>/<pair name>.npz`),
+then one pool per kind with `fsnet_jax.pools.generate_pool` (ground-truth pose errors from the
+record's K and T_0to1 and, when the record has depth, RE1 over the dense ground truth), saved with
+`save_pool` as `<out>/<kind>/<pair name>.npz`. Each kind folder gets a `pools.json` index, and
+`<out>/build_summary.json` and `<out>/skipped.json` say what happened.
+
+A pair whose pool files all exist is already done and is skipped without being read (pool files are
+written atomically, so an existing file is a complete one). A pair that cannot be used (corrupt or
+missing image, missing or unreadable depth, non-finite pose or intrinsics, missing matches file) is
+skipped with its reason logged and counted; it never ends the job.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures as cf
+import dataclasses
+import logging
+import multiprocessing
+import os
+import sys
+import time
+import zlib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fsnet_jax.data.pair import PairRecord, load_depth, load_image
+from fsnet_jax.errors import InputError
+
+log = logging.getLogger(__name__)
+
+# The paper reports pairs with at most 100 correspondences apart from the others.
+CORRESPONDENCE_SPLIT = 100
+HISTOGRAM_EDGES = (0, 10, 25, 50, 100, 200, 500, 1000, 2000)
+SUMMARY_NAME = "build_summary.json"
+SKIPPED_NAME = "skipped.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class BuildConfig:
+    """Pool-building settings.
+
+    Attributes:
+      kinds: pool kinds to build per pair, from ('fundamental', 'essential').
+      num: hypotheses per pool.
+      seed: base seed; each pair's sampling seed is derived from it and the pair name, so a pool
+        does not depend on worker count or order.
+      add_ground_truth: put the ground-truth model in the pool (training pools, as in the paper).
+      matches_dir: folder of external matches `<pair name>.npz` (keypoints0, keypoints1, scores);
+        None = SIFT.
+      max_keypoints, ratio, mutual: SIFT settings (`fsnet_jax.correspondences.SiftConfig`).
+      dense_step, rel_depth_tol: dense ground truth for RE1 (pixels between grid points, relative
+        depth tolerance).
+    """
+
+    kinds: tuple[str, ...] = ("fundamental",)
+    num: int = 500
+    seed: int = 0
+    add_ground_truth: bool = False
+    matches_dir: str | None = None
+    max_keypoints: int = 2048
+    ratio: float = 0.8
+    mutual: bool = True
+    dense_step: int = 8
+    rel_depth_tol: float = 0.2
+
+
+def pair_seed(seed: int, name: str) -> int:
+    """The sampling seed of pair `name` under base seed `seed` (stable across runs and machines)."""
+    state = np.random.SeedSequence([int(seed), zlib.crc32(name.encode())]).generate_state(1)
+    return int(state[0])
+
+
+def pool_path(out: str | os.PathLike, kind: str, name: str) -> Path:
+    """Where the `kind` pool of pair `name` is stored under `out`."""
+    return Path(out) / kind / f"{name}.npz"
+
+
+class SkipPair(Exception):
+    """A pair that cannot be used; `category` is what the summary counts."""
+
+    def __init__(self, category: str, detail: str):
+        super().__init__(detail)
+        self.category = category
+        self.detail = detail
+
+
+def _read_image(path: str, which: str) -> np.ndarray:
+    if not Path(path).is_file():
+        raise SkipPair("missing image", f"{which}: {path} not found")
+    try:
+        return load_image(path)
+    except InputError as err:
+        raise SkipPair("corrupt image", str(err)) from err
+
+
+def _read_depth(path: str, which: str, image_shape: tuple[int, ...]) -> np.ndarray:
+    if not Path(path).is_file():
+        raise SkipPair("missing depth", f"{which}: {path} not found")
+    try:
+        depth = load_depth(path)
+    except InputError as err:
+        raise SkipPair("corrupt depth", str(err)) from err
+    if depth.shape != tuple(image_shape[:2]):
+        raise SkipPair("depth size mismatch", f"{which}: {path} is {depth.shape}, its image is "
+                                              f"{tuple(image_shape[:2])}")
+    return depth
+
+
+def _correspondences(record: PairRecord, image0, image1, config: BuildConfig):
+    if config.matches_dir is not None:
+        from fsnet_jax.correspondences import load_matches
+
+        path = Path(config.matches_dir) / f"{record.name}.npz"
+        if not path.is_file():
+            raise SkipPair("missing matches", f"{path} not found")
+        try:
+            return load_matches(path)
+        except InputError as err:
+            raise SkipPair("corrupt matches", str(err)) from err
+    from fsnet_jax.correspondences import SiftConfig, sift_correspondences
+
+    sift = SiftConfig(max_keypoints=config.max_keypoints, ratio=config.ratio, mutual=config.mutual)
+    # sift_correspondences takes BGR colour (OpenCV order); the loader gives RGB.
+    return sift_correspondences(image0[..., ::-1], image1[..., ::-1], sift)
+
+
+def build_pair(record: PairRecord, out: str, config: BuildConfig) -> dict[str, Any]:
+    """Builds and saves the pools of one pair.
+
+    Returns:
+      {'name', 'status': 'done' | 'skipped', 'category', 'detail', 'num_correspondences',
+      'entries': {kind: pools.json record}, 'seconds'}. Never raises for a bad pair.
+    """
+    from fsnet_jax.pools import generate_pool, pool_index_entry, save_pool
+
+    start = time.perf_counter()
+    try:
+        problem = record.problem()
+        if problem is not None:
+            category = "pose not finite" if "pose" in problem else (
+                "intrinsics not finite" if "intrinsics" in problem else "unusable record")
+            raise SkipPair(category, problem)
+        image0 = _read_image(record.image0_path, "image0")
+        image1 = _read_image(record.image1_path, "image1")
+        depth0 = depth1 = None
+        if record.depth0_path is not None:
+            depth0 = _read_depth(record.depth0_path, "depth0", image0.shape)
+        if record.depth1_path is not None:
+            depth1 = _read_depth(record.depth1_path, "depth1", image1.shape)
+        kpts0, kpts1, scores = _correspondences(record, image0, image1, config)
+        seed = pair_seed(config.seed, record.name)
+        entries = {}
+        for kind in config.kinds:
+            pool = generate_pool(
+                kpts0, kpts1, kind=kind, num=config.num, seed=seed, K0=record.K0, K1=record.K1,
+                T_0to1=record.T_0to1, depth0=depth0, depth1=depth1,
+                add_ground_truth=config.add_ground_truth, scores=scores,
+                dense_step=config.dense_step, rel_depth_tol=config.rel_depth_tol,
+            )
+            pool["image0"], pool["image1"] = record.image0_path, record.image1_path
+            pool["image_shape0"] = np.array(image0.shape[:2], dtype=np.int64)
+            pool["image_shape1"] = np.array(image1.shape[:2], dtype=np.int64)
+            path = pool_path(out, kind, record.name)
+            save_pool(path, pool)
+            entries[kind] = pool_index_entry(pool, f"{record.name}.npz")
+        return {"name": record.name, "status": "done", "num_correspondences": int(len(kpts0)),
+                "entries": entries, "seconds": time.perf_counter() - start}
+    except SkipPair as skip:
+        return {"name": record.name, "status": "skipped", "category": skip.category,
+                "detail": skip.detail, "seconds": time.perf_counter() - start}
+    except Exception as err:  # noqa: BLE001 - one bad pair must not end a long job
+        return {"name": record.name, "status": "skipped",
+                "category": f"error: {type(err).__name__}",
+                "detail": f"{type(err).__name__}: {err}", "seconds": time.perf_counter() - start}
+
+
+def _existing_entries(out: str, kinds: Sequence[str], name: str) -> dict[str, Any] | None:
+    """pools.json records of an already-built pair, or None when a kind's pool is missing or
+    cannot be read (it is then rebuilt)."""
+    entries = {}
+    for kind in kinds:
+        path = pool_path(out, kind, name)
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                entries[kind] = {
+                    "file": f"{name}.npz",
+                    "image0": str(data["image0"]) if "image0" in data.files else None,
+                    "image1": str(data["image1"]) if "image1" in data.files else None,
+                    "kind": str(data["kind"]),
+                    "num_hypotheses": int(data["fundamentals"].shape[0]),
+                    "num_correspondences": int(data["keypoints0"].shape[0]),
+                    "empty_reason": str(data["empty_reason"]) if "empty_reason" in data.files
+                    else "",
+                }
+        except (OSError, ValueError, KeyError):
+            return None
+    return entries
+
+
+def correspondence_histogram(counts: Sequence[int]) -> dict[str, Any]:
+    """Pairs per correspondence-count bin, and the paper's split at 100 (<= 100 vs > 100)."""
+    counts = np.asarray(list(counts), dtype=np.int64)
+    edges = list(HISTOGRAM_EDGES)
+    bins = {}
+    for lo, hi in zip(edges, edges[1:] + [None], strict=True):
+        sel = counts >= lo if hi is None else (counts >= lo) & (counts < hi)
+        bins[f"{lo}-{'inf' if hi is None else hi - 1}"] = int(np.count_nonzero(sel))
+    return {
+        f"0-{CORRESPONDENCE_SPLIT}": int(np.count_nonzero(counts <= CORRESPONDENCE_SPLIT)),
+        f"{CORRESPONDENCE_SPLIT}-inf": int(np.count_nonzero(counts > CORRESPONDENCE_SPLIT)),
+        "bins": bins,
+        "median": float(np.median(counts)) if len(counts) else None,
+    }
+
+
+def build_pools(
+    records: Sequence[PairRecord],
+    out: str | os.PathLike,
+    config: BuildConfig = BuildConfig(),
+    workers: int = 1,
+    progress: bool = True,
+    max_pairs_per_worker: int | None = 200,
+) -> dict[str, Any]:
+    """Builds the pools of every record under `out` (see the module docstring for the layout).
+
+    Args:
+      records: pairs from any reader; names must be unique.
+      out: output folder.
+      config: what to build.
+      workers: parallel processes (1 = in this process).
+      progress: show a tqdm bar with pairs/s.
+      max_pairs_per_worker: replace a worker process after this many pairs (Python >= 3.11;
+        None = never). JAX keeps one compiled program per input shape, and pairs bring new
+        shapes, so a long-lived worker's memory creeps up; recycling keeps it bounded.
+
+    Returns:
+      The summary written to `out/build_summary.json`: total, done, already_done, skipped,
+      skip_reasons {category: count}, correspondences (histogram of the pairs with pools),
+      seconds, pairs_per_second (pairs built in this run).
+    """
+    from tqdm import tqdm
+
+    from fsnet_jax.atomic_io import write_json
+    from fsnet_jax.pools import KINDS, write_pool_index
+
+    bad = [k for k in config.kinds if k not in KINDS]
+    if bad or not config.kinds:
+        raise InputError(f"kinds: expected a non-empty subset of {KINDS}, got {config.kinds}")
+    names = [r.name for r in records]
+    dupes = [n for n, c in collections.Counter(names).items() if c > 1]
+    if dupes:
+        raise InputError(f"records: pair names must be unique, repeated: {dupes[:5]}")
+    if config.matches_dir is not None and not Path(config.matches_dir).is_dir():
+        raise InputError(f"--matches {config.matches_dir}: not a folder")
+    out = str(out)
+    Path(out).mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+
+    entries: dict[str, dict[str, Any]] = {}
+    counts: dict[str, int] = {}
+    todo: list[PairRecord] = []
+    for record in records:
+        existing = _existing_entries(out, config.kinds, record.name)
+        if existing is None:
+            todo.append(record)
+        else:
+            entries[record.name] = existing
+            counts[record.name] = next(iter(existing.values()))["num_correspondences"]
+    already_done = len(entries)
+    skipped: dict[str, dict[str, str]] = {}
+    reasons: collections.Counter[str] = collections.Counter()
+    built = 0
+
+    def collect(result: dict[str, Any]) -> None:
+        nonlocal built
+        if result["status"] == "done":
+            built += 1
+            entries[result["name"]] = result["entries"]
+            counts[result["name"]] = result["num_correspondences"]
+        else:
+            reasons[result["category"]] += 1
+            skipped[result["name"]] = {"reason": result["category"], "detail": result["detail"]}
+            log.warning("skipped pair %s: %s", result["name"], result["detail"])
+
+    bar = tqdm(total=len(todo), desc="build-pools", unit="pair", disable=not progress,
+               initial=0, smoothing=0.1)
+    if workers <= 1 or len(todo) <= 1:
+        for record in todo:
+            collect(build_pair(record, out, config))
+            bar.update()
+            bar.set_postfix(skipped=len(skipped), refresh=False)
+    else:
+        # Spawned workers (JAX does not survive fork); a bounded number of pairs in flight keeps
+        # the parent's memory independent of the number of pairs.
+        ctx = multiprocessing.get_context("spawn")
+        pending: set[cf.Future] = set()
+        queue = iter(todo)
+        recycle = {}
+        if max_pairs_per_worker is not None and sys.version_info >= (3, 11):
+            recycle["max_tasks_per_child"] = max_pairs_per_worker
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, **recycle) as pool:
+            while True:
+                while len(pending) < 4 * workers:
+                    record = next(queue, None)
+                    if record is None:
+                        break
+                    pending.add(pool.submit(build_pair, record, out, config))
+                if not pending:
+                    break
+                finished, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                for future in finished:
+                    collect(future.result())
+                    bar.update()
+                bar.set_postfix(skipped=len(skipped), refresh=False)
+    bar.close()
+
+    order = [r.name for r in records if r.name in entries]
+    for kind in config.kinds:
+        write_pool_index(Path(out) / kind, [entries[n][kind] for n in order])
+    seconds = time.perf_counter() - start
+    summary = {
+        "total": len(records),
+        "done": built,
+        "already_done": already_done,
+        "skipped": len(skipped),
+        "skip_reasons": dict(sorted(reasons.items())),
+        "correspondences": correspondence_histogram([counts[n] for n in order]),
+        "kinds": list(config.kinds),
+        "seconds": round(seconds, 3),
+        "pairs_per_second": round(built / seconds, 4) if seconds > 0 else None,
+    }
+    write_json(Path(out) / SUMMARY_NAME, summary)
+    write_json(Path(out) / SKIPPED_NAME, skipped)
+    return summary

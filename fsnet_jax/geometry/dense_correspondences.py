@@ -1,0 +1,102 @@
+"""Dense ground-truth correspondences from a depth map, intrinsics and the relative pose.
+
+Pixel convention (OpenCV, LoFTR): integer pixel coordinates are pixel centres, x to the right,
+y down; `depth[v, u]` is the depth (along the optical axis) at pixel (u, v). Depth units must
+match the units of the translation in `T_0to1` (metres for ScanNet: its millimetres / 1000).
+A depth of 0, a negative depth or NaN means "no depth".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _check_matrix(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    value = np.asarray(value, dtype=np.float64)
+    if value.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {value.shape}")
+    return value
+
+
+def dense_correspondences(
+    depth0: np.ndarray,
+    K0: np.ndarray,
+    K1: np.ndarray,
+    T_0to1: np.ndarray,
+    depth1: np.ndarray | None = None,
+    step: int = 8,
+    rel_depth_tol: float = 0.2,
+    image_shape1: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Warps a regular grid of view-0 pixels with depth into view 1.
+
+    Each grid pixel with valid depth is back-projected, moved by `T_0to1` (x1 = R x0 + t) and
+    projected with `K1`. It is kept when it lands in front of camera 1 and inside view 1 and, if
+    `depth1` is given, when view 1's depth at the nearest pixel agrees with the warped depth:
+    |z_warped - depth1| / depth1 < `rel_depth_tol` (the LoFTR occlusion check, tolerance 0.2).
+
+    Args:
+      depth0: [H0, W0] depth of view 0 (0 / NaN = no depth).
+      K0, K1: [3, 3] intrinsics in pixels.
+      T_0to1: [4, 4] (or [3, 4]) relative pose, camera-0 to camera-1 coordinates.
+      depth1: optional [H1, W1] depth of view 1 for the consistency check.
+      step: grid spacing in pixels; the grid starts at step // 2 in both axes.
+      rel_depth_tol: relative depth tolerance of the consistency check (unitless).
+      image_shape1: (H1, W1) of view 1; defaults to depth1's shape, else depth0's.
+
+    Returns:
+      (kpts0 [M, 2], kpts1 [M, 2]) float64 pixel coordinates (x, y); M may be 0.
+    """
+    depth0 = np.asarray(depth0, dtype=np.float64)
+    if depth0.ndim != 2:
+        raise ValueError(f"depth0: expected a [H, W] depth map, got shape {depth0.shape}")
+    if int(step) < 1:
+        raise ValueError(f"step: expected a positive integer, got {step}")
+    K0 = _check_matrix("K0", K0, (3, 3))
+    K1 = _check_matrix("K1", K1, (3, 3))
+    T = np.asarray(T_0to1, dtype=np.float64)
+    if T.shape not in ((4, 4), (3, 4)):
+        raise ValueError(f"T_0to1: expected shape (4, 4) or (3, 4), got {T.shape}")
+    R, t = T[:3, :3], T[:3, 3]
+    if depth1 is not None:
+        depth1 = np.asarray(depth1, dtype=np.float64)
+        if depth1.ndim != 2:
+            raise ValueError(f"depth1: expected a [H, W] depth map, got shape {depth1.shape}")
+    if image_shape1 is None:
+        image_shape1 = depth1.shape if depth1 is not None else depth0.shape
+    h1, w1 = int(image_shape1[0]), int(image_shape1[1])
+
+    h0, w0 = depth0.shape
+    step = int(step)
+    vs, us = np.meshgrid(
+        np.arange(step // 2, h0, step), np.arange(step // 2, w0, step), indexing="ij"
+    )
+    us, vs = us.ravel(), vs.ravel()
+    z0 = depth0[vs, us]
+    # `> 0` is False for NaN, so NaN depth is dropped here too.
+    has_depth = z0 > 0
+    us, vs, z0 = us[has_depth], vs[has_depth], z0[has_depth]
+
+    pix0 = np.stack([us, vs, np.ones_like(us)], axis=0).astype(np.float64)
+    X0 = np.linalg.solve(K0, pix0) * z0  # [3, M] camera-0 coordinates
+    X1 = R @ X0 + t[:, None]
+    z1 = X1[2]
+    in_front = z1 > 1e-9
+    proj = K1 @ X1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u1 = proj[0] / proj[2]
+        v1 = proj[1] / proj[2]
+    # Inside means the nearest pixel exists, so that the depth look-up below is defined.
+    inside = in_front & (u1 > -0.5) & (u1 < w1 - 0.5) & (v1 > -0.5) & (v1 < h1 - 0.5)
+    keep = inside
+    if depth1 is not None:
+        ui = np.clip(np.rint(np.where(inside, u1, 0)), 0, w1 - 1).astype(np.int64)
+        vi = np.clip(np.rint(np.where(inside, v1, 0)), 0, h1 - 1).astype(np.int64)
+        d1 = depth1[vi, ui]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            consistent = (d1 > 0) & (np.abs(z1 - d1) < rel_depth_tol * d1)
+        keep = keep & consistent
+
+    kpts0 = np.stack([us[keep], vs[keep]], axis=1).astype(np.float64)
+    kpts1 = np.stack([u1[keep], v1[keep]], axis=1)
+    return kpts0, kpts1

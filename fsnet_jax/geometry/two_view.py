@@ -1,0 +1,244 @@
+"""Two-view relations: F <-> E, point normalisation, E -> (R, t) with cheirality, pose errors.
+
+Conventions: `T_0to1` maps camera-0 coordinates to camera-1 coordinates, x1 = R x0 + t; a
+fundamental matrix satisfies x1^T F x0 = 0 for pixel coordinates, an essential matrix the same for
+normalised camera coordinates (K^-1 applied). All angles are in degrees.
+
+The functions dispatch on their inputs: JAX arrays in, JAX arrays out (jit-able); anything else goes
+through NumPy. Leading batch dimensions are broadcast where the docstring says [..., 3, 3].
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+Array = Any  # np.ndarray or jax.Array
+
+
+def _xp(*arrays: Any):
+    """NumPy or jax.numpy, whichever the inputs belong to."""
+    for a in arrays:
+        if type(a).__module__.startswith(("jax", "jaxlib")):
+            import jax.numpy as jnp
+
+            return jnp
+    return np
+
+
+def _mT(a: Array) -> Array:
+    return a.swapaxes(-1, -2)
+
+
+def fundamental_from_essential(E: Array, K0: Array, K1: Array) -> Array:
+    """F = K1^-T E K0^-1.
+
+    Args:
+      E: [..., 3, 3] essential matrices (normalised coordinates).
+      K0, K1: [3, 3] (or [..., 3, 3]) intrinsics of views 0 and 1, pixels.
+
+    Returns:
+      [..., 3, 3] fundamental matrices for pixel coordinates (same scale as E, not normalised).
+    """
+    xp = _xp(E, K0, K1)
+    E, K0, K1 = xp.asarray(E), xp.asarray(K0), xp.asarray(K1)
+    return _mT(xp.linalg.inv(K1)) @ E @ xp.linalg.inv(K0)
+
+
+def essential_from_fundamental(F: Array, K0: Array, K1: Array) -> Array:
+    """E = K1^T F K0.
+
+    Args:
+      F: [..., 3, 3] fundamental matrices (pixel coordinates).
+      K0, K1: [3, 3] (or [..., 3, 3]) intrinsics, pixels.
+
+    Returns:
+      [..., 3, 3] essential matrices for normalised coordinates (not projected onto the manifold).
+    """
+    xp = _xp(F, K0, K1)
+    F, K0, K1 = xp.asarray(F), xp.asarray(K0), xp.asarray(K1)
+    return _mT(K1) @ F @ K0
+
+
+def normalize_points(kpts: Array, K: Array) -> Array:
+    """Pixel coordinates -> normalised camera coordinates, (K^-1 [x, y, 1]^T)[:2].
+
+    Args:
+      kpts: [M, 2] pixel coordinates (x, y).
+      K: [3, 3] intrinsics, pixels.
+
+    Returns:
+      [M, 2] normalised coordinates (unitless, z = 1 plane).
+    """
+    xp = _xp(kpts, K)
+    kpts, K = xp.asarray(kpts), xp.asarray(K)
+    Kinv = xp.linalg.inv(K)
+    # Non-finite keypoints stay non-finite (inf * 0 = NaN); callers filter them.
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        h = kpts @ _mT(Kinv[:, :2]) + Kinv[:, 2]
+        return h[..., :2] / h[..., 2:3]
+
+
+def _decompose_essential(E: Array, xp) -> tuple[Array, Array]:
+    """The four (R, t) candidates of E: R [..., 4, 3, 3], t [..., 4, 3] (unit norm)."""
+    U, _, Vt = xp.linalg.svd(E)
+    # E's third singular value is zero, so flipping U's or V's last column leaves E unchanged
+    # (up to sign) and makes both proper rotations.
+    fix_u = xp.where(xp.linalg.det(U) < 0, -1.0, 1.0)[..., None]
+    fix_v = xp.where(xp.linalg.det(Vt) < 0, -1.0, 1.0)[..., None]
+    U = xp.concatenate([U[..., :, :2], U[..., :, 2:] * fix_u[..., None]], axis=-1)
+    Vt = xp.concatenate([Vt[..., :2, :], Vt[..., 2:, :] * fix_v[..., None]], axis=-2)
+    W = xp.asarray([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], dtype=U.dtype)
+    Ra = U @ W @ Vt
+    Rb = U @ _mT(W) @ Vt
+    t = U[..., :, 2]
+    R4 = xp.stack([Ra, Ra, Rb, Rb], axis=-3)
+    t4 = xp.stack([t, -t, t, -t], axis=-2)
+    return R4, t4
+
+
+def _cross(a: Array, b: Array, xp) -> Array:
+    return xp.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+
+
+def count_in_front(R: Array, t: Array, x0n: Array, x1n: Array) -> Array:
+    """Correspondences triangulated in front of both cameras by the pose (R, t).
+
+    Depth along the ray of view 0 solves z1 x1 = z0 R x0 + t in the least-squares sense
+    (z0 = -(x1 x t).(x1 x R x0) / |x1 x R x0|^2); a point counts when z0 > 0 and its depth in
+    camera 1 is positive. Non-finite points never count.
+
+    Args:
+      R: [..., 3, 3] rotations; t: [..., 3] translations.
+      x0n, x1n: [M, 2] normalised coordinates.
+
+    Returns:
+      [...] integer counts.
+    """
+    xp = _xp(R, t, x0n, x1n)
+    ones = xp.ones_like(x0n[:, :1])
+    x0h = xp.concatenate([x0n, ones], axis=-1)  # [M, 3]
+    x1h = xp.concatenate([x1n, ones], axis=-1)
+    Rx0 = xp.einsum("...ij,mj->...mi", R, x0h)  # [..., M, 3]
+    a = _cross(x1h, Rx0, xp)
+    b = _cross(x1h, t[..., None, :], xp)
+    denom = xp.sum(a * a, axis=-1)
+    safe = xp.where(denom > 1e-30, denom, 1.0)
+    z0 = xp.where(denom > 1e-30, -xp.sum(b * a, axis=-1) / safe, 0.0)
+    z1 = z0 * Rx0[..., 2] + t[..., None, 2]
+    good = (z0 > 0) & (z1 > 0)
+    return xp.sum(good, axis=-1)
+
+
+def pose_from_essential(E: Array, x0n: Array, x1n: Array) -> tuple[Array, Array, Array]:
+    """Decomposes E into (R, t) and keeps the candidate that puts the most points in front.
+
+    Ties keep the first candidate in the order (Ra, t), (Ra, -t), (Rb, t), (Rb, -t).
+
+    Args:
+      E: [..., 3, 3] essential matrices (need not be exactly on the manifold; SVD projects them).
+      x0n, x1n: [M, 2] normalised coordinates of the pair's correspondences.
+
+    Returns:
+      R [..., 3, 3], t [..., 3] (unit norm; x1 = R x0 + t up to scale), num_in_front [...].
+    """
+    xp = _xp(E, x0n, x1n)
+    E, x0n, x1n = xp.asarray(E), xp.asarray(x0n), xp.asarray(x1n)
+    R4, t4 = _decompose_essential(E, xp)
+    counts = count_in_front(R4, t4, x0n, x1n)  # [..., 4]
+    best = xp.argmax(counts, axis=-1)
+    R = xp.take_along_axis(R4, best[..., None, None, None], axis=-3)[..., 0, :, :]
+    t = xp.take_along_axis(t4, best[..., None, None], axis=-2)[..., 0, :]
+    n = xp.take_along_axis(counts, best[..., None], axis=-1)[..., 0]
+    return R, t, n
+
+
+def rotation_error_deg(R: Array, R_gt: Array) -> Array:
+    """The angle of R_gt^T R, degrees in [0, 180].
+
+    Computed as atan2(sin, cos) of the relative rotation, which stays accurate near 0 degrees where
+    arccos((trace - 1) / 2) loses half the digits.
+
+    Args:
+      R, R_gt: [..., 3, 3] rotations (broadcast).
+
+    Returns:
+      [...] degrees.
+    """
+    xp = _xp(R, R_gt)
+    Q = _mT(xp.asarray(R_gt)) @ xp.asarray(R)
+    cos = (Q[..., 0, 0] + Q[..., 1, 1] + Q[..., 2, 2] - 1.0) / 2.0
+    skew = xp.stack(
+        [Q[..., 2, 1] - Q[..., 1, 2], Q[..., 0, 2] - Q[..., 2, 0], Q[..., 1, 0] - Q[..., 0, 1]],
+        axis=-1,
+    )
+    sin = xp.sqrt(xp.sum(skew * skew, axis=-1)) / 2.0
+    return xp.degrees(xp.arctan2(sin, cos))
+
+
+def translation_error_deg(t: Array, t_gt: Array) -> Array:
+    """Angle between t and t_gt with the sign folded, min(a, 180 - a): degrees in [0, 90].
+
+    E fixes t only up to sign (SuperGlue / LoFTR convention). A zero t or t_gt gives 0 degrees
+    (atan2(0, 0)); callers that must treat pure rotations specially check |t_gt| themselves.
+
+    Args:
+      t, t_gt: [..., 3] translations (any scale, broadcast).
+
+    Returns:
+      [...] degrees.
+    """
+    xp = _xp(t, t_gt)
+    t, t_gt = xp.asarray(t), xp.asarray(t_gt)
+    c = _cross(t, t_gt, xp)
+    a = xp.degrees(xp.arctan2(xp.sqrt(xp.sum(c * c, axis=-1)), xp.sum(t * t_gt, axis=-1)))
+    return xp.minimum(a, 180.0 - a)
+
+
+def pose_errors_of_fundamentals(
+    F: Array, K0: Array, K1: Array, kpts0: Array, kpts1: Array, T_0to1: Array
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth pose errors of a batch of fundamental matrices (NumPy, float64).
+
+    E = K1^T F K0 is decomposed with the cheirality test on the pair's correspondences, then
+    compared with the ground-truth pose. Non-finite or all-zero hypotheses get 180 degrees for
+    both errors (the worst possible), so they rank last without NaNs.
+
+    Args:
+      F: [H, 3, 3] fundamental matrices (pixels).
+      K0, K1: [3, 3] intrinsics, pixels.
+      kpts0, kpts1: [M, 2] correspondences, pixels (non-finite rows are ignored).
+      T_0to1: [4, 4] ground-truth relative pose.
+
+    Returns:
+      (err_R [H], err_t [H]) in degrees.
+    """
+    F = np.asarray(F, dtype=np.float64).reshape(-1, 3, 3)
+    K0 = np.asarray(K0, dtype=np.float64)
+    K1 = np.asarray(K1, dtype=np.float64)
+    T = np.asarray(T_0to1, dtype=np.float64)
+    kpts0 = np.asarray(kpts0, dtype=np.float64).reshape(-1, 2)
+    kpts1 = np.asarray(kpts1, dtype=np.float64).reshape(-1, 2)
+    E = essential_from_fundamental(F, K0, K1)
+    scale = np.linalg.norm(E.reshape(len(E), 9), axis=-1)
+    valid = np.isfinite(scale) & (scale > 0)
+    # Unit scale keeps the SVD well conditioned whatever the hypothesis' arbitrary scale.
+    E = np.where(valid[:, None, None], E / np.where(valid, scale, 1.0)[:, None, None], np.eye(3))
+    finite = np.all(np.isfinite(kpts0), axis=1) & np.all(np.isfinite(kpts1), axis=1)
+    x0n = normalize_points(kpts0[finite], K0)
+    x1n = normalize_points(kpts1[finite], K1)
+    err_R = np.full(len(F), 180.0)
+    err_t = np.full(len(F), 180.0)
+    if valid.any():
+        R, t, _ = pose_from_essential(E[valid], x0n, x1n)
+        err_R[valid] = rotation_error_deg(R, T[:3, :3])
+        err_t[valid] = translation_error_deg(t, T[:3, 3])
+    return err_R, err_t

@@ -1,0 +1,1 @@
+"""Flax Linen modules of FSNet: extractor, attention, epipolar attention, pose-error regressor."""

@@ -1,0 +1,310 @@
+"""FSNet: images + fundamental-matrix hypotheses -> predicted (translation, rotation) errors.
+
+Two phases, as in the paper: `encode` runs once per pair (extractor and the shared attention layers,
+plus the per-pair projections of the epipolar layer) and `score` runs per batch of hypotheses on the
+cached pair features. Use them through `Module.apply(..., method=...)`; `fsnet_jax.scoring` wraps them
+in jit-compiled, chunked functions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from fsnet_jax.config import DOWN_FACTOR, validate_model_config
+from fsnet_jax.models.backbone import ResNetFPN
+from fsnet_jax.models.epipolar_attention import EpipolarContext, attend, make_context
+from fsnet_jax.models.epipolar_sampling import (
+    bilinear_taps,
+    epipolar_line_samples,
+    query_grid,
+)
+from fsnet_jax.models.error_regressor import PoseErrorRegressor
+from fsnet_jax.models.transformer import EncoderLayer, run_shared_layers
+
+
+class PairFeatures(NamedTuple):
+    """What `encode` caches for a pair (leading batch axis B when encoded in a batch).
+
+    Attributes:
+      feat_a, feat_b: [B, h, w, C] features after the shared attention layers.
+      ctx_ab: epipolar context for queries of A attending to B (see `EpipolarContext`).
+      ctx_ba: the same with the images swapped.
+    """
+
+    feat_a: jnp.ndarray
+    feat_b: jnp.ndarray
+    ctx_ab: EpipolarContext
+    ctx_ba: EpipolarContext
+
+
+class HypothesisTaps(NamedTuple):
+    """Bilinear taps of the epipolar samples of N hypotheses.
+
+    Attributes:
+      idx_ab, w_ab: [N, Q, D, 4] taps in B's map of the lines of A's queries (flat indices into
+        the map; weights, zero off the map).
+      idx_ba, w_ba: the same in A's map for B's queries.
+      finite: [N] bool, False for hypotheses that are not finite (their outputs are NaN).
+    """
+
+    idx_ab: jnp.ndarray
+    w_ab: jnp.ndarray
+    idx_ba: jnp.ndarray
+    w_ba: jnp.ndarray
+    finite: jnp.ndarray
+
+
+class Geometry(NamedTuple):
+    """Crop offsets and resize factors of both images (official convention), [2] each or [B, 2].
+
+    disp: (x, y) offset of the square crop, original pixels. scale: network pixels per original
+    pixel (network size / crop side).
+    """
+
+    disp_a: jnp.ndarray
+    scale_a: jnp.ndarray
+    disp_b: jnp.ndarray
+    scale_b: jnp.ndarray
+
+
+def _dtype(name: str) -> Any:
+    return {"float32": jnp.float32, "bfloat16": jnp.bfloat16}[name]
+
+
+class FSNet(nn.Module):
+    """The Fundamental Scoring Network; build with `FSNet.from_config(config)`."""
+
+    image_size: int = 256
+    initial_dim: int = 128
+    block_dims: tuple[int, ...] = (128, 196, 256, 256)
+    d_model: int = 128
+    num_heads: int = 8
+    layer_names: tuple[str, ...] = ("self", "cross") * 3 + ("self", "cross-epi")
+    attention: str = "linear"
+    num_samples: int = 45
+    sample_spacing: float = 8.0
+    query_step: int = 2
+    regressor_dim: int = 512
+    batch_norm_eps: float = 1e-5
+    layer_norm_eps: float = 1e-5
+    attention_eps: float = 1e-6
+    dtype: str = "float32"
+    score_maps: bool = True
+
+    @classmethod
+    def from_config(cls, config: ml_collections.ConfigDict, score_maps: bool = True) -> FSNet:
+        """The module for a model config (`fsnet_jax.config.official_model_config` fields).
+
+        `score_maps` chooses how the epipolar logits are computed (same numbers either way):
+        per-pair score maps (fastest for scoring many hypotheses per pair, Q x P x H floats per
+        pair and direction) or gathered keys (less memory, e.g. training with many pairs per batch).
+        """
+        validate_model_config(config)
+        names = {f.name for f in dataclasses.fields(cls)} - {"parent", "name", "score_maps"}
+        kwargs = {k: (tuple(config[k]) if isinstance(config[k], (list, tuple)) else config[k])
+                  for k in names}
+        return cls(**kwargs, score_maps=score_maps)
+
+    @property
+    def map_size(self) -> int:
+        return self.image_size // DOWN_FACTOR
+
+    def setup(self) -> None:
+        dt = _dtype(self.dtype)
+        self.extractor = ResNetFPN(self.initial_dim, self.block_dims, self.d_model,
+                                   self.batch_norm_eps, dt)
+        self.layers = [
+            EncoderLayer(self.d_model, self.num_heads, self.attention, self.layer_norm_eps,
+                         self.attention_eps, dt)
+            for _ in self.layer_names
+        ]
+        self.rel_err = PoseErrorRegressor(self.regressor_dim, self.batch_norm_eps, dt)
+
+    # ----------------------------------------------------------------------------------------
+    # Per pair.
+
+    def encode(self, image_a: jnp.ndarray, image_b: jnp.ndarray, train: bool = False
+               ) -> PairFeatures:
+        """Per-pair features.
+
+        Args:
+          image_a, image_b: [B, S, S, 3] preprocessed images (ImageNet-normalised RGB, NHWC).
+        Returns:
+          `PairFeatures` with leading axis B.
+        """
+        b = image_a.shape[0]
+        feats = self.extractor(jnp.concatenate([image_a, image_b], axis=0), train)
+        _, h, w, c = feats.shape
+        fa, fb = feats[:b].reshape(b, h * w, c), feats[b:].reshape(b, h * w, c)
+        fa, fb = run_shared_layers(self.layers, self.layer_names, fa, fb)
+        fa, fb = fa.reshape(b, h, w, c), fb.reshape(b, h, w, c)
+        return PairFeatures(fa, fb, self._context(fa, fb), self._context(fb, fa))
+
+    def _context(self, feat_q: jnp.ndarray, feat_kv: jnp.ndarray) -> EpipolarContext:
+        epi = self.layers[-1]
+        b, h, w, c = feat_q.shape
+        s = self.query_step
+        queries = feat_q[:, ::s, ::s][:, : h // s, : w // s].reshape(b, -1, c)
+        flat_kv = feat_kv.reshape(b, h * w, c)
+        q = epi.split_heads(epi.q_proj(queries))
+        keys = epi.split_heads(epi.k_proj(flat_kv))
+        values = epi.v_proj(flat_kv)
+        return jax.vmap(make_context, in_axes=(0, 0, 0, 0, None))(
+            queries, q, keys, values, self.score_maps)
+
+    # ----------------------------------------------------------------------------------------
+    # Per hypothesis.
+
+    def sampling_positions(self, fundamental: jnp.ndarray, geometry: Geometry
+                           ) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """Epipolar sampling positions of ONE hypothesis, both directions.
+
+        Args:
+          fundamental: [3, 3] F with x_B^T F x_A = 0 in original pixels.
+          geometry: `Geometry` with [2] entries.
+        Returns:
+          (in_b, in_a): [Q, D, 2] feature-map positions sampled in B (lines F x_A) and in A
+          (lines F^T x_B).
+        """
+        return hypothesis_positions(fundamental, geometry, **self._sampling_kwargs())
+
+    def _sampling_kwargs(self) -> dict[str, Any]:
+        # The official spacing is 8 network pixels at 256 input and scales with the input size.
+        return dict(map_size=self.map_size, query_step=self.query_step,
+                    num_samples=self.num_samples,
+                    spacing_net=self.sample_spacing * self.image_size / 256.0)
+
+    def hypothesis_taps(self, fundamentals: jnp.ndarray, geometry: Geometry,
+                        pair_axis: int | None = None) -> HypothesisTaps:
+        """Bilinear taps of every hypothesis' epipolar samples, both directions.
+
+        The per-hypothesis code is written for ONE hypothesis and `jax.vmap`-ed over the batch.
+
+        Args:
+          fundamentals: [N, 3, 3] in original pixels (x_B^T F x_A = 0); any scale or sign.
+          geometry: `Geometry` with [2] entries, or [N, 2] with `pair_axis=0`.
+        Returns:
+          `HypothesisTaps` with leading axis N.
+        """
+        norm = jnp.sqrt(jnp.sum(fundamentals.astype(jnp.float32) ** 2, axis=(1, 2)))
+        finite = jnp.isfinite(norm) & (norm > 0)
+        # A hypothesis that is not finite is replaced by a harmless one so that it cannot poison
+        # shared reductions; its output is NaN. The scale of F does not matter: normalise it.
+        safe = jnp.where(finite[:, None, None],
+                         fundamentals / jnp.where(finite, norm, 1.0)[:, None, None],
+                         jnp.eye(3, dtype=jnp.float32))
+        kwargs = self._sampling_kwargs()
+        hw = (self.map_size, self.map_size)
+
+        def one(fundamental: jnp.ndarray, geo: Geometry):
+            in_b, in_a = hypothesis_positions(fundamental, geo, **kwargs)
+            return (*bilinear_taps(in_b, hw), *bilinear_taps(in_a, hw))
+
+        idx_ab, w_ab, idx_ba, w_ba = jax.vmap(one, in_axes=(0, pair_axis))(safe, geometry)
+        return HypothesisTaps(idx_ab, w_ab, idx_ba, w_ba, finite)
+
+    def epipolar_messages(self, pair: PairFeatures, taps: HypothesisTaps,
+                          pair_axis: int | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """Attention messages ([N, Q, C] each, for A's and B's queries) in pure JAX.
+
+        `fsnet_jax.models.epipolar_cpu_kernel` computes the same on a CPU host, much faster.
+        """
+        def one(p: PairFeatures, i_ab, w_ab, i_ba, w_ba):
+            return attend(p.ctx_ab, i_ab, w_ab), attend(p.ctx_ba, i_ba, w_ba)
+
+        return jax.vmap(one, in_axes=(pair_axis, 0, 0, 0, 0))(
+            pair, taps.idx_ab, taps.w_ab, taps.idx_ba, taps.w_ba)
+
+    def epipolar_outputs(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
+                         pair_axis: int | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """Outputs of the epipolar cross-attention layer from its attention messages.
+
+        Returns:
+          [N, g, g, C] for A's and B's query grids (g = map side / query_step).
+        """
+        dt = _dtype(self.dtype)
+        epi = self.layers[-1]
+        qa, qb = pair.ctx_ab.queries, pair.ctx_ba.queries
+        if pair_axis is None:
+            qa, qb = qa[None], qb[None]
+        fa = epi.update(jnp.broadcast_to(qa, msg_a.shape).astype(dt), msg_a.astype(dt))
+        fb = epi.update(jnp.broadcast_to(qb, msg_b.shape).astype(dt), msg_b.astype(dt))
+        n, g = msg_a.shape[0], self.map_size // self.query_step
+        return fa.reshape(n, g, g, self.d_model), fb.reshape(n, g, g, self.d_model)
+
+    def head(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
+             finite: jnp.ndarray, train: bool = False, pair_axis: int | None = None
+             ) -> jnp.ndarray:
+        """Epipolar layer update + pose-error regressor.
+
+        Args:
+          pair: as in `score`.
+          msg_a, msg_b: [N, Q, C] attention messages.
+          finite: [N] bool; False rows come out NaN.
+        Returns:
+          [N, 2] float32 (translation error, rotation error), degrees.
+        """
+        fa, fb = self.epipolar_outputs(pair, msg_a, msg_b, pair_axis)
+        err = self.rel_err(fa, fb, train)
+        return jnp.where(finite[:, None], err, jnp.nan)
+
+    def score(self, pair: PairFeatures, fundamentals: jnp.ndarray, geometry: Geometry,
+              train: bool = False, pair_axis: int | None = None) -> jnp.ndarray:
+        """Predicted errors of a batch of hypotheses (pure JAX; any backend; differentiable).
+
+        Args:
+          pair: `PairFeatures`; without a batch axis when `pair_axis` is None (all hypotheses on
+            one pair), else with the pair axis 0 matching the hypotheses (one hypothesis per pair,
+            as in training).
+          fundamentals: [N, 3, 3] in original pixels (x_B^T F x_A = 0); any scale or sign.
+          geometry: `Geometry`, [2] entries (or [N, 2] with `pair_axis=0`).
+        Returns:
+          [N, 2] float32 (translation error, rotation error), degrees; NaN rows for hypotheses that
+          are not finite.
+        """
+        taps = self.hypothesis_taps(fundamentals, geometry, pair_axis)
+        msg_a, msg_b = self.epipolar_messages(pair, taps, pair_axis)
+        return self.head(pair, msg_a, msg_b, taps.finite, train, pair_axis)
+
+    def __call__(self, image_a: jnp.ndarray, image_b: jnp.ndarray, fundamentals: jnp.ndarray,
+                 geometry: Geometry, train: bool = False) -> jnp.ndarray:
+        """Training-style forward: B pairs, one hypothesis each.
+
+        Args:
+          image_a, image_b: [B, S, S, 3]; fundamentals: [B, 3, 3]; geometry: [B, 2] entries.
+        Returns:
+          [B, 2] (translation error, rotation error), degrees.
+        """
+        pair = self.encode(image_a, image_b, train)
+        return self.score(pair, fundamentals, geometry, train, pair_axis=0)
+
+
+def hypothesis_positions(fundamental: jnp.ndarray, geometry: Geometry, *, map_size: int,
+                         query_step: int, num_samples: int, spacing_net: float
+                         ) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Sampling positions in B (lines F x_A) and in A (lines F^T x_B), [Q, D, 2] each.
+
+    `spacing_net` is the step between samples in network-input pixels; it is converted to original
+    pixels of the sampled image with that image's scale.
+    """
+    grid = jnp.asarray(query_grid(map_size, query_step))
+    hw = (map_size, map_size)
+    ga, gb = geometry.scale_a / DOWN_FACTOR, geometry.scale_b / DOWN_FACTOR
+    in_b = epipolar_line_samples(fundamental, grid, geometry.disp_a, ga, geometry.disp_b, gb, hw,
+                                 num_samples, spacing_net / geometry.scale_b[0])
+    in_a = epipolar_line_samples(fundamental.T, grid, geometry.disp_b, gb, geometry.disp_a, ga, hw,
+                                 num_samples, spacing_net / geometry.scale_a[0])
+    return in_b, in_a
+
+
+def identity_geometry() -> Geometry:
+    """Geometry of images already square at the network size (no crop offset, scale 1)."""
+    z, o = np.zeros(2, np.float32), np.ones(2, np.float32)
+    return Geometry(z, o, z, o)

@@ -1,0 +1,98 @@
+"""The attention encoder layer and the shared self/cross-attention stack (LoFTR-style, no positional
+encoding)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from fsnet_jax.models.attention import full_attention, linear_attention
+
+
+class EncoderLayer(nn.Module):
+    """One attention layer: multi-head attention message, LayerNorm, MLP on [x, message], residual.
+
+    The same parameters serve the shared layers (`__call__`) and the epipolar layer, which calls the
+    projections and `update` separately so that the key/value projections can be applied once per
+    pair rather than once per sampled point.
+    """
+
+    d_model: int = 128
+    num_heads: int = 8
+    attention: str = "linear"
+    ln_eps: float = 1e-5
+    att_eps: float = 1e-6
+    dtype: Any = jnp.float32
+
+    def setup(self) -> None:
+        dense = lambda n, name: nn.Dense(n, use_bias=False, name=name, dtype=self.dtype)  # noqa: E731
+        self.q_proj = dense(self.d_model, "q_proj")
+        self.k_proj = dense(self.d_model, "k_proj")
+        self.v_proj = dense(self.d_model, "v_proj")
+        self.merge = dense(self.d_model, "merge")
+        self.mlp_0 = dense(2 * self.d_model, "mlp_0")
+        self.mlp_2 = dense(self.d_model, "mlp_2")
+        self.norm1 = nn.LayerNorm(epsilon=self.ln_eps, name="norm1", dtype=self.dtype)
+        self.norm2 = nn.LayerNorm(epsilon=self.ln_eps, name="norm2", dtype=self.dtype)
+
+    @property
+    def head_dim(self) -> int:
+        return self.d_model // self.num_heads
+
+    def split_heads(self, x: jnp.ndarray) -> jnp.ndarray:
+        """[..., C] -> [..., H, C / H]."""
+        return x.reshape(*x.shape[:-1], self.num_heads, self.head_dim)
+
+    def update(self, x: jnp.ndarray, message: jnp.ndarray) -> jnp.ndarray:
+        """Residual update from an attention message.
+
+        Args:
+          x: [..., C] the layer input (queries).
+          message: [..., C] attention output before `merge` (heads concatenated).
+        Returns:
+          [..., C] x + norm2(mlp([x, norm1(merge(message))])).
+        """
+        message = self.norm1(self.merge(message))
+        message = self.mlp_2(nn.relu(self.mlp_0(jnp.concatenate([x, message], axis=-1))))
+        return x + self.norm2(message)
+
+    def __call__(self, x: jnp.ndarray, source: jnp.ndarray) -> jnp.ndarray:
+        """Attention of x to source.
+
+        Args:
+          x: [B, L, C]; source: [B, S, C].
+        Returns:
+          [B, L, C].
+        """
+        q = self.split_heads(self.q_proj(x))
+        k = self.split_heads(self.k_proj(source))
+        v = self.split_heads(self.v_proj(source))
+        if self.attention == "linear":
+            att = jax.vmap(lambda q, k, v: linear_attention(q, k, v, self.att_eps))
+        else:
+            att = jax.vmap(full_attention)
+        message = att(q, k, v)
+        return self.update(x, message.reshape(*x.shape[:-1], self.d_model))
+
+
+def run_shared_layers(layers: Sequence[EncoderLayer], names: Sequence[str], feat_a: jnp.ndarray,
+                      feat_b: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Applies the 'self' and 'cross' layers in order ('cross-epi' is skipped: it runs per hypothesis).
+
+    Args:
+      layers: one EncoderLayer per entry of `names`.
+      feat_a, feat_b: [B, L, C] flattened feature maps.
+    Returns:
+      the transformed (feat_a, feat_b), [B, L, C] each. A cross layer computes both directions from
+      that layer's inputs (not sequentially).
+    """
+    for layer, name in zip(layers, names, strict=True):
+        if name == "self":
+            feat_a, feat_b = layer(feat_a, feat_a), layer(feat_b, feat_b)
+        elif name == "cross":
+            feat_a, feat_b = layer(feat_a, feat_b), layer(feat_b, feat_a)
+    return feat_a, feat_b

@@ -1,0 +1,226 @@
+"""`FSNetScorer`: jit-compiled, chunked scoring of hypothesis pools with FSNet.
+
+`encode` runs once per pair; hypotheses are scored in fixed-size chunks (the last one padded), so
+any number of hypotheses compiles once per chunk size.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from fsnet_jax.errors import InputError
+from fsnet_jax.models import epipolar_cpu_kernel
+from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures
+from fsnet_jax.preprocessing import preprocess
+
+
+class BestHypothesis(NamedTuple):
+    """The hypothesis FSNet prefers: smallest predicted max(e_t, e_R)."""
+
+    index: int
+    error_t: float  # predicted translation error, degrees
+    error_R: float  # predicted rotation error, degrees
+    error: float  # max of the two, degrees
+
+
+def check_fundamentals(fundamentals: Any, name: str = "fundamentals") -> np.ndarray:
+    """[N, 3, 3] (or a single [3, 3]) float array -> float32 [N, 3, 3]; clear error otherwise."""
+    arr = np.asarray(fundamentals)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[1:] != (3, 3):
+        raise InputError(f"{name}: expected an [N, 3, 3] array of matrices, got shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.number) or np.iscomplexobj(arr):
+        raise InputError(f"{name}: expected real numbers, got dtype {arr.dtype}")
+    return arr.astype(np.float32)
+
+
+def _vector2(value: Any, name: str) -> np.ndarray:
+    arr = np.asarray(value, np.float32).reshape(-1)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise InputError(f"{name}: expected 2 finite numbers (x, y), got {value!r}")
+    return arr
+
+
+class FSNetScorer:
+    """Scores fundamental-matrix hypotheses for image pairs with FSNet.
+
+    Args:
+      config: model config (`fsnet_jax.config.official_model_config` fields).
+      variables: {'params', 'batch_stats'} as `fsnet_jax.load_checkpoint` returns.
+      chunk_size: hypotheses per compiled call; the last chunk is padded. Larger chunks use more
+        memory (about 0.1 GB per hypothesis at the official size on CPU).
+      score_maps: epipolar logits from per-pair score maps (fast) or gathered keys (less memory).
+      epipolar_kernel: 'auto' (the fused host kernel of `fsnet_jax.models.epipolar_cpu_kernel`
+        when JAX runs on the CPU, otherwise the pure-JAX path), 'host' or 'xla'. Both give the
+        same numbers; XLA's CPU gathers are too slow for the per-hypothesis sampling.
+    """
+
+    def __init__(self, config: ml_collections.ConfigDict, variables: dict[str, Any],
+                 chunk_size: int = 16, score_maps: bool = True, epipolar_kernel: str = "auto"):
+        if chunk_size < 1:
+            raise InputError(f"chunk_size must be >= 1, got {chunk_size}")
+        if epipolar_kernel not in ("auto", "host", "xla"):
+            raise InputError(f"epipolar_kernel must be 'auto', 'host' or 'xla', got "
+                             f"{epipolar_kernel!r}")
+        self.config = config
+        self.model = FSNet.from_config(config, score_maps=score_maps)
+        self.variables = variables
+        self.chunk_size = int(chunk_size)
+        if epipolar_kernel == "auto":
+            epipolar_kernel = ("host" if jax.default_backend() == "cpu" and score_maps
+                               and epipolar_cpu_kernel.available() else "xla")
+        if epipolar_kernel == "host" and not score_maps:
+            raise InputError("epipolar_kernel='host' needs score_maps=True")
+        self.epipolar_kernel = epipolar_kernel
+        model = self.model
+        self._encode = jax.jit(lambda v, a, b: jax.tree.map(
+            lambda x: x[0], model.apply(v, a, b, method=FSNet.encode)))
+        self._score = jax.jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo,
+                                                                  method=FSNet.score))
+        self._taps = jax.jit(lambda v, f, geo: model.apply(v, f, geo,
+                                                           method=FSNet.hypothesis_taps))
+        self._head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok,
+                                                                     method=FSNet.head))
+
+    @property
+    def image_size(self) -> int:
+        return int(self.config.image_size)
+
+    # ------------------------------------------------------------------------------------------
+
+    def encode(self, image_a: Any, image_b: Any) -> PairFeatures:
+        """Per-pair features of two preprocessed [1, S, S, 3] float32 images (no batch axis)."""
+        s = self.image_size
+        for name, img in (("image_a", image_a), ("image_b", image_b)):
+            if tuple(np.shape(img)) != (1, s, s, 3):
+                raise InputError(f"{name}: expected a preprocessed [1, {s}, {s}, 3] float32 NHWC "
+                                 f"image, got shape {tuple(np.shape(img))}")
+        return self._encode(self.variables, jnp.asarray(image_a, jnp.float32),
+                            jnp.asarray(image_b, jnp.float32))
+
+    def score_encoded(self, pair: PairFeatures, fundamentals: Any, geometry: Geometry,
+                      progress: bool = False) -> np.ndarray:
+        """Scores hypotheses on an encoded pair.
+
+        Args:
+          pair: from `encode`.
+          fundamentals: [N, 3, 3] in original pixels, x_B^T F x_A = 0.
+          geometry: crop offsets and scales, [2] each.
+          progress: show a progress bar over chunks.
+        Returns:
+          [N, 2] float32 (translation, rotation) predicted errors, degrees; NaN rows (with a
+          warning) for hypotheses that are not finite.
+        """
+        fs = check_fundamentals(fundamentals)
+        n = fs.shape[0]
+        bad = ~np.isfinite(fs).all(axis=(1, 2))
+        if bad.any():
+            warnings.warn(f"{int(bad.sum())} of {n} hypotheses are not finite; they score NaN",
+                          RuntimeWarning, stacklevel=2)
+        if n == 0:
+            return np.zeros((0, 2), np.float32)
+        c = self.chunk_size
+        padded = np.concatenate([fs, np.repeat(np.eye(3, dtype=np.float32)[None],
+                                               (-n) % c, axis=0)])
+        geometry = Geometry(*(jnp.asarray(x, jnp.float32) for x in geometry))
+        chunks = range(0, padded.shape[0], c)
+        if progress:
+            from tqdm import tqdm
+
+            chunks = tqdm(chunks, desc="scoring", unit="chunk", total=len(chunks))
+        out = [self._score_chunk(pair, jnp.asarray(padded[i:i + c]), geometry) for i in chunks]
+        return np.asarray(jnp.concatenate(out))[:n]
+
+    def _score_chunk(self, pair: PairFeatures, fundamentals: jnp.ndarray, geometry: Geometry
+                     ) -> jnp.ndarray:
+        if self.epipolar_kernel == "xla":
+            return self._score(self.variables, pair, fundamentals, geometry)
+        # Host path: taps (jit) -> fused attention kernel (numba, on the host arrays of the pair's
+        # score maps and values, no copies) -> epipolar update + regressor (jit).
+        taps = self._taps(self.variables, fundamentals, geometry)
+        host = epipolar_cpu_kernel.epipolar_attend_cpu
+        msg_a = host(np.asarray(pair.ctx_ab.scores)[None], np.asarray(pair.ctx_ab.values)[None],
+                     np.asarray(taps.idx_ab), np.asarray(taps.w_ab))
+        msg_b = host(np.asarray(pair.ctx_ba.scores)[None], np.asarray(pair.ctx_ba.values)[None],
+                     np.asarray(taps.idx_ba), np.asarray(taps.w_ba))
+        return self._head(self.variables, pair, jnp.asarray(msg_a), jnp.asarray(msg_b),
+                          taps.finite)
+
+    def score_preprocessed(self, image_a: Any, image_b: Any, fundamentals: Any, disp_a: Any,
+                           scale_a: Any, disp_b: Any, scale_b: Any, progress: bool = False
+                           ) -> np.ndarray:
+        """Scores hypotheses on already preprocessed images.
+
+        Args:
+          image_a, image_b: [1, S, S, 3] float32 NHWC, ImageNet-normalised RGB.
+          fundamentals: [N, 3, 3] in ORIGINAL pixels of the images before crop and resize.
+          disp_a, scale_a, disp_b, scale_b: [2] each, the official crop offset (original pixels)
+            and resize factor (network pixels per original pixel).
+        Returns:
+          [N, 2] float32 (translation, rotation) predicted errors, degrees.
+        """
+        geometry = Geometry(_vector2(disp_a, "disp_a"), _vector2(scale_a, "scale_a"),
+                            _vector2(disp_b, "disp_b"), _vector2(scale_b, "scale_b"))
+        fs = check_fundamentals(fundamentals)
+        pair = self.encode(image_a, image_b)
+        return self.score_encoded(pair, fs, geometry, progress)
+
+    def score_images(self, image_a: np.ndarray, image_b: np.ndarray, fundamentals: Any,
+                     progress: bool = False) -> np.ndarray:
+        """Scores hypotheses on raw images.
+
+        Args:
+          image_a, image_b: uint8 images of any size: HxWx3 RGB, HxW / HxWx1 grayscale or HxWx4
+            RGBA.
+          fundamentals: [N, 3, 3] with x_B^T F x_A = 0 in pixels of these images.
+        Returns:
+          [N, 2] float32 (translation, rotation) predicted errors, degrees.
+        """
+        fs = check_fundamentals(fundamentals)
+        pa = preprocess(image_a, self.image_size, "image_a")
+        pb = preprocess(image_b, self.image_size, "image_b")
+        return self.score_preprocessed(pa.image, pb.image, fs, pa.disp, pa.scale, pb.disp,
+                                       pb.scale, progress)
+
+    # ------------------------------------------------------------------------------------------
+
+    @staticmethod
+    def essential_to_fundamental(essentials: Any, K_a: Any, K_b: Any) -> np.ndarray:
+        """F = K_b^-T E K_a^-1 for [N, 3, 3] (or [3, 3]) essential matrices; [N, 3, 3] float64."""
+        from fsnet_jax.geometry.two_view import fundamental_from_essential
+
+        es = np.asarray(essentials, np.float64)
+        if es.ndim == 2:
+            es = es[None]
+        if es.ndim != 3 or es.shape[1:] != (3, 3):
+            raise InputError(f"essentials: expected [N, 3, 3], got shape {es.shape}")
+        for name, k in (("K_a", K_a), ("K_b", K_b)):
+            k = np.asarray(k)
+            if k.shape != (3, 3) or not np.all(np.isfinite(k)) or abs(np.linalg.det(k)) < 1e-12:
+                raise InputError(f"{name}: expected an invertible, finite 3x3 intrinsics matrix, "
+                                 f"got {k.tolist()}")
+        return fundamental_from_essential(es, np.asarray(K_a, np.float64),
+                                          np.asarray(K_b, np.float64))
+
+    @staticmethod
+    def best(predictions: Any) -> BestHypothesis:
+        """The hypothesis with the smallest predicted max(e_t, e_R); NaN rows never win.
+
+        Args:
+          predictions: [N, 2] (translation, rotation) errors from one of the score methods.
+        """
+        p = np.asarray(predictions, np.float64)
+        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] == 0:
+            raise InputError(f"predictions: expected a non-empty [N, 2] array, got {p.shape}")
+        err = np.max(p, axis=1)
+        if not np.isfinite(err).any():
+            raise InputError("predictions: every hypothesis scored NaN; nothing to select")
+        i = int(np.nanargmin(np.where(np.isfinite(err), err, np.nan)))
+        return BestHypothesis(i, float(p[i, 0]), float(p[i, 1]), float(err[i]))

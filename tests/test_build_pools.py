@@ -1,0 +1,199 @@
+"""Pool building: pools with ground truth from every layout, skip-and-count of bad pairs,
+resumability, determinism across worker counts, and the CLI."""
+
+import argparse
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from fsnet_jax.atomic_io import write_npz
+from fsnet_jax.data import layouts, readers
+from fsnet_jax.data.build_pools import (
+    BuildConfig,
+    build_pools,
+    correspondence_histogram,
+    pair_seed,
+    pool_path,
+)
+from fsnet_jax.data.pair import load_depth
+from fsnet_jax.data.synthetic import SynthConfig
+from fsnet_jax.geometry.dense_correspondences import dense_correspondences
+from fsnet_jax.pools import load_pool, read_pool_index
+
+CONFIG = SynthConfig(image_size=(96, 72), noise=0.0)
+NUM = 40
+
+
+def _write_gt_matches(records, folder, n=60, seed=0):
+    """External matches: exact dense ground truth, in a matcher's `.npz` format."""
+    rng = np.random.default_rng(seed)
+    for r in records:
+        k0, k1 = dense_correspondences(load_depth(r.depth0_path), r.K0, r.K1, r.T_0to1,
+                                       depth1=load_depth(r.depth1_path), step=2)
+        pick = rng.choice(len(k0), size=min(n, len(k0)), replace=False)
+        write_npz(folder / f"{r.name}.npz", keypoints0=k0[pick],
+                  keypoints1=k1[pick],
+                  scores=rng.uniform(0.5, 1.0, len(pick)))
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bp_pairs")
+    layouts.write_synthetic(root, "pairs", 2, 2, CONFIG, seed=4, progress=False)
+    records = readers.read_pairs_file(root / "pairs_with_gt.txt", root / "images", root / "depth")
+    (root / "matches").mkdir()
+    _write_gt_matches(records, root / "matches")
+    return root, records
+
+
+def test_pools_carry_ground_truth_errors_and_re1(dataset, tmp_path):
+    root, records = dataset
+    config = BuildConfig(kinds=("fundamental", "essential"), num=NUM, add_ground_truth=True,
+                         matches_dir=str(root / "matches"), dense_step=4)
+    summary = build_pools(records, tmp_path, config, progress=False)
+    assert summary["done"] == 4 and summary["skipped"] == 0 and summary["already_done"] == 0
+    assert summary["correspondences"]["0-100"] == 4 and summary["correspondences"]["100-inf"] == 0
+    assert json.loads((tmp_path / "build_summary.json").read_text())["done"] == 4
+    for kind in config.kinds:
+        index = read_pool_index(tmp_path / kind)
+        assert [e["file"] for e in index] == [f"{r.name}.npz" for r in records]
+        for r in records:
+            pool = load_pool(pool_path(tmp_path, kind, r.name))
+            assert pool["kind"] == kind and len(pool["fundamentals"]) == NUM
+            np.testing.assert_array_equal(pool["T_0to1"], r.T_0to1)
+            assert pool["image0"] == r.image0_path
+            np.testing.assert_array_equal(pool["image_shape0"], [72, 96])
+            gt = pool["gt_index"]
+            # The ground-truth model has (near) zero pose error and the smallest RE1.
+            assert pool["err_R"][gt] < 1e-3 and pool["err_t"][gt] < 1e-3
+            assert np.isfinite(pool["re1"]).all() and pool["re1"][gt] < 0.05
+            assert pool["re1"][gt] <= pool["re1"].min() + 1e-9
+            # The matches are exact, so a non-degenerate minimal sample has the true model among
+            # its roots (samples all on one wall are degenerate for F): several hypotheses are
+            # exact, in pose error and in RE1 alike.
+            exact = np.maximum(pool["err_R"], pool["err_t"]) < 0.01
+            exact[gt] = False
+            assert exact.sum() >= 3
+            assert np.all(pool["re1"][exact] < 0.05)
+            assert pool["seed"] == pair_seed(0, r.name)
+
+
+def test_bad_pairs_are_skipped_and_counted(dataset, tmp_path):
+    root, _ = dataset
+    data = tmp_path / "data"
+    shutil.copytree(root, data)
+    lines = (data / "pairs_with_gt.txt").read_text().splitlines()
+    fields = lines[2].split()
+    fields[-5] = "nan"  # a NaN in T_0to1
+    lines[2] = " ".join(fields)
+    (data / "pairs_with_gt.txt").write_text("\n".join(lines) + "\n")
+    records = readers.read_pairs_file(data / "pairs_with_gt.txt", data / "images", data / "depth")
+    (data / "images" / records[0].name.split("/")[0] / "corrupt.jpg").write_bytes(b"junk")
+    records[0] = type(records[0])(**{**records[0].__dict__, "image1_path": str(
+        data / "images" / records[0].name.split("/")[0] / "corrupt.jpg")})
+    shutil.move(records[1].depth1_path, tmp_path / "moved.png")
+    config = BuildConfig(num=NUM, matches_dir=str(data / "matches"))
+    summary = build_pools(records, tmp_path / "out", config, progress=False)
+    assert summary["done"] == 1 and summary["skipped"] == 3
+    assert summary["skip_reasons"] == {"corrupt image": 1, "missing depth": 1,
+                                       "pose not finite": 1}
+    skipped = json.loads((tmp_path / "out" / "skipped.json").read_text())
+    assert "corrupt.jpg" in skipped[records[0].name]["detail"]
+    assert skipped[records[1].name]["reason"] == "missing depth"
+    assert [e["file"] for e in read_pool_index(tmp_path / "out" / "fundamental")] == \
+        [f"{records[3].name}.npz"]
+    # A missing matches file is a skip too, not the end of the job.
+    (data / "matches" / f"{records[3].name}.npz").unlink()
+    summary = build_pools(records[3:], tmp_path / "out2", config, progress=False)
+    assert summary["skip_reasons"] == {"missing matches": 1}
+
+
+def test_resume_skips_done_pairs_and_workers_do_not_change_pools(dataset, tmp_path):
+    root, records = dataset
+    config = BuildConfig(num=NUM, matches_dir=str(root / "matches"))
+    first = build_pools(records, tmp_path / "a", config, workers=2, progress=False)
+    assert first["done"] == 4
+    again = build_pools(records, tmp_path / "a", config, progress=False)
+    assert again["done"] == 0 and again["already_done"] == 4
+    assert len(read_pool_index(tmp_path / "a" / "fundamental")) == 4
+    assert again["correspondences"] == first["correspondences"]
+    # Remove one pool (as if the run had been killed before it): only that pair is rebuilt,
+    # and it comes out identical, as do pools from a serial run.
+    victim = pool_path(tmp_path / "a", "fundamental", records[2].name)
+    kept = pool_path(tmp_path / "a", "fundamental", records[0].name)
+    kept_mtime = kept.stat().st_mtime_ns
+    reference = victim.read_bytes()
+    victim.unlink()
+    resumed = build_pools(records, tmp_path / "a", config, progress=False)
+    assert resumed["done"] == 1 and resumed["already_done"] == 3
+    assert kept.stat().st_mtime_ns == kept_mtime
+    a = np.load(victim)
+    b = np.load(_bytes_file(tmp_path, reference))
+    for key in a.files:
+        np.testing.assert_array_equal(a[key], b[key])
+    serial = build_pools(records, tmp_path / "b", config, progress=False)
+    assert serial["done"] == 4
+    for r in records:
+        pa = load_pool(pool_path(tmp_path / "a", "fundamental", r.name))
+        pb = load_pool(pool_path(tmp_path / "b", "fundamental", r.name))
+        np.testing.assert_array_equal(pa["fundamentals"], pb["fundamentals"])
+        np.testing.assert_array_equal(pa["err_R"], pb["err_R"])
+
+
+def _bytes_file(tmp_path, data):
+    path = tmp_path / "reference.npz"
+    path.write_bytes(data)
+    return path
+
+
+def test_sift_pools_from_the_scannet_layout(tmp_path):
+    # Larger, textured images so that SIFT finds matches; pools from every layout use one code path.
+    config = SynthConfig(image_size=(320, 240), untextured_prob=0.0, noise=1.0)
+    layouts.write_synthetic(tmp_path / "scannet", "scannet", 1, 2, config, seed=7, progress=False)
+    records = readers.read_scannet(tmp_path / "scannet")
+    summary = build_pools(records, tmp_path / "pools", BuildConfig(num=NUM), progress=False)
+    assert summary["done"] == 2 and summary["total"] == 2
+    counts = [e["num_correspondences"] for e in read_pool_index(tmp_path / "pools" / "fundamental")]
+    assert max(counts) >= 7
+    for r in records:
+        pool = load_pool(pool_path(tmp_path / "pools", "fundamental", r.name))
+        assert "re1" in pool and "err_t" in pool
+        if len(pool["fundamentals"]):
+            assert pool["empty_reason"] == ""
+
+
+def test_histogram_splits_at_100():
+    h = correspondence_histogram([0, 5, 99, 100, 101, 2500])
+    assert h["0-100"] == 4 and h["100-inf"] == 2
+    assert h["bins"]["0-9"] == 2 and h["bins"]["100-199"] == 2 and h["bins"]["2000-inf"] == 1
+    assert sum(h["bins"].values()) == 6
+
+
+def _cli(argv):
+    from fsnet_jax.commands import build_pools as command
+
+    parser = argparse.ArgumentParser()
+    command.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_cli_build_pools(dataset, tmp_path, capsys):
+    root, records = dataset
+    rc = _cli(["build-pools", "--dataset", "pairs", "--root", str(root), "--out",
+               str(tmp_path), "--kind", "both", "--num", "20", "--matches", str(root / "matches"),
+               "--limit", "2", "--no-progress"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["done"] == 2 and summary["kinds"] == ["fundamental", "essential"]
+    pool = load_pool(pool_path(tmp_path, "essential", records[0].name))
+    assert len(pool["fundamentals"]) == 20 and "re1" in pool  # depth found under ROOT/depth
+    from fsnet_jax.errors import InputError
+
+    with pytest.raises(InputError, match="needs --root"):
+        _cli(["build-pools", "--dataset", "scannet", "--out", str(tmp_path)])
+    with pytest.raises(InputError, match="--matches .*not a folder"):
+        _cli(["build-pools", "--dataset", "pairs", "--root", str(root), "--out", str(tmp_path),
+              "--matches", str(tmp_path / "nowhere")])

@@ -1,0 +1,215 @@
+"""`select` (shared by every method) and the `hypotheses` / `select` commands."""
+
+import argparse
+import importlib
+import json
+
+import cv2
+import numpy as np
+import pytest
+from geometry_synthetic import make_scene
+
+from fsnet_jax.commands import hypotheses as hypotheses_cmd
+from fsnet_jax.commands import select as select_cmd
+from fsnet_jax.errors import InputError
+from fsnet_jax.pools import generate_pool, load_pool, read_pool_index
+from fsnet_jax.selection import Selection, magsac_scorer, ransac_scorer, select
+
+
+def _pool(kind="fundamental", seed=3, num=80):
+    s = make_scene(seed, n=150, noise_px=0.5, outlier_ratio=0.3)
+    return s, generate_pool(s.kpts0, s.kpts1, kind=kind, num=num, seed=seed, K0=s.K0, K1=s.K1,
+                            T_0to1=s.T)
+
+
+@pytest.mark.parametrize("kind", ["fundamental", "essential"])
+def test_select_ransac_and_magsac(kind):
+    s, pool = _pool(kind)
+    for scorer in (ransac_scorer(1.0), magsac_scorer(3.0)):
+        raw = select(pool, scorer, refine=False)
+        assert isinstance(raw, Selection) and raw.scores.shape == (80,)
+        assert raw.index == int(np.argmax(raw.scores)) and not raw.refined
+        # Unrefined, the reported errors are exactly the pool's errors of that hypothesis.
+        assert raw.err_R == pytest.approx(pool["err_R"][raw.index], abs=1e-6)
+        assert raw.err_t == pytest.approx(pool["err_t"][raw.index], abs=1e-6)
+        assert raw.R.shape == (3, 3) and raw.t.shape == (3,) and raw.E.shape == (3, 3)
+        assert raw.inliers.shape == (150,) and raw.inliers.sum() > 30
+        assert np.mean(s.inlier[raw.inliers]) > 0.9
+        ref = select(pool, scorer, refine=True)
+        assert ref.index == raw.index
+        assert max(ref.err_R, ref.err_t) <= max(raw.err_R, raw.err_t) + 1.0
+        assert max(ref.err_R, ref.err_t) < 5.0
+        js = ref.to_json()
+        json.dumps(js)
+        assert set(js) >= {"index", "R", "t", "err_R", "err_t"}
+
+
+def test_select_uses_any_scorer_higher_is_better_and_handles_empty_pools():
+    s, pool = _pool()
+    worst = int(np.argmax(np.maximum(pool["err_R"], pool["err_t"])))
+    # An oracle in FSNet's convention: -max(e_t, e_R) puts the best hypothesis first.
+    oracle = select(pool, lambda p: -np.maximum(p["err_R"], p["err_t"]), refine=False)
+    assert oracle.index == int(np.argmin(np.maximum(pool["err_R"], pool["err_t"])))
+    anti = select(pool, lambda p: np.where(np.arange(80) == worst, 1.0, np.nan), refine=False)
+    assert anti.index == worst  # NaN scores rank last
+    with pytest.raises(ValueError, match="scores"):
+        select(pool, lambda p: np.zeros(3))
+    empty = generate_pool(s.kpts0[:4], s.kpts1[:4], num=10, K0=s.K0, K1=s.K1, T_0to1=s.T)
+    sel = select(empty, ransac_scorer())
+    assert sel.index == -1 and sel.R is None and sel.err_R == 180.0
+    assert sel.to_json()["index"] == -1
+    no_k = generate_pool(s.kpts0, s.kpts1, num=10)
+    sel = select(no_k, magsac_scorer())
+    assert sel.F.shape == (3, 3) and sel.R is None and sel.err_R is None
+    assert "err_R" not in sel.to_json()
+
+
+def test_select_survives_nan_and_duplicate_correspondences():
+    s = make_scene(3, n=120, noise_px=0.5, outlier_ratio=0.2)
+    k0, k1 = s.kpts0.copy(), s.kpts1.copy()
+    k0[::10] = np.nan
+    k1[5::10] = np.inf
+    k0 = np.r_[k0, np.repeat(s.kpts0[1:2], 10, axis=0)]  # ten copies of one correspondence
+    k1 = np.r_[k1, np.repeat(s.kpts1[1:2], 10, axis=0)]
+    for kind in ("fundamental", "essential"):
+        pool = generate_pool(k0, k1, kind=kind, num=60, seed=1, K0=s.K0, K1=s.K1, T_0to1=s.T)
+        assert np.all(np.isfinite(pool["err_R"]))
+        for scorer in (ransac_scorer(), magsac_scorer()):
+            sel = select(pool, scorer)
+            assert sel.index >= 0 and np.all(np.isfinite(sel.F))
+            assert not sel.inliers[::10][:12].any()  # NaN rows are never inliers
+            assert np.isfinite(sel.err_R) and np.isfinite(sel.err_t)
+
+
+def _parser():
+    parser = argparse.ArgumentParser(prog="fsnet-jax")
+    sub = parser.add_subparsers(dest="command", required=True)
+    hypotheses_cmd.register(sub)
+    select_cmd.register(sub)
+    return parser
+
+
+def _run(argv):
+    args = _parser().parse_args([str(a) for a in argv])
+    return args.func(args)
+
+
+def _write_pair(tmp_path):
+    s = make_scene(3, n=120, noise_px=0.5, outlier_ratio=0.2)
+    img = (np.random.default_rng(0).uniform(0, 255, (480, 640))).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "a.png"), img)
+    cv2.imwrite(str(tmp_path / "b.png"), img)
+    np.savetxt(tmp_path / "KA.txt", s.K0)
+    np.savetxt(tmp_path / "KB.txt", s.K1)
+    np.savetxt(tmp_path / "T.txt", s.T)
+    np.savez(tmp_path / "m.npz", keypoints0=s.kpts0, keypoints1=s.kpts1)
+    return s
+
+
+def test_hypotheses_then_select_commands(tmp_path, capsys):
+    _write_pair(tmp_path)
+    pool_path = tmp_path / "pools" / "pair.npz"
+    common = ["--image-a", tmp_path / "a.png", "--image-b", tmp_path / "b.png",
+              "--K-a", tmp_path / "KA.txt", "--K-b", tmp_path / "KB.txt",
+              "--T-ab", tmp_path / "T.txt", "--matches", tmp_path / "m.npz"]
+    assert _run(["hypotheses", *common, "--num", 40, "--seed", 2, "--out", pool_path,
+                 "--index"]) == 0
+    assert "40 fundamental hypotheses from 120 correspondences" in capsys.readouterr().out
+    pool = load_pool(pool_path)
+    assert pool["fundamentals"].shape == (40, 3, 3) and pool["err_R"].shape == (40,)
+    assert pool["image0"].endswith("a.png") and tuple(pool["image_shape0"]) == (480, 640)
+    assert read_pool_index(pool_path.parent)[0]["file"] == "pair.npz"
+
+    e_path = tmp_path / "e.npz"
+    assert _run(["hypotheses", *common, "--kind", "essential", "--num", 30, "--add-gt",
+                 "--out", e_path]) == 0
+    capsys.readouterr()
+    e_pool = load_pool(e_path)
+    assert e_pool["kind"] == "essential" and e_pool["gt_index"] == 29
+
+    for method in ("ransac", "magsac"):
+        out = tmp_path / f"sel_{method}.json"
+        assert _run(["select", "--pool", pool_path, "--method", method, "--out", out]) == 0
+        printed = json.loads(capsys.readouterr().out)
+        written = json.loads(out.read_text())
+        assert printed == written
+        assert set(written) >= {"index", "R", "t", "err_R", "err_t"}
+        assert np.asarray(written["R"]).shape == (3, 3) and len(written["t"]) == 3
+        assert written["refined"] in (True, False)
+    assert _run(["select", "--pool", e_path, "--method", "magsac", "--no-refine"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["refined"] is False and printed["err_R"] < 10
+
+
+def test_hypotheses_with_sift_and_empty_pools(tmp_path, capsys):
+    rng = np.random.default_rng(1)
+    tex = cv2.resize(rng.uniform(0, 255, (60, 80)).astype(np.float32), (320, 240))
+    cv2.imwrite(str(tmp_path / "a.png"), tex.astype(np.uint8))
+    shifted = np.roll(tex, 7, axis=1).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "b.png"), shifted)
+    out = tmp_path / "sift.npz"
+    assert _run(["hypotheses", "--image-a", tmp_path / "a.png", "--image-b", tmp_path / "b.png",
+                 "--num", 20, "--max-keypoints", 300, "--out", out]) == 0
+    assert "(SIFT)" in capsys.readouterr().out
+    pool = load_pool(out)
+    assert len(pool["keypoints0"]) > 7 and "K0" not in pool
+    # Blank images: no correspondences, an empty pool written and reported, no exception.
+    blank = np.zeros((64, 64), np.uint8)
+    cv2.imwrite(str(tmp_path / "blank.png"), blank)
+    empty_out = tmp_path / "empty.npz"
+    assert _run(["hypotheses", "--image-a", tmp_path / "blank.png", "--image-b",
+                 tmp_path / "blank.png", "--out", empty_out]) == 0
+    assert "empty: too_few_correspondences" in capsys.readouterr().out
+    assert _run(["select", "--pool", empty_out, "--method", "ransac"]) == 0
+    assert json.loads(capsys.readouterr().out)["index"] == -1
+
+
+def test_commands_reject_bad_input_with_named_files(tmp_path):
+    _write_pair(tmp_path)
+    base = ["hypotheses", "--image-a", tmp_path / "a.png", "--image-b", tmp_path / "b.png",
+            "--out", tmp_path / "o.npz"]
+    (tmp_path / "K_bad.txt").write_text("1 2 3\n4 5 6\n")
+    with pytest.raises(InputError, match="K_bad.txt"):
+        _run([*base, "--K-a", tmp_path / "K_bad.txt", "--K-b", tmp_path / "KB.txt"])
+    with pytest.raises(InputError, match="--K-a and --K-b"):
+        _run([*base, "--K-a", tmp_path / "KA.txt"])
+    with pytest.raises(InputError, match="essential"):
+        _run([*base, "--kind", "essential"])
+    with pytest.raises(InputError, match="nothere.png"):
+        _run(["hypotheses", "--image-a", tmp_path / "nothere.png", "--image-b",
+              tmp_path / "b.png", "--out", tmp_path / "o.npz"])
+    with pytest.raises(InputError, match="nopool.npz"):
+        _run(["select", "--pool", tmp_path / "nopool.npz", "--method", "ransac"])
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_cli_main_dispatches_and_exits_2_on_bad_input(tmp_path, capsys):
+    for name in ("fsnet_jax.commands.score", "fsnet_jax.commands.convert"):
+        pytest.importorskip(name)  # the lead's commands; the CLI lists them all
+    cli = importlib.import_module("fsnet_jax.cli")
+    assert cli.main(["select", "--pool", str(tmp_path / "x.npz"), "--method", "ransac"]) == 2
+    assert "x.npz" in capsys.readouterr().err
+
+
+def test_hypotheses_reads_depth_for_re1(tmp_path, capsys):
+    K = np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]])
+    s = make_scene(4, n=40, noise_px=0.3, K0=K, K1=K)
+    cv2.imwrite(str(tmp_path / "a.png"), np.zeros((48, 64), np.uint8))
+    cv2.imwrite(str(tmp_path / "b.png"), np.zeros((48, 64), np.uint8))
+    np.savetxt(tmp_path / "K.txt", K)
+    np.savetxt(tmp_path / "T.txt", s.T.reshape(1, 16))  # 16 values on one line are accepted
+    np.savez(tmp_path / "m.npz", keypoints0=s.kpts0, keypoints1=s.kpts1)
+    cv2.imwrite(str(tmp_path / "d0.png"), np.full((48, 64), 6000, np.uint16))  # millimetres
+    np.save(tmp_path / "d1.npy", np.full((48, 64), 6.0))
+    base = ["hypotheses", "--image-a", tmp_path / "a.png", "--image-b", tmp_path / "b.png",
+            "--K-a", tmp_path / "K.txt", "--K-b", tmp_path / "K.txt", "--T-ab", tmp_path / "T.txt",
+            "--matches", tmp_path / "m.npz", "--num", 10, "--add-gt"]
+    assert _run([*base, "--depth-a", tmp_path / "d0.png", "--out", tmp_path / "p.npz"]) == 0
+    pool = load_pool(tmp_path / "p.npz")
+    assert pool["re1"].shape == (10,) and pool["re1"][pool["gt_index"]] < 1e-3
+    assert _run([*base, "--depth-a", tmp_path / "d0.png", "--depth-b", tmp_path / "d1.npy",
+                 "--out", tmp_path / "q.npz"]) == 0
+    np.testing.assert_allclose(load_pool(tmp_path / "q.npz")["re1"], pool["re1"], rtol=1e-5)
+    (tmp_path / "bad.npy").write_text("x")
+    with pytest.raises(InputError, match="bad.npy"):
+        _run([*base, "--depth-a", tmp_path / "bad.npy", "--out", tmp_path / "r.npz"])
