@@ -4,17 +4,35 @@
     scorer = fsnet_jax.FSNetScorer(config, variables)
     errors = scorer.score_images(image_a, image_b, fundamentals)  # [N, 2] (e_t, e_R) degrees
     best = scorer.best(errors)
+
+The public names are imported lazily, so that importing a submodule (a data worker, the CLI's
+`--help`) does not pay for JAX.
 """
 
-from fsnet_jax.checkpoint.io import load_checkpoint, save_checkpoint
-from fsnet_jax.config import official_model_config
-from fsnet_jax.scoring import BestHypothesis, FSNetScorer
+from __future__ import annotations
 
-__all__ = [
-    "BestHypothesis",
-    "FSNetScorer",
-    "load_checkpoint",
-    "official_model_config",
-    "save_checkpoint",
-]
+import importlib
+from typing import Any
+
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    "BestHypothesis": "fsnet_jax.scoring",
+    "FSNetScorer": "fsnet_jax.scoring",
+    "load_checkpoint": "fsnet_jax.checkpoint.io",
+    "save_checkpoint": "fsnet_jax.checkpoint.io",
+    "official_model_config": "fsnet_jax.config",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'fsnet_jax' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + __all__)

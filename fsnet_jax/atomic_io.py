@@ -52,7 +52,7 @@ def write_npz(path: str | os.PathLike, **arrays: Any) -> None:
 
 
 def write_image(path: str | os.PathLike, image_bgr: np.ndarray) -> None:
-    """Writes a BGR (or grayscale, or uint16) image with OpenCV atomically; the format follows `path`."""
+    """Writes a BGR (or grayscale, or uint16) image atomically; the format follows `path`."""
     import cv2
 
     with atomic_path(path) as tmp:

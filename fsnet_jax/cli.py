@@ -1,8 +1,8 @@
 """The `fsnet-jax` command line: one subcommand per module under `fsnet_jax.commands`.
 
-Each command module exposes `register(subparsers)`, which adds its parser and sets `func`, a callable
-taking the parsed arguments and returning the process exit code. Heavy imports (JAX, OpenCV) live
-inside the command functions so that `fsnet-jax --help` stays fast.
+Each command module exposes `register(subparsers)`, which adds its parser and sets `func`, a
+callable taking the parsed arguments and returning the process exit code. Heavy imports (JAX,
+OpenCV) live inside the command functions so that `fsnet-jax --help` stays fast.
 """
 
 from __future__ import annotations

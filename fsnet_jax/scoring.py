@@ -6,6 +6,7 @@ any number of hypotheses compiles once per chunk size.
 
 from __future__ import annotations
 
+import functools
 import warnings
 from typing import Any, NamedTuple
 
@@ -48,14 +49,28 @@ def _vector2(value: Any, name: str) -> np.ndarray:
     return arr
 
 
+@functools.lru_cache(maxsize=16)
+def _compiled_functions(model: FSNet):
+    """The jitted phases of `model`, shared by every scorer of the same architecture (so a second
+    scorer in the same process reuses the compiled code)."""
+    encode = jax.jit(lambda v, a, b: jax.tree.map(
+        lambda x: x[0], model.apply(v, a, b, method=FSNet.encode)))
+    score = jax.jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo, method=FSNet.score))
+    taps = jax.jit(lambda v, f, geo: model.apply(v, f, geo, method=FSNet.hypothesis_taps))
+    head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok,
+                                                           method=FSNet.head))
+    return encode, score, taps, head
+
+
 class FSNetScorer:
     """Scores fundamental-matrix hypotheses for image pairs with FSNet.
 
     Args:
       config: model config (`fsnet_jax.config.official_model_config` fields).
       variables: {'params', 'batch_stats'} as `fsnet_jax.load_checkpoint` returns.
-      chunk_size: hypotheses per compiled call; the last chunk is padded. Larger chunks use more
-        memory (about 0.1 GB per hypothesis at the official size on CPU).
+      chunk_size: hypotheses per compiled call; the last chunk is padded to a power of two.
+        Larger chunks use more memory (on CPU a few MB per hypothesis with the host kernel, about
+        0.2 GB per hypothesis on the pure-JAX path, which materialises the gathered values).
       score_maps: epipolar logits from per-pair score maps (fast) or gathered keys (less memory).
       epipolar_kernel: 'auto' (the fused host kernel of `fsnet_jax.models.epipolar_cpu_kernel`
         when JAX runs on the CPU, otherwise the pure-JAX path), 'host' or 'xla'. Both give the
@@ -79,15 +94,7 @@ class FSNetScorer:
         if epipolar_kernel == "host" and not score_maps:
             raise InputError("epipolar_kernel='host' needs score_maps=True")
         self.epipolar_kernel = epipolar_kernel
-        model = self.model
-        self._encode = jax.jit(lambda v, a, b: jax.tree.map(
-            lambda x: x[0], model.apply(v, a, b, method=FSNet.encode)))
-        self._score = jax.jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo,
-                                                                  method=FSNet.score))
-        self._taps = jax.jit(lambda v, f, geo: model.apply(v, f, geo,
-                                                           method=FSNet.hypothesis_taps))
-        self._head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok,
-                                                                     method=FSNet.head))
+        self._encode, self._score, self._taps, self._head = _compiled_functions(self.model)
 
     @property
     def image_size(self) -> int:
@@ -126,17 +133,27 @@ class FSNetScorer:
                           RuntimeWarning, stacklevel=2)
         if n == 0:
             return np.zeros((0, 2), np.float32)
+        # Full chunks of `chunk_size`; the remainder is padded up to a power of two (at most
+        # chunk_size), so N compiles at most 1 + log2(chunk_size) shapes and a single hypothesis
+        # does not pay for a whole chunk.
         c = self.chunk_size
-        padded = np.concatenate([fs, np.repeat(np.eye(3, dtype=np.float32)[None],
-                                               (-n) % c, axis=0)])
+        bounds = [(i, c) for i in range(0, n - n % c, c)]
+        if n % c:
+            bounds.append((n - n % c, min(c, 1 << (n % c - 1).bit_length())))
         geometry = Geometry(*(jnp.asarray(x, jnp.float32) for x in geometry))
-        chunks = range(0, padded.shape[0], c)
         if progress:
             from tqdm import tqdm
 
-            chunks = tqdm(chunks, desc="scoring", unit="chunk", total=len(chunks))
-        out = [self._score_chunk(pair, jnp.asarray(padded[i:i + c]), geometry) for i in chunks]
-        return np.asarray(jnp.concatenate(out))[:n]
+            bounds = tqdm(bounds, desc="scoring", unit="chunk")
+        eye = np.eye(3, dtype=np.float32)
+        out = []
+        for start, size in bounds:
+            chunk = fs[start:start + size]
+            real = len(chunk)
+            if real < size:
+                chunk = np.concatenate([chunk, np.repeat(eye[None], size - real, axis=0)])
+            out.append(self._score_chunk(pair, jnp.asarray(chunk), geometry)[:real])
+        return np.asarray(jnp.concatenate(out))
 
     def _score_chunk(self, pair: PairFeatures, fundamentals: jnp.ndarray, geometry: Geometry
                      ) -> jnp.ndarray:

@@ -62,7 +62,7 @@ def random_variables(config, seed: int = 0, output_scale: float = 50.0) -> dict:
         else:  # kernels: fan-in scaled
             fan_in = int(np.prod(shape[:-1]))
             arr = rng.normal(0, 1.0 / np.sqrt(fan_in), shape)
-            if "conv3" in name:  # the heads' last layer: outputs in a degree-like range
+            if "flat_conv" in name and "conv3" in name:  # heads' last layer: degree-like outputs
                 arr = arr * output_scale
         out.append(jnp.asarray(arr, jnp.float32))
     return jax.tree_util.tree_unflatten(treedef, out)

@@ -115,7 +115,7 @@ def state_dict_to_variables(state_dict: dict[str, np.ndarray], expected: Any, so
         for path, leaf in jax.tree_util.tree_flatten_with_path(expected)[0]
     }
     out: dict[tuple, np.ndarray] = {}
-    unexpected, misshaped = [], []
+    unexpected, misshaped, misshaped_targets = [], [], set()
     for key, value in state_dict.items():
         target = torch_key_to_flax(key)
         if target is None:
@@ -129,9 +129,10 @@ def state_dict_to_variables(state_dict: dict[str, np.ndarray], expected: Any, so
         if arr.shape != want:
             misshaped.append(f"{key}: checkpoint {tuple(value.shape)}, model expects "
                              f"{want} (Flax layout)")
+            misshaped_targets.add(full)
             continue
         out[full] = arr.astype(np.float32)
-    missing = ["/".join(k) for k in expected_flat if k not in out]
+    missing = ["/".join(k) for k in expected_flat if k not in out and k not in misshaped_targets]
     if missing or unexpected or misshaped:
         parts = []
         if missing:

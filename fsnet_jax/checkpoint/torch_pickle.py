@@ -1,11 +1,11 @@
 """A safe reader for PyTorch `.pth` state dicts that needs no PyTorch.
 
-A `.pth` file is a pickle that rebuilds tensors from raw storages: in the zip format (PyTorch >= 1.6)
-the pickle is `<prefix>/data.pkl` and storage `k` is `<prefix>/data/k`; in the older format the file
-is a sequence of pickles followed by the raw storages. A pickle can call any importable function, so
-loading an untrusted checkpoint with `pickle` can run arbitrary code. The unpickler here resolves only
-the globals a state dict needs (the tensor rebuild functions, storage types and OrderedDict) to
-functions of its own, and refuses every other global before anything is called.
+A `.pth` file is a pickle that rebuilds tensors from raw storages: in the zip format (PyTorch >=
+1.6) the pickle is `<prefix>/data.pkl` and storage `k` is `<prefix>/data/k`; in the older format
+the file is a sequence of pickles followed by the raw storages. A pickle can call any importable
+function, so loading an untrusted checkpoint with `pickle` can run arbitrary code. The unpickler
+here resolves only the globals a state dict needs (the tensor rebuild functions, storage types and
+OrderedDict) to functions of its own, and refuses every other global before anything is called.
 """
 
 from __future__ import annotations
@@ -74,8 +74,8 @@ class _LazyTensor:
         needed = self.offset + sum((s - 1) * st for s, st in zip(self.size, self.stride,
                                                                  strict=True)) + 1
         if min(self.size) > 0 and needed > flat.size:
-            raise CheckpointError(
-                f"a tensor of shape {self.size} needs {needed} elements, its storage has {flat.size}")
+            raise CheckpointError(f"a tensor of shape {self.size} needs {needed} elements, its "
+                                  f"storage has {flat.size}")
         view = np.lib.stride_tricks.as_strided(
             flat[self.offset:], shape=self.size,
             strides=tuple(st * flat.itemsize for st in self.stride))
@@ -86,7 +86,7 @@ def _rebuild_tensor_v2(storage, storage_offset, size, stride, requires_grad=Fals
                        backward_hooks=None, metadata=None):
     del requires_grad, backward_hooks, metadata
     if not isinstance(storage, _Storage):
-        raise CheckpointError("malformed checkpoint: a tensor is built from something not a storage")
+        raise CheckpointError("malformed checkpoint: a tensor is built from a non-storage")
     return _LazyTensor(storage, int(storage_offset), tuple(size), tuple(stride))
 
 

@@ -1,4 +1,4 @@
-"""`fsnet-jax convert IN.pth OUT_DIR`: an official checkpoint to an orbax directory + config.json."""
+"""`fsnet-jax convert IN.pth OUT_DIR`: an official checkpoint to orbax + config.json."""
 
 from __future__ import annotations
 

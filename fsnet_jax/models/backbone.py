@@ -12,7 +12,7 @@ from fsnet_jax.models.layers import batch_norm, conv, upsample2x_align_corners
 
 
 class BasicBlock(nn.Module):
-    """ResNet BasicBlock: conv3x3-BN-ReLU-conv3x3-BN plus a (1x1 conv + BN) shortcut when strided."""
+    """ResNet BasicBlock: conv3x3-BN-ReLU-conv3x3-BN, a 1x1 conv + BN shortcut when strided."""
 
     features: int
     stride: int = 1

@@ -1,11 +1,11 @@
 """Epipolar cross-attention: each query of image A attends to D points on its epipolar line in B.
 
-The layer's key/value projections have no bias and bilinear sampling is a fixed linear combination of
-four taps, so they commute: keys and values are projected once per pair on the whole map and the
-projected maps are sampled per hypothesis (zero padding stays exact). The query-key logits are linear
-in the key too, so they are bilinear interpolations of per-pair score maps
-S[query, position, head] = q_h . k_h(position) / sqrt(head_dim); per hypothesis that leaves 4 taps x H
-heads per sample for the logits and the value gather fused with the softmax-weighted sum.
+The layer's key/value projections have no bias and bilinear sampling is a fixed linear combination
+of four taps, so they commute: keys and values are projected once per pair on the whole map and the
+projected maps are sampled per hypothesis (zero padding stays exact). The query-key logits are
+linear in the key too, so they are bilinear interpolations of per-pair score maps
+S[query, position, head] = q_h . k_h(position) / sqrt(head_dim); per hypothesis that leaves 4 taps
+x H heads per sample for the logits and the value gather fused with the softmax-weighted sum.
 
 `EpipolarContext` is computed once per pair and direction; `attend` is written for ONE hypothesis
 and `jax.vmap`-ed by the caller.
@@ -17,7 +17,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-
 
 
 class EpipolarContext(NamedTuple):

@@ -1,18 +1,19 @@
 """Where FSNet samples image B's feature map along the epipolar line of each query point of image A.
 
 Coordinates: "feature-map pixels" index the 1/4-resolution map (x right, y down); "original pixels"
-are those of the image before centre crop and resize. A feature-map point p maps to the original image
-as p / s + disp and back as (q - disp) * s, with s = (network scale) / 4 per axis, the crop offset
-`disp` and the resize factor `scale` in the official convention (see `fsnet_jax.preprocessing`).
+are those of the image before centre crop and resize. A feature-map point p maps to the original
+image as p / s + disp and back as (q - disp) * s, with s = (network scale) / 4 per axis, the crop
+offset `disp` and the resize factor `scale` in the official convention (see
+`fsnet_jax.preprocessing`).
 
-The official rule (reproduced here wherever it is well conditioned): intersect the line with the four
-borders of the map, start at the left-most intersection that lies on the map (x in [0, W) for the
-top/bottom borders, y in [0, H) for the left/right ones), and walk D points to the right with a fixed
-step length along the line. The official code computes the points as y = m x + k, which loses all
-precision for (near-)vertical lines; here the start point and the walking direction come from the
-line's homogeneous coordinates instead, so vertical lines are sampled along their direction (top to
-bottom when exactly vertical) and stay finite. Lines that meet no border on the map start at x = 2W,
-off the map, and sample zeros.
+The official rule (reproduced here wherever it is well conditioned): intersect the line with the
+four borders of the map, start at the left-most intersection that lies on the map (x in [0, W) for
+the top/bottom borders, y in [0, H) for the left/right ones), and walk D points to the right with a
+fixed step length along the line. The official code computes the points as y = m x + k, which loses
+all precision for (near-)vertical lines; here the start point and the walking direction come from
+the line's homogeneous coordinates instead, so vertical lines are sampled along their direction
+(top to bottom when exactly vertical) and stay finite. Lines that meet no border on the map start
+at x = 2W, off the map, and sample zeros.
 """
 
 from __future__ import annotations
@@ -119,8 +120,8 @@ def bilinear_taps(positions: jnp.ndarray, map_hw: tuple[int, int]
       positions: [..., 2] (x, y) feature-map pixels; NaN or far-away points sample zeros.
       map_hw: (H, W) of the sampled map.
     Returns:
-      (indices, weights), each [..., 4]: flat indices y * W + x into the map (clipped into range) and
-      the bilinear weights, zero for taps outside the map.
+      (indices, weights), each [..., 4]: flat indices y * W + x into the map (clipped into range)
+      and the bilinear weights, zero for taps outside the map.
     """
     h, w = map_hw
     x, y = positions[..., 0], positions[..., 1]

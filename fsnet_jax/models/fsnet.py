@@ -2,8 +2,8 @@
 
 Two phases, as in the paper: `encode` runs once per pair (extractor and the shared attention layers,
 plus the per-pair projections of the epipolar layer) and `score` runs per batch of hypotheses on the
-cached pair features. Use them through `Module.apply(..., method=...)`; `fsnet_jax.scoring` wraps them
-in jit-compiled, chunked functions.
+cached pair features. Use them through `Module.apply(..., method=...)`; `fsnet_jax.scoring` wraps
+them in jit-compiled, chunked functions.
 """
 
 from __future__ import annotations

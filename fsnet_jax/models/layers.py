@@ -82,7 +82,7 @@ def upsample2x_align_corners(x: jnp.ndarray) -> jnp.ndarray:
 
 
 def _interp_matrix(n_in: int, n_out: int, dtype: Any) -> jnp.ndarray:
-    """[n_out, n_in] linear-interpolation weights mapping output pixel i to input i*(n_in-1)/(n_out-1)."""
+    """[n_out, n_in] linear interpolation from output pixel i to input i*(n_in-1)/(n_out-1)."""
     if n_in == 1:
         return jnp.ones((n_out, 1), dtype)
     pos = jnp.arange(n_out, dtype=jnp.float32) * ((n_in - 1) / (n_out - 1))

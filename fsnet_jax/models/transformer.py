@@ -81,7 +81,7 @@ class EncoderLayer(nn.Module):
 
 def run_shared_layers(layers: Sequence[EncoderLayer], names: Sequence[str], feat_a: jnp.ndarray,
                       feat_b: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Applies the 'self' and 'cross' layers in order ('cross-epi' is skipped: it runs per hypothesis).
+    """Applies the 'self' and 'cross' layers in order ('cross-epi' runs per hypothesis, later).
 
     Args:
       layers: one EncoderLayer per entry of `names`.

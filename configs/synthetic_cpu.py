@@ -1,0 +1,56 @@
+"""A small FSNet trained on generated synthetic scenes, on 2 CPU cores.
+
+    python train.py --config configs/synthetic_cpu.py --workdir runs/synthetic_cpu
+
+Expected duration on a 2-core CPU: ~8 minutes to render the scenes and build their pools (cached
+in WORKDIR/data, done once), then ~20 minutes of training (2000 steps of 16 pairs, 64x64 input).
+The log reports the held-out mAA@10 of the model's selection next to random and oracle
+selection from the same pools; the final validation adds RANSAC and MAGSAC++.
+"""
+
+import ml_collections
+
+from fsnet_jax.training.defaults import base_config
+
+
+def get_config() -> ml_collections.ConfigDict:
+    c = base_config()
+    c.total_steps = 2000
+    c.batch_size = 16
+    c.learning_rate = 3e-4
+    c.log_every = 25
+    c.checkpoint_every = 250
+    c.eval_every = 250
+    c.keep_checkpoints = 2
+
+    m = c.model
+    m.image_size = 64  # 16x16 feature maps, 8x8 epipolar queries
+    m.initial_dim = 16
+    m.block_dims = (16, 24, 32, 32)
+    m.d_model = 32
+    m.num_heads = 4
+    m.layer_names = ("self", "cross", "cross-epi")
+    m.num_samples = 15
+    m.regressor_dim = 64
+
+    d = c.data
+    d.workers = 1
+    d.prefetch = 4
+    d.max_val_pairs = 200
+    d.val_loss_batches = 4
+    d.val_chunk_size = 100
+    s = d.synthetic
+    s.enabled = True
+    s.seed = 0
+    s.train_scenes = 150
+    s.val_scenes = 15
+    s.pairs_per_scene = 5
+    s.image_size = (320, 240)  # rendered size (SIFT needs the detail; the network sees 64x64)
+    s.overlap_range = (0.2, 0.6)
+    s.rotation_range = (5.0, 40.0)
+    s.untextured_prob = 0.35
+    s.noise = 2.0
+    s.kinds = ("essential",)  # 5-point pools hold far more good hypotheses than 7-point F
+    s.num_hypotheses = 100
+    s.workers = 2
+    return c

@@ -1,0 +1,198 @@
+"""Metrics per split and the results table: terminal (the paper's layout), Markdown, LaTeX, JSON.
+
+The numbers come from `fsnet_jax.metrics.pose_metrics` over the evaluated pairs that have ground
+truth: for each method and split (`0-100`, `100-inf`, `all` correspondences), `mAA_R`, `mAA_t`,
+`mAA_max` (mAA@10 deg, in [0, 1]), `median_R`, `median_t` (degrees) and `pairs`.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SPLITS = ("0-100", "100-inf", "all")
+SPLIT_TITLES = {"0-100": "0-100", "100-inf": "100-Inf", "all": "All"}
+MAA_KEYS = ("mAA_R", "mAA_t", "mAA_max")
+MEDIAN_KEYS = ("median_R", "median_t")
+COMBINED_METHODS = ("fsnet_corresp_filter", "fsnet_candidate_filter")
+
+
+def display_name(method: str, kind: str = "fundamental") -> str:
+    """The row label the paper uses for a method."""
+    return {
+        "ransac": "RANSAC",
+        "magsac": "MAGSAC++",
+        "fsnet": f"FSNet ({'E' if kind == 'essential' else 'F'})",
+        "fsnet_corresp_filter": "w/ Corresp. filter",
+        "fsnet_candidate_filter": "w/ Candidate filter",
+    }.get(method, method)
+
+
+def method_errors(records: Sequence[dict[str, Any]], method: str) -> tuple[np.ndarray, ...]:
+    """(err_R [P], err_t [P], num_correspondences [P]) of one method over the pairs with GT."""
+    rows = [(r["methods"][method]["err_R"], r["methods"][method]["err_t"],
+             r["num_correspondences"]) for r in records
+            if method in r["methods"] and r["methods"][method]["err_R"] is not None]
+    if not rows:
+        return np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
+    eR, et, m = zip(*rows, strict=True)
+    return np.array(eR, float), np.array(et, float), np.array(m, np.int64)
+
+
+def metrics_from_errors(err_R: Any, err_t: Any, num_correspondences: Any,
+                        max_threshold: int = 10) -> dict[str, dict[str, Any]]:
+    """{split: {mAA_R, mAA_t, mAA_max, median_R, median_t, pairs}} (medians None when empty)."""
+    from fsnet_jax.metrics import pose_metrics
+
+    raw = pose_metrics(err_R, err_t, num_correspondences, max_threshold)
+    out = {}
+    for split in SPLITS:
+        m = raw[split]
+        out[split] = {
+            "mAA_R": m["maa_R"], "mAA_t": m["maa_t"], "mAA_max": m["maa"],
+            "median_R": None if math.isnan(m["median_R"]) else m["median_R"],
+            "median_t": None if math.isnan(m["median_t"]) else m["median_t"],
+            "pairs": m["num_pairs"],
+        }
+    return out
+
+
+def summarise(records: Sequence[dict[str, Any]], methods: Sequence[str],
+              max_threshold: int = 10) -> dict[str, dict[str, dict[str, Any]]]:
+    """`methods.<name>.<split>` of the results JSON."""
+    return {m: metrics_from_errors(*method_errors(records, m), max_threshold=max_threshold)
+            for m in methods}
+
+
+def _best(summary, methods, split, key, lower: bool):
+    values = [summary[m][split][key] for m in methods if summary[m][split][key] is not None]
+    if len(values) < 2 or len({round(v, 2) for v in values}) == 1:
+        return None  # nothing to highlight when every method ties
+    return min(values) if lower else max(values)
+
+
+def _cells(summary, methods, method, split, mark):
+    """(mAA cell, median cell) strings; `mark(text)` highlights the best value of a column."""
+    s = summary[method][split]
+
+    def fmt(key, digits, lower):
+        v = s[key]
+        if v is None:
+            return "-"
+        text = f"{v:.{digits}f}"
+        best = _best(summary, methods, split, key, lower)
+        return mark(text) if best is not None and round(best, digits) == round(v, digits) else text
+
+    maa = " / ".join(fmt(k, 2, False) for k in MAA_KEYS)
+    med = " / ".join(fmt(k, 2, True) for k in MEDIAN_KEYS)
+    return maa, med
+
+
+def _pair_counts(summary, methods):
+    first = summary[methods[0]] if methods else None
+    return {s: (first[s]["pairs"] if first else 0) for s in SPLITS}
+
+
+def format_terminal(summary: dict, methods: Sequence[str], kind: str) -> str:
+    """The table in the paper's layout as plain text (Table 2: splits side by side)."""
+    counts = _pair_counts(summary, methods)
+    label_w = max([len(display_name(m, kind)) for m in methods] + [len(kind.capitalize()), 8])
+    col_w = (18, 13)
+    group_w = col_w[0] + 2 + col_w[1]
+    head1 = " " * label_w + "".join(
+        f" | {(SPLIT_TITLES[s] + f' ({counts[s]} pairs)').center(group_w)}" for s in SPLITS)
+    head2 = " " * label_w + "".join(
+        f" | {'mAA@10 R/t/max'.center(col_w[0])}  {'median eR/et'.center(col_w[1])}"
+        for _ in SPLITS)
+    rule = "-" * len(head1)
+    lines = [head1, head2, rule, kind.capitalize()]
+    for m in methods:
+        row = display_name(m, kind).ljust(label_w)
+        for s in SPLITS:
+            maa, med = _cells(summary, methods, m, s, lambda t: t)
+            row += f" | {maa.center(col_w[0])}  {med.center(col_w[1])}"
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def format_markdown(summary: dict, methods: Sequence[str], kind: str) -> str:
+    """The table as Markdown (best value per column in bold)."""
+    counts = _pair_counts(summary, methods)
+    header = ["Method"]
+    for s in SPLITS:
+        header += [f"{SPLIT_TITLES[s]} ({counts[s]}) mAA@10 R / t / max",
+                   f"{SPLIT_TITLES[s]} median e_R / e_t (deg)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines.append("| " + " | ".join([f"*{kind.capitalize()}*"] + [""] * (len(header) - 1)) + " |")
+    for m in methods:
+        row = [display_name(m, kind)]
+        for s in SPLITS:
+            row += list(_cells(summary, methods, m, s, lambda t: f"**{t}**"))
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def format_latex(summary: dict, methods: Sequence[str], kind: str) -> str:
+    """The table as a LaTeX booktabs `tabular` (needs `\\usepackage{booktabs}`)."""
+    counts = _pair_counts(summary, methods)
+    lines = [
+        "\\begin{tabular}{l cc cc cc}",
+        "\\toprule",
+        " & " + " & ".join(f"\\multicolumn{{2}}{{c}}{{\\textbf{{{SPLIT_TITLES[s]}}} "
+                           f"({counts[s]} pairs)}}" for s in SPLITS) + " \\\\",
+        "\\cmidrule(lr){2-3} \\cmidrule(lr){4-5} \\cmidrule(lr){6-7}",
+        " & " + " & ".join("mAA@10$^\\circ$ $\\uparrow$ & Median ($^\\circ$) $\\downarrow$"
+                           for _ in SPLITS) + " \\\\",
+        " & " + " & ".join("R / t / max(R, t) & $e_R$ / $e_t$" for _ in SPLITS) + " \\\\",
+        "\\midrule",
+        f"\\multicolumn{{7}}{{l}}{{\\textit{{{kind.capitalize()}}}}} \\\\",
+    ]
+    combined = False
+    for m in methods:
+        if m in COMBINED_METHODS and not combined:
+            # The paper sets the combinations apart from the single scoring functions.
+            lines.append("\\cmidrule(lr){1-7}")
+            combined = True
+        row = [display_name(m, kind).replace("++", "{+}{+}")]
+        for s in SPLITS:
+            row += list(_cells(summary, methods, m, s, lambda t: f"\\textbf{{{t}}}"))
+        lines.append(" & ".join(row) + " \\\\")
+    lines += ["\\bottomrule", "\\end{tabular}"]
+    return "\n".join(lines)
+
+
+def git_commit(repo: str | Path | None = None) -> dict[str, Any]:
+    """{'commit': HEAD hash or None, 'dirty': whether tracked files differ} (read-only git)."""
+    repo = Path(repo) if repo else Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=repo, capture_output=True, text=True, timeout=10,
+                               check=True).stdout.strip() != ""
+        return {"commit": commit, "dirty": dirty}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+
+
+def json_safe(obj: Any) -> Any:
+    """NaN / inf -> None and NumPy scalars / arrays -> Python, recursively (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj

@@ -1,0 +1,106 @@
+"""Which pair and which hypothesis each training example is.
+
+The paper: "we cluster the hypotheses into bins based on the pose error and randomly select a bin,
+from which one hypothesis is uniformly sampled". Pools are dominated by bad hypotheses; drawing a
+bin first gives the good ones (and the ground truth) as much weight as the bad ones. Empty bins are
+never drawn.
+
+Examples are numbered globally (example k of the run is batch k // B, slot k % B). Example k lies
+in epoch k // N (N pairs); each epoch visits the pairs in its own seeded permutation, and the
+hypothesis draw of example k uses its own generator seeded by (seed, k). Nothing is carried from
+one example to the next, so the data order of a run is a pure function of (seed, k): resuming at
+any step, on any number of workers or hosts, gives the same examples.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+# Pose-error bin edges, degrees: fine where hypotheses are good, coarse where all are bad.
+DEFAULT_BIN_EDGES = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0, 180.0)
+# Stream tags so that the permutation and the hypothesis draws never share a random stream.
+_PERMUTATION_STREAM = 0
+_HYPOTHESIS_STREAM = 1
+
+
+def hypothesis_bins(errors_deg: Any, edges: Sequence[float] = DEFAULT_BIN_EDGES) -> np.ndarray:
+    """The bin of each hypothesis' pose error.
+
+    Args:
+      errors_deg: [H] pose errors max(e_R, e_t), degrees; non-finite = unusable.
+      edges: [K + 1] increasing bin edges, degrees; bin i is [edges[i], edges[i + 1]), the last
+        one closed; errors beyond the last edge go into the last bin.
+
+    Returns:
+      [H] int bin index in [0, K), -1 for unusable hypotheses.
+    """
+    e = np.asarray(errors_deg, dtype=np.float64).reshape(-1)
+    edges = np.asarray(edges, dtype=np.float64)
+    if edges.ndim != 1 or len(edges) < 2 or np.any(np.diff(edges) <= 0):
+        raise ValueError(f"bin edges must be increasing with at least 2 entries, got {edges}")
+    bins = np.clip(np.searchsorted(edges, e, side="right") - 1, 0, len(edges) - 2)
+    return np.where(np.isfinite(e), bins, -1)
+
+
+def draw_hypothesis(errors_deg: Any, rng: np.random.Generator,
+                    edges: Sequence[float] = DEFAULT_BIN_EDGES) -> int:
+    """A hypothesis index: a non-empty bin uniformly, then a hypothesis of it uniformly.
+
+    Args:
+      errors_deg: [H] pose errors, degrees (non-finite ones are never drawn).
+      rng: the generator of this example.
+      edges: bin edges, degrees (see `hypothesis_bins`).
+
+    Returns:
+      index into the H hypotheses. Raises ValueError when no hypothesis is usable.
+    """
+    bins = hypothesis_bins(errors_deg, edges)
+    present = np.unique(bins[bins >= 0])
+    if present.size == 0:
+        raise ValueError("no hypothesis with a finite pose error")
+    chosen = present[rng.integers(present.size)]
+    members = np.flatnonzero(bins == chosen)
+    return int(members[rng.integers(members.size)])
+
+
+def epoch_permutation(num_pairs: int, seed: int, epoch: int) -> np.ndarray:
+    """[num_pairs] order in which epoch `epoch` visits the pairs (seeded, independent per epoch)."""
+    rng = np.random.default_rng([int(seed), _PERMUTATION_STREAM, int(epoch)])
+    return rng.permutation(num_pairs)
+
+
+def example_rng(seed: int, example: int) -> np.random.Generator:
+    """The generator of global example `example` (hypothesis draw and any augmentation)."""
+    return np.random.default_rng([int(seed), _HYPOTHESIS_STREAM, int(example)])
+
+
+class PairOrder:
+    """Global example index -> pair index, with the per-epoch permutations cached.
+
+    Args:
+      num_pairs: N, the number of training pairs.
+      seed: the run's data seed.
+    """
+
+    def __init__(self, num_pairs: int, seed: int):
+        if num_pairs < 1:
+            raise ValueError(f"num_pairs must be >= 1, got {num_pairs}")
+        self.num_pairs = int(num_pairs)
+        self.seed = int(seed)
+        self._epoch = -1
+        self._perm = np.zeros(0, np.int64)
+
+    def epoch_of(self, example: int) -> int:
+        """Epoch of global example `example`."""
+        return int(example) // self.num_pairs
+
+    def pair(self, example: int) -> int:
+        """Pair index of global example `example`."""
+        epoch, position = divmod(int(example), self.num_pairs)
+        if epoch != self._epoch:
+            self._perm = epoch_permutation(self.num_pairs, self.seed, epoch)
+            self._epoch = epoch
+        return int(self._perm[position])

@@ -1,0 +1,68 @@
+"""Pure training and evaluation steps (jit them with the shardings of `trainer`)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from fsnet_jax.models.fsnet import FSNet, Geometry
+from fsnet_jax.training.train_state import TrainState
+
+Batch = Mapping[str, jnp.ndarray]
+LossFn = Callable[[jnp.ndarray, Batch], jnp.ndarray]
+
+
+def batch_geometry(batch: Batch) -> Geometry:
+    """The crop/resize geometry of a batch: [B, 2] entries."""
+    return Geometry(batch["disp_a"], batch["scale_a"], batch["disp_b"], batch["scale_b"])
+
+
+def make_train_step(model: FSNet, tx: optax.GradientTransformation, loss_fn: LossFn
+                    ) -> Callable[[TrainState, Batch], tuple[TrainState, dict[str, jnp.ndarray]]]:
+    """`train_step(state, batch) -> (state, metrics)`: one Adam step on the batch's mean loss.
+
+    The batch holds one hypothesis per pair (`input_pipeline.EXAMPLE_KEYS`, leading axis B).
+    BatchNorm statistics are over the whole (global) batch, so the step does not depend on how
+    the batch is split over devices. Metrics: loss, grad_norm (before clipping), pred_t / pred_R
+    (batch means, degrees), finite (1.0 when loss and gradients are finite).
+    """
+    def train_step(state: TrainState, batch: Batch):
+        rng, step_rng = jax.random.split(state.rng)
+
+        def objective(params):
+            pred, updates = model.apply(
+                {"params": params, "batch_stats": state.batch_stats},
+                batch["image_a"], batch["image_b"], batch["fundamental"], batch_geometry(batch),
+                train=True, mutable=["batch_stats"], rngs={"dropout": step_rng})
+            pred = pred.astype(jnp.float32)
+            return loss_fn(pred, batch).mean(), (updates["batch_stats"], pred)
+
+        (loss, (batch_stats, pred)), grads = jax.value_and_grad(objective, has_aux=True)(
+            state.params)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        grad_norm = optax.tree.norm(grads)
+        new_state = state.replace(step=state.step + 1, params=params, batch_stats=batch_stats,
+                                  opt_state=opt_state, rng=rng)
+        metrics = {"loss": loss, "grad_norm": grad_norm, "pred_t": pred[:, 0].mean(),
+                   "pred_R": pred[:, 1].mean(),
+                   "finite": (jnp.isfinite(loss) & jnp.isfinite(grad_norm)).astype(jnp.float32)}
+        return new_state, metrics
+
+    return train_step
+
+
+def make_eval_step(model: FSNet, loss_fn: LossFn
+                   ) -> Callable[[TrainState, Batch], dict[str, jnp.ndarray]]:
+    """`eval_step(state, batch) -> {'loss': [B], 'pred': [B, 2]}` in inference mode (running
+    BatchNorm statistics), on a batch shaped like a training batch."""
+    def eval_step(state: TrainState, batch: Batch):
+        pred = model.apply(state.variables(), batch["image_a"], batch["image_b"],
+                           batch["fundamental"], batch_geometry(batch), train=False)
+        pred = pred.astype(jnp.float32)
+        return {"loss": loss_fn(pred, batch), "pred": pred}
+
+    return eval_step

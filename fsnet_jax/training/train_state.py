@@ -1,0 +1,88 @@
+"""The one pytree a training run carries, and how it is created."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+
+from fsnet_jax.models.fsnet import FSNet, Geometry
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything that changes during training, as one pytree (checkpointed as a whole).
+
+    Attributes:
+      step: [] int32, optimizer steps taken.
+      params: float32 model parameters (also under bf16 compute).
+      batch_stats: BatchNorm running statistics.
+      opt_state: the optax optimizer state.
+      rng: [2] uint32 PRNG key, split once per step (for stochastic layers and augmentation).
+    """
+
+    step: jnp.ndarray
+    params: Any
+    batch_stats: Any
+    opt_state: Any
+    rng: jnp.ndarray
+
+    def variables(self) -> dict[str, Any]:
+        """{'params', 'batch_stats'}: what `FSNet.apply` and `FSNetScorer` take."""
+        return {"params": self.params, "batch_stats": self.batch_stats}
+
+
+def make_optimizer(config: ml_collections.ConfigDict) -> optax.GradientTransformation:
+    """Adam (the paper: lr 1e-4, constant) with optional linear warm-up and global-norm clipping.
+
+    Config fields: learning_rate, warmup_steps (0 = none), grad_clip_norm (0 = none),
+    adam_b1, adam_b2, adam_eps.
+    """
+    lr: Any = float(config.learning_rate)
+    if int(config.get("warmup_steps", 0)) > 0:
+        lr = optax.linear_schedule(0.0, lr, int(config.warmup_steps))
+    adam = optax.adam(lr, b1=float(config.get("adam_b1", 0.9)),
+                      b2=float(config.get("adam_b2", 0.999)),
+                      eps=float(config.get("adam_eps", 1e-8)))
+    clip = float(config.get("grad_clip_norm", 0.0))
+    return optax.chain(optax.clip_by_global_norm(clip), adam) if clip > 0 else adam
+
+
+def dummy_inputs(image_size: int, batch: int = 1) -> tuple:
+    """Inputs of the right shapes for `FSNet.init` (square images, identity geometry)."""
+    img = jnp.zeros((batch, image_size, image_size, 3), jnp.float32)
+    f = jnp.broadcast_to(jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+                         (batch, 3, 3))
+    z, o = jnp.zeros((batch, 2)), jnp.ones((batch, 2))
+    return img, img, f, Geometry(z, o, z, o)
+
+
+def create_train_state(model: FSNet, tx: optax.GradientTransformation, seed: int,
+                       variables: dict[str, Any] | None = None) -> TrainState:
+    """A fresh state: `variables` (fine-tuning) or a random initialisation from `seed`.
+
+    Args:
+      model: the FSNet module.
+      tx: the optimizer.
+      seed: initialisation and training RNG seed.
+      variables: optional {'params', 'batch_stats'} to start from (shapes must match `model`).
+    """
+    init_rng, train_rng = jax.random.split(jax.random.PRNGKey(seed))
+    # Jitted: op-by-op initialisation of the whole network is many times slower than compiling it.
+    fresh = jax.jit(model.init)(init_rng, *dummy_inputs(model.image_size))
+    if variables is not None:
+        want = jax.tree.map(lambda x: x.shape, fresh)
+        got = jax.tree.map(lambda x: tuple(np.shape(x)), dict(variables))
+        if jax.tree.structure(want) != jax.tree.structure(got) or want != got:
+            raise ValueError("config.init_from: its variables do not match config.model "
+                             "(different architecture?)")
+        fresh = variables
+    params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), fresh["params"])
+    batch_stats = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), fresh["batch_stats"])
+    return TrainState(step=jnp.zeros((), jnp.int32), params=params, batch_stats=batch_stats,
+                      opt_state=tx.init(params), rng=train_rng)

@@ -1,0 +1,379 @@
+"""The training loop behind `train.py`: data parallel, resumable, validated, logged.
+
+`train(config, workdir)`:
+1. (multi-host) `jax.distributed.initialize()` when the environment asks for it;
+2. (synthetic configs) generates and caches the data in `workdir/data` if it is not there;
+3. builds the model, optimizer and loss, a `Mesh` over every device with the batch sharded along
+   'data' and the state replicated, and jit-compiles `train_step` / `eval_step` with them;
+4. resumes from the newest checkpoint in `workdir` if there is one (state and data order), else
+   starts fresh (optionally from `config.init_from`);
+5. trains to `config.total_steps` with a progress bar, logging, checkpoints, validation (the best
+   checkpoint kept apart and exported as `workdir/model_best`), and stops with `TrainingDiverged`
+   on a non-finite loss or gradient before anything non-finite is saved.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import ml_collections
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from fsnet_jax.atomic_io import write_json
+from fsnet_jax.config import config_to_dict
+from fsnet_jax.errors import InputError
+
+log = logging.getLogger(__name__)
+CONFIG_NAME = "config.json"
+SUMMARY_NAME = "train_summary.json"
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss or the gradients became NaN/inf; the last checkpoint on disk is a good one."""
+
+
+def maybe_initialize_distributed() -> bool:
+    """Calls `jax.distributed.initialize` when the environment describes a multi-process job.
+
+    Triggered by JAX_COORDINATOR_ADDRESS (with JAX_NUM_PROCESSES and JAX_PROCESS_ID) or by
+    FSNET_DISTRIBUTED=1 (auto-detection on TPU pods, SLURM, ...). Returns whether it initialised.
+    """
+    if jax.process_count() > 1:
+        return False  # already initialised
+    address = os.environ.get("JAX_COORDINATOR_ADDRESS")
+    if address:
+        jax.distributed.initialize(
+            coordinator_address=address,
+            num_processes=int(os.environ["JAX_NUM_PROCESSES"]),
+            process_id=int(os.environ["JAX_PROCESS_ID"]))
+        return True
+    if os.environ.get("FSNET_DISTRIBUTED") == "1":
+        jax.distributed.initialize()
+        return True
+    return False
+
+
+# ----------------------------------------------------------------------------------------------
+# Data.
+
+def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> None:
+    """Generates synthetic scenes and their pools under `workdir/data` unless already complete.
+
+    Fills `config.data.train_pools` / `val_pools` with the generated folders. Train and val
+    scenes come from different seeds, so no scene is in both. Interrupted generation resumes
+    (pool building skips finished pairs; scene rendering is redone).
+    """
+    from fsnet_jax.data.build_pools import BuildConfig, build_pools
+    from fsnet_jax.data.layouts import write_synthetic
+    from fsnet_jax.data.readers import read_pairs_file
+    from fsnet_jax.data.synthetic import SynthConfig
+
+    s = config.data.synthetic
+    root = workdir / "data"
+    ready = root / "READY.json"
+    kinds = tuple(s.kinds)
+    splits = {"train": (s.train_scenes, s.seed, True), "val": (s.val_scenes, s.seed + 10_000,
+                                                                False)}
+    if not ready.is_file() and jax.process_index() == 0:
+        synth = SynthConfig(image_size=tuple(s.image_size), overlap_range=tuple(s.overlap_range),
+                            rotation_range=tuple(s.rotation_range),
+                            untextured_prob=float(s.untextured_prob), noise=float(s.noise))
+        summaries = {}
+        for split, (scenes, seed, add_gt) in splits.items():
+            raw = (root / f"{split}_raw").absolute()
+            if not (raw / "synth_config.json").is_file():
+                write_synthetic(raw, "pairs", int(scenes), int(s.pairs_per_scene), synth,
+                                seed=int(seed), workers=int(s.workers), overwrite=True,
+                                progress=bool(config.progress))
+            records = read_pairs_file(raw / "pairs_with_gt.txt", raw / "images", raw / "depth")
+            build = BuildConfig(kinds=kinds, num=int(s.num_hypotheses), seed=int(seed),
+                                add_ground_truth=add_gt)
+            summaries[split] = build_pools(records, root / f"{split}_pools", build,
+                                           workers=int(s.workers),
+                                           progress=bool(config.progress))
+        write_json(ready, summaries)
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("synthetic data ready")
+    config.data.train_pools = tuple(str(root / "train_pools" / k) for k in kinds)
+    config.data.val_pools = tuple(str(root / "val_pools" / k) for k in kinds)
+
+
+def _pool_folders(value: Any, name: str) -> list[str]:
+    folders = [value] if isinstance(value, str) else list(value)
+    for f in folders:
+        if not (Path(f) / "pools.json").is_file():
+            raise InputError(f"{name}: {f} has no pools.json (build pools with `fsnet-jax "
+                             f"build-pools`, then point {name} at OUT/<kind>)")
+    return folders
+
+
+# ----------------------------------------------------------------------------------------------
+# Model state.
+
+def load_init_variables(path: str, model_config: ml_collections.ConfigDict) -> dict[str, Any]:
+    """{'params', 'batch_stats'} to fine-tune from: an official `.pth`, a converted checkpoint
+    folder, or an earlier training workdir (its best checkpoint if any, else its latest)."""
+    from fsnet_jax.checkpoint.io import load_checkpoint
+
+    p = Path(path)
+    if (p / "checkpoints").is_dir():
+        import orbax.checkpoint as ocp
+
+        for sub in ("best", "checkpoints"):
+            mngr = ocp.CheckpointManager((p / sub).absolute(), item_names=("state", "data"))
+            step = mngr.latest_step()
+            if step is not None:
+                restored = mngr.restore(step, args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore()))["state"]
+                mngr.close()
+                return {"params": restored["params"], "batch_stats": restored["batch_stats"]}
+            mngr.close()
+        raise InputError(f"config.init_from: {p} is a training workdir without checkpoints")
+    if not p.exists():
+        raise InputError(f"config.init_from: {p} does not exist (expected an official .pth, a "
+                         "converted checkpoint folder or a training workdir)")
+    _, variables = load_checkpoint(p, model_config)
+    return variables
+
+
+def _host_variables(state) -> dict[str, Any]:
+    # Replicated arrays: every process holds a full copy on each local device.
+    return jax.tree.map(lambda x: np.asarray(x.addressable_data(0)), state.variables())
+
+
+def _export(workdir: Path, name: str, model_config, variables) -> None:
+    from fsnet_jax.checkpoint.io import save_checkpoint
+
+    save_checkpoint(workdir / name, model_config, variables, overwrite=True)
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict[str, Any]:
+    """Trains (or resumes) the run in `workdir`; returns the final summary (also written to
+    `workdir/train_summary.json`).
+
+    Raises:
+      InputError: bad config or data (the message names the field).
+      TrainingDiverged: non-finite loss or gradients.
+    """
+    from tqdm import tqdm
+
+    from fsnet_jax.models.fsnet import FSNet
+    from fsnet_jax.scoring import FSNetScorer
+    from fsnet_jax.training.checkpointing import Checkpointer
+    from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
+    from fsnet_jax.training.losses import make_loss
+    from fsnet_jax.training.metrics_log import MetricsWriter, plot_curves
+    from fsnet_jax.training.steps import make_eval_step, make_train_step
+    from fsnet_jax.training.train_state import create_train_state, make_optimizer
+    from fsnet_jax.training.validation import validate
+
+    maybe_initialize_distributed()
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    chief = jax.process_index() == 0
+    config = ml_collections.ConfigDict(config.to_dict())  # a private, unlocked copy
+    if config.data.synthetic.get("enabled", False):
+        ensure_synthetic_data(config, workdir)
+    if chief:
+        write_json(workdir / CONFIG_NAME, _config_json(config))
+
+    # --- data
+    image_root = config.data.image_root or None
+    train_entries, left_out = list_pools(_pool_folders(config.data.train_pools,
+                                                       "config.data.train_pools"),
+                                         int(config.data.min_hypotheses), image_root)
+    val_entries: list = []
+    if config.data.val_pools:
+        val_entries, _ = list_pools(_pool_folders(config.data.val_pools, "config.data.val_pools"),
+                                    1, image_root)
+        val_entries = val_entries[: int(config.data.max_val_pairs)]
+
+    # --- devices
+    devices = np.array(jax.devices())
+    if config.batch_size % devices.size:
+        raise InputError(f"config.batch_size ({config.batch_size}) must be divisible by the "
+                         f"number of devices ({devices.size})")
+    mesh = Mesh(devices, ("data",))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    sharded = NamedSharding(mesh, PartitionSpec("data"))
+
+    # --- model, state
+    model = FSNet.from_config(config.model, score_maps=False)
+    tx = make_optimizer(config)
+    loss_fn = make_loss(config)
+    ckpt = Checkpointer(workdir, int(config.keep_checkpoints))
+    resume_step = ckpt.latest_step()
+    init_vars = None
+    if resume_step is None and config.init_from:
+        init_vars = load_init_variables(config.init_from, config.model)
+    state = create_train_state(model, tx, int(config.seed), init_vars)
+    state = jax.device_put(state, replicated)
+    data_state = {"next_batch": 0}
+    if resume_step is not None:
+        abstract = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated), state)
+        state, data_state = ckpt.restore(abstract)
+    start = int(jax.device_get(state.step))
+
+    train_step = jax.jit(make_train_step(model, tx, loss_fn),
+                         in_shardings=(replicated, sharded), out_shardings=(replicated, replicated),
+                         donate_argnums=0)
+    eval_step = jax.jit(make_eval_step(model, loss_fn), in_shardings=(replicated, sharded),
+                        out_shardings=replicated)
+
+    def to_global(batch: dict[str, np.ndarray]) -> dict[str, jax.Array]:
+        return {k: jax.make_array_from_process_local_data(sharded, v) for k, v in batch.items()}
+
+    common = dict(global_batch_size=int(config.batch_size), image_size=int(config.model.image_size),
+                  loss=config.loss, bin_edges=tuple(config.data.bin_edges),
+                  process_index=jax.process_index(), process_count=jax.process_count())
+    val_batches = []
+    if val_entries and int(config.data.val_loss_batches) > 0:
+        val_iter = BatchIterator(val_entries, seed=int(config.data.seed) + 1, workers=0,
+                                 prefetch=1, **common)
+        val_batches = [next(val_iter) for _ in range(int(config.data.val_loss_batches))]
+    batches = BatchIterator(train_entries, seed=int(config.data.seed),
+                            workers=int(config.data.workers), prefetch=int(config.data.prefetch),
+                            start_batch=int(data_state["next_batch"]), **common)
+    scorer = None
+    if val_entries:
+        scorer = FSNetScorer(config.model, _host_variables(state),
+                             chunk_size=int(config.data.val_chunk_size))
+
+    writer = MetricsWriter(workdir, resume_step=start, tensorboard=bool(config.tensorboard),
+                           enabled=chief)
+    if chief:
+        log.info("training %d pairs (%d left out: < %d hypotheses), %d val pairs, %d devices, "
+                 "from step %d", len(train_entries), left_out, config.data.min_hypotheses,
+                 len(val_entries), devices.size, start)
+
+    def run_validation(step: int, final: bool = False) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        if val_batches:
+            losses = [np.asarray(jax.device_get(eval_step(state, to_global(b))["loss"]))
+                      for b in val_batches]
+            out["val_loss"] = float(np.mean(np.concatenate(losses)))
+        if scorer is not None:
+            scorer.variables = _host_variables(state)
+            baselines = tuple(config.final_baselines) if final else ()
+            out.update(validate(scorer, val_entries, config.loss, baselines,
+                                progress=bool(config.progress) and chief))
+        return out
+
+    total = int(config.total_steps)
+    bar = tqdm(total=total, initial=start, desc="train", unit="step", dynamic_ncols=True,
+               disable=not (config.progress and chief), smoothing=0.05)
+    pending: list[tuple[int, dict]] = []
+    input_wait = 0.0
+    window_start, window_steps = time.perf_counter(), 0
+    wait_in_window = 0.0
+    best_value = ckpt.best_value()
+    step = start
+    last_val: dict[str, Any] = {}
+
+    def check_and_log(step: int) -> None:
+        nonlocal pending, window_start, window_steps, wait_in_window
+        if not pending:
+            return
+        fetched = jax.device_get([m for _, m in pending])
+        for (s, _), m in zip(pending, fetched, strict=True):
+            if not m["finite"] > 0:
+                writer.flush()
+                raise TrainingDiverged(
+                    f"non-finite loss or gradient at step {s} (loss={float(m['loss'])}, "
+                    f"grad_norm={float(m['grad_norm'])}): stopping. The last good checkpoint is "
+                    f"step {ckpt.latest_step()} in {workdir / 'checkpoints'}; lower "
+                    "config.learning_rate or set config.grad_clip_norm and run again.")
+        now = time.perf_counter()
+        elapsed = max(now - window_start, 1e-9)
+        mean = {k: float(np.mean([m[k] for m in fetched])) for k in ("loss", "grad_norm",
+                                                                     "pred_t", "pred_R")}
+        writer.write(step, **mean, steps_per_s=window_steps / elapsed,
+                     pairs_per_s=window_steps * config.batch_size / elapsed,
+                     input_wait_share=wait_in_window / elapsed, skipped_pairs=batches.skipped)
+        bar.set_postfix(loss=f"{mean['loss']:.4f}", refresh=False)
+        pending = []
+        window_start, window_steps, wait_in_window = now, 0, 0.0
+
+    try:
+        while step < total:
+            t0 = time.perf_counter()
+            batch = next(batches)
+            t1 = time.perf_counter()
+            wait_in_window += t1 - t0
+            input_wait += t1 - t0
+            state, metrics = train_step(state, to_global(batch))
+            step += 1
+            window_steps += 1
+            pending.append((step, metrics))
+            bar.update()
+            is_ckpt = step % int(config.checkpoint_every) == 0 or step == total
+            is_eval = bool(val_entries) and (step % int(config.eval_every) == 0 or step == total)
+            if step % int(config.log_every) == 0 or is_ckpt or is_eval:
+                check_and_log(step)  # before any save: nothing non-finite reaches the disk
+            if is_ckpt:
+                ckpt.save(state, batches.state())
+            if is_eval:
+                last_val = run_validation(step, final=step == total)
+                flat = {k: v for k, v in last_val.items() if k != "splits"}
+                writer.write(step, **flat)
+                writer.flush()
+                if "val_maa" in last_val and (best_value is None
+                                               or last_val["val_maa"] > best_value):
+                    if ckpt.save_best(state, batches.state(), last_val["val_maa"]) and chief:
+                        _export(workdir, "model_best", config.model, _host_variables(state))
+                    best_value = last_val["val_maa"]
+                window_start = time.perf_counter()  # validation time is not training time
+            if step == int(config.debug_kill_at_step):
+                writer.flush()
+                os.kill(os.getpid(), signal.SIGKILL)
+        check_and_log(step)
+    finally:
+        bar.close()
+        batches.close()
+        writer.close()
+        ckpt.close()
+
+    summary = {"step": step, "total_steps": total, "train_pairs": len(train_entries),
+               "val_pairs": len(val_entries), "devices": int(devices.size),
+               "processes": jax.process_count(), "input_wait_s": round(input_wait, 3),
+               "skipped_pairs": batches.skipped, "best_val_maa": best_value,
+               "tensorboard": writer.tensorboard_backend}
+    if last_val:
+        summary["final_validation"] = last_val
+    if chief:
+        _export(workdir, "model_last", config.model, _host_variables(state))
+        write_json(workdir / SUMMARY_NAME, _jsonable(summary))
+        plot_curves(workdir)
+    return summary
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if np.isfinite(v) else str(v)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def _config_json(config: ml_collections.ConfigDict) -> dict[str, Any]:
+    d = _jsonable(config.to_dict())
+    d["model"] = config_to_dict(config.model)
+    return d

@@ -1,0 +1,104 @@
+"""Validation on held-out pools: the hypothesis each method prefers, scored by `fsnet_jax.metrics`.
+
+Per pair, FSNet scores every hypothesis of the pool and the one with the smallest
+`losses.selection_cost` is taken; its ground-truth errors (from the pool, no refinement, so the
+comparison is about selection alone) go into mAA@10 and the medians. Two references need no
+model: `random` (the expected mAA of a uniformly random pick, computed exactly as the mean over
+the pool's hypotheses) and `oracle` (the hypothesis with the smallest true error). RANSAC and
+MAGSAC++ (`fsnet_jax.selection` scorers) are available for the final report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from fsnet_jax.metrics import accuracies, mean_average_accuracy, pose_metrics
+from fsnet_jax.training.input_pipeline import PoolEntry
+from fsnet_jax.training.losses import selection_cost
+
+THRESHOLDS = np.arange(1, 11)
+
+
+def expected_random_maa(err_R: np.ndarray, err_t: np.ndarray) -> float:
+    """mAA@10 of one pair under a uniformly random pick (mean of the per-hypothesis mAA)."""
+    e = np.maximum(err_R, err_t)
+    return float(accuracies(e, THRESHOLDS).mean()) if e.size else 0.0
+
+
+def _pick(cost: np.ndarray) -> int:
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    return int(np.argmin(cost))
+
+
+def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str,
+             baselines: Sequence[str] = (), progress: bool = False) -> dict[str, Any]:
+    """Selection metrics of the model (and optional baselines) on held-out pools.
+
+    Args:
+      scorer: an `fsnet_jax.scoring.FSNetScorer` holding the weights to validate.
+      entries: validation pairs (pools with err_R / err_t).
+      loss: the training loss (decides how outputs rank hypotheses).
+      baselines: any of "ransac", "magsac" to also select with them (slower; final report).
+      progress: tqdm bar over pairs.
+
+    Returns:
+      {"val_maa", "val_maa_R", "val_maa_t", "val_median_R", "val_median_t" (FSNet, all pairs),
+       "val_maa_random", "val_maa_oracle", "val_pairs", "val_skipped",
+       "splits": {method: pose_metrics(...)}} with mAA in [0, 1] and medians in degrees.
+    """
+    from fsnet_jax.pools import load_pool
+    from fsnet_jax.preprocessing import read_image
+
+    scorers = {}
+    if "ransac" in baselines:
+        from fsnet_jax.selection import ransac_scorer
+
+        scorers["ransac"] = ransac_scorer(1.0)
+    if "magsac" in baselines:
+        from fsnet_jax.selection import magsac_scorer
+
+        scorers["magsac"] = magsac_scorer(3.0)
+    methods = ["fsnet", "oracle", *scorers]
+    chosen: dict[str, list[tuple[float, float]]] = {m: [] for m in methods}
+    random_maa, counts, skipped = [], [], 0
+    it = entries
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(entries, desc="validation", unit="pair", leave=False)
+    for entry in it:
+        try:
+            pool = load_pool(entry.pool_file)
+            err_R = np.asarray(pool["err_R"], np.float64)
+            err_t = np.asarray(pool["err_t"], np.float64)
+            if len(err_R) == 0:
+                raise ValueError("empty pool")
+            pred = scorer.score_images(read_image(entry.image0), read_image(entry.image1),
+                                       pool["fundamentals"])
+        except Exception:  # noqa: BLE001 - a bad pair is counted, never the end of validation
+            skipped += 1
+            continue
+        picks = {"fsnet": _pick(selection_cost(pred, loss)),
+                 "oracle": _pick(np.maximum(err_R, err_t))}
+        for name, fn in scorers.items():
+            picks[name] = _pick(-np.asarray(fn(pool), np.float64))
+        for name, i in picks.items():
+            chosen[name].append((err_R[i], err_t[i]))
+        random_maa.append(expected_random_maa(err_R, err_t))
+        counts.append(entry.num_correspondences)
+    splits = {}
+    for name in methods:
+        arr = np.asarray(chosen[name], np.float64).reshape(-1, 2)
+        splits[name] = pose_metrics(arr[:, 0], arr[:, 1], counts)
+    fs = splits["fsnet"]["all"]
+    oracle = np.asarray(chosen["oracle"]).reshape(-1, 2)
+    return {
+        "val_maa": fs["maa"], "val_maa_R": fs["maa_R"], "val_maa_t": fs["maa_t"],
+        "val_median_R": fs["median_R"], "val_median_t": fs["median_t"],
+        "val_maa_random": float(np.mean(random_maa)) if random_maa else 0.0,
+        "val_maa_oracle": mean_average_accuracy(oracle.max(axis=1)) if len(oracle) else 0.0,
+        "val_pairs": len(counts), "val_skipped": skipped, "splits": splits,
+    }

@@ -1,0 +1,68 @@
+"""Every loss on values computed by hand, and the per-loss selection cost."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fsnet_jax.training import losses
+
+
+def test_soft_l1_by_hand():
+    pred = jnp.array([[25.0, 0.0], [10.0, 50.0]])
+    err_t = jnp.array([0.0, 10.0])
+    err_R = jnp.array([25.0, 0.0])
+    # Pair 0: |tanh(0) - tanh(25/25)| + |tanh(25/25) - tanh(0)| = 2 tanh(1).
+    # Pair 1: exact translation, |tanh(0) - tanh(50/25)| = tanh(2).
+    np.testing.assert_allclose(losses.soft_l1(pred, err_t, err_R),
+                               [2 * math.tanh(1.0), math.tanh(2.0)], rtol=1e-6)
+    # Soft clamp: predicting 170 instead of 180 costs little, 10 instead of 20 a lot.
+    far = losses.soft_l1(jnp.array([[170.0, 0.0]]), jnp.array([180.0]), jnp.array([0.0]))
+    near = losses.soft_l1(jnp.array([[10.0, 0.0]]), jnp.array([20.0]), jnp.array([0.0]))
+    assert float(far[0]) < 1e-4 < float(near[0])
+
+
+def test_l1_by_hand():
+    np.testing.assert_allclose(
+        losses.l1(jnp.array([[3.0, 4.0]]), jnp.array([1.0]), jnp.array([10.0])), [8.0])
+
+
+def test_ce_by_hand():
+    # Logit 0 -> f = 0.5, weight 1.5^2 = 2.25, nll = log 2 for either label.
+    # Logit log 3 -> f = 0.75, weight 1.75^2 = 3.0625; nll = -log 0.75 (y=1), -log 0.25 (y=0).
+    z = jnp.array([[0.0, 99.0], [0.0, 99.0], [math.log(3.0), 0.0], [math.log(3.0), 0.0]])
+    err_t = jnp.array([5.0, 12.0, 9.9, 10.0])  # labels: 1, 0, 1, 0 (10 is not < 10)
+    err_R = jnp.array([5.0, 3.0, 0.0, 0.0])
+    expected = [2.25 * math.log(2), 2.25 * math.log(2), 3.0625 * -math.log(0.75),
+                3.0625 * -math.log(0.25)]
+    np.testing.assert_allclose(losses.ce(z, err_t, err_R), expected, rtol=1e-6)
+    # Extreme logits stay finite (log-sigmoid, not log of a rounded probability).
+    big = losses.ce(jnp.array([[200.0, 0.0]]), jnp.array([50.0]), jnp.array([0.0]))
+    assert np.isfinite(big).all() and float(big[0]) == pytest.approx(4 * 200.0, rel=1e-4)
+
+
+def test_re1_by_hand():
+    out = losses.re1(jnp.array([[10.0, 123.0], [2.0, 0.0]]), jnp.array([0.0, 2.0]), scale=10.0)
+    np.testing.assert_allclose(out, [math.tanh(1.0), 0.0], atol=1e-7)
+
+
+def test_make_loss_dispatch_and_errors():
+    cfg = {"loss": "soft_l1", "soft_l1_scale": 25.0, "ce_threshold": 10.0,
+           "ce_weight_power": 2.0, "re1_scale": 10.0}
+    batch = {"err_t": jnp.array([0.0]), "err_R": jnp.array([25.0]), "re1": jnp.array([0.0])}
+    pred = jnp.array([[25.0, 0.0]])
+    assert float(losses.make_loss(cfg)(pred, batch)[0]) == pytest.approx(2 * math.tanh(1.0))
+    assert float(losses.make_loss({**cfg, "loss": "l1"})(pred, batch)[0]) == pytest.approx(50.0)
+    assert float(losses.make_loss({**cfg, "loss": "re1"})(pred, batch)[0]) == pytest.approx(
+        math.tanh(2.5))
+    with pytest.raises(ValueError, match="config.loss"):
+        losses.make_loss({**cfg, "loss": "l2"})
+
+
+def test_selection_cost():
+    pred = np.array([[3.0, 1.0], [2.0, 2.5], [0.0, 9.0]])
+    np.testing.assert_array_equal(losses.selection_cost(pred, "soft_l1"), [3.0, 2.5, 9.0])
+    assert int(np.argmin(losses.selection_cost(pred, "ce"))) == 0  # highest logit
+    assert int(np.argmin(losses.selection_cost(pred, "re1"))) == 2
+    assert int(np.argmin(losses.selection_cost(jnp.asarray(pred), "l1"))) == 1

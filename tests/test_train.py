@@ -1,0 +1,286 @@
+"""Training end to end on tiny pools: 1 vs 4 devices, kill-and-resume, overfitting, NaN stop,
+and the input pipeline's determinism. Tiny model (64x64 input) so the file runs in ~2 minutes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fsnet_jax.pools import pool_index_entry, save_pool, write_pool_index
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+from fsnet_testing import random_images, tiny_config  # noqa: E402
+
+
+def _rotation(axis, angle_deg):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    a = np.deg2rad(angle_deg)
+    return np.eye(3) + np.sin(a) * kx + (1 - np.cos(a)) * kx @ kx
+
+
+def make_pools(folder: Path, num_pairs: int = 4, hypotheses: int = 6, seed: int = 0) -> Path:
+    """Pools of random image pairs whose hypotheses are the ground-truth pose perturbed by known
+    angles, so err_R / err_t are exact. Images are 80x64 (so the crop geometry is exercised)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    K = np.array([[60.0, 0, 40], [0, 60.0, 32], [0, 0, 1]])
+    Ki = np.linalg.inv(K)
+    out = folder / "fundamental"
+    entries = []
+    for p in range(num_pairs):
+        a, b = random_images(80, seed=seed * 100 + p, height=64)
+        paths = []
+        for name, img in (("a", a), ("b", b)):
+            path = folder / "images" / f"{p}_{name}.png"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(path), img[..., ::-1])
+            paths.append(str(path))
+        R = _rotation(rng.normal(size=3), rng.uniform(5, 20))
+        t = rng.normal(size=3)
+        t /= np.linalg.norm(t)
+        fs, eR, et = [], [], []
+        for h in range(hypotheses):
+            dr = 0.0 if h == 0 else rng.uniform(0, 60)
+            dt = 0.0 if h == 0 else rng.uniform(0, 90)
+            Rh = _rotation(rng.normal(size=3), dr) @ R
+            th = _rotation(np.cross(t, rng.normal(size=3)), dt) @ t
+            tx = np.array([[0, -th[2], th[1]], [th[2], 0, -th[0]], [-th[1], th[0], 0]])
+            F = Ki.T @ tx @ Rh @ Ki
+            fs.append(F / np.linalg.norm(F))
+            eR.append(dr)
+            et.append(min(dt, 180 - dt))
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        pool = {
+            "kind": "fundamental", "keypoints0": rng.uniform(0, 64, (10, 2)),
+            "keypoints1": rng.uniform(0, 64, (10, 2)), "fundamentals": np.stack(fs),
+            "sample_indices": np.full((hypotheses, 7), -1, np.int32),
+            "err_R": np.array(eR), "err_t": np.array(et), "re1": np.array(eR) / 2 + 0.1,
+            "K0": K, "K1": K, "T_0to1": T, "image0": paths[0], "image1": paths[1],
+            "image_shape0": np.array([64, 80]), "image_shape1": np.array([64, 80]),
+        }
+        save_pool(out / f"pair{p}.npz", pool)
+        entries.append(pool_index_entry(pool, f"pair{p}.npz"))
+    write_pool_index(out, entries)
+    return out
+
+
+def train_config(pools: Path, **overrides):
+    from fsnet_jax.training.defaults import base_config
+
+    c = base_config()
+    c.model = tiny_config()
+    c.total_steps = 6
+    c.batch_size = 4
+    c.learning_rate = 1e-3
+    c.adam_eps = 1e-3  # smooth in the gradient, so reduction-order noise stays tiny
+    c.log_every = 1
+    c.checkpoint_every = 3
+    c.eval_every = 1000
+    c.tensorboard = False
+    c.progress = False
+    c.data.train_pools = (str(pools),)
+    c.data.val_pools = ()
+    c.data.workers = 0
+    c.data.val_loss_batches = 0
+    c.final_baselines = ()
+    for key, value in overrides.items():
+        target = c
+        *parents, leaf = key.split(".")
+        for name in parents:
+            target = target[name]
+        target[leaf] = value
+    return c
+
+
+def final_params(workdir: Path):
+    from fsnet_jax.checkpoint.io import load_checkpoint
+
+    _, variables = load_checkpoint(workdir / "model_last")
+    import jax
+
+    return jax.tree.leaves(jax.tree.map(np.asarray, variables))
+
+
+_SUBPROCESS = textwrap.dedent("""
+    import json, sys
+    sys.path.insert(0, {tests!r})
+    from test_train import train_config
+    from fsnet_jax.training.trainer import train
+    import jax
+    assert len(jax.devices()) == {devices}, jax.devices()
+    train(train_config({pools!r}, **json.loads({overrides!r})), {workdir!r})
+""")
+
+
+def run_subprocess(pools: Path, workdir: Path, devices: int = 1, **overrides):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", **_CACHE_ENV)
+    if devices > 1:
+        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    code = _SUBPROCESS.format(tests=str(REPO / "tests"), devices=devices, pools=str(pools),
+                              overrides=json.dumps(overrides), workdir=str(workdir))
+    return subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True,
+                          text=True, timeout=300)
+
+
+_CACHE_ENV: dict[str, str] = {}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compilation_cache(tmp_path_factory):
+    """A persistent XLA cache shared by this file's runs (in-process and subprocesses): the same
+    tiny programs are compiled once instead of once per run."""
+    import jax
+
+    folder = str(tmp_path_factory.mktemp("xla_cache"))
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+             "jax_persistent_cache_min_entry_size_bytes")
+    before = {n: getattr(jax.config, n) for n in names}
+    for name, value in zip(names, (folder, 0.0, -1), strict=True):
+        jax.config.update(name, value)
+    _CACHE_ENV.update(JAX_COMPILATION_CACHE_DIR=folder,
+                      JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                      JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+    yield
+    for name, value in before.items():
+        jax.config.update(name, value)
+    _CACHE_ENV.clear()
+
+
+@pytest.fixture(scope="module")
+def pools(tmp_path_factory):
+    return make_pools(tmp_path_factory.mktemp("pools"))
+
+
+def test_one_step_on_1_and_4_devices_gives_the_same_parameters(pools, tmp_path):
+    from fsnet_jax.training.metrics_log import read_metrics
+    from fsnet_jax.training.trainer import train
+
+    train(train_config(pools, total_steps=1, checkpoint_every=1), tmp_path / "one")
+    proc = run_subprocess(pools, tmp_path / "four", devices=4, total_steps=1, checkpoint_every=1)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    one, four = final_params(tmp_path / "one"), final_params(tmp_path / "four")
+    assert len(one) == len(four)
+    for a, b in zip(one, four, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    # Same loss and gradient norm; a non-zero gradient with lr > 0 means the step moved params.
+    (m1,), (m4,) = ([r for r in read_metrics(tmp_path / d) if "loss" in r]
+                    for d in ("one", "four"))
+    assert m1["grad_norm"] > 1e-3
+    np.testing.assert_allclose([m1["loss"], m1["grad_norm"]], [m4["loss"], m4["grad_norm"]],
+                               rtol=1e-5)
+
+
+def test_kill_and_resume_equals_uninterrupted(pools, tmp_path):
+    from fsnet_jax.training.metrics_log import read_metrics
+    from fsnet_jax.training.trainer import train
+
+    straight = tmp_path / "straight"
+    train(train_config(pools), straight)
+    resumed = tmp_path / "resumed"
+    # Workers in the killed run, none in the resumed one: the data order must not depend on it.
+    proc = run_subprocess(pools, resumed, debug_kill_at_step=4, **{"data.workers": 1})
+    assert proc.returncode == -9, (proc.returncode, proc.stderr[-3000:])
+    assert sorted(int(p.name) for p in (resumed / "checkpoints").iterdir()
+                  if p.name.isdigit()) == [3]
+    assert not (resumed / "model_last").exists()
+    summary = train(train_config(pools), resumed)
+    assert summary["step"] == 6
+    for a, b in zip(final_params(straight), final_params(resumed), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    loss_a = [r["loss"] for r in read_metrics(straight) if "loss" in r]
+    loss_b = [r["loss"] for r in read_metrics(resumed) if "loss" in r]
+    assert [r["step"] for r in read_metrics(resumed) if "loss" in r] == list(range(1, 7))
+    np.testing.assert_allclose(loss_a, loss_b, rtol=1e-6)
+
+
+def test_overfits_a_handful_of_pairs(pools, tmp_path):
+    from fsnet_jax.training.metrics_log import read_metrics
+    from fsnet_jax.training.trainer import train
+
+    few = make_pools(tmp_path / "few", num_pairs=4, hypotheses=2, seed=3)
+    train(train_config(few, total_steps=80, checkpoint_every=80, log_every=1), tmp_path / "run")
+    losses = [r["loss"] for r in read_metrics(tmp_path / "run") if "loss" in r]
+    assert len(losses) == 80
+    assert np.mean(losses[-10:]) < 0.4 * np.mean(losses[:5]), losses
+
+
+def test_non_finite_loss_stops_with_last_good_checkpoint(pools, tmp_path):
+    import jax
+    import orbax.checkpoint as ocp
+
+    from fsnet_jax.training.trainer import TrainingDiverged, train
+
+    with pytest.raises(TrainingDiverged, match="non-finite loss or gradient at step"):
+        train(train_config(pools, loss="l1", learning_rate=1e38, total_steps=8,
+                           checkpoint_every=1), tmp_path / "nan")
+    steps = sorted(int(p.name) for p in (tmp_path / "nan" / "checkpoints").iterdir()
+                   if p.name.isdigit())
+    assert steps, "the first steps were finite and must have been checkpointed"
+    mngr = ocp.CheckpointManager((tmp_path / "nan" / "checkpoints").absolute(),
+                                 item_names=("state", "data"))
+    restored = mngr.restore(steps[-1], args=ocp.args.Composite(
+        state=ocp.args.StandardRestore()))["state"]
+    assert all(np.isfinite(x).all() for x in jax.tree.leaves(restored["params"]))
+
+
+def test_pipeline_is_deterministic_across_workers_and_restores(pools):
+    from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
+
+    entries, _ = list_pools([str(pools)], min_hypotheses=2)
+    kw = dict(global_batch_size=4, seed=1, image_size=64, loss="soft_l1",
+              bin_edges=(0, 5, 20, 180))
+    inline = BatchIterator(entries, workers=0, **kw)
+    batches = [next(inline) for _ in range(3)]
+    workers = BatchIterator(entries, workers=2, prefetch=2, **kw)
+    try:
+        for expected in batches:
+            got = next(workers)
+            for k in expected:
+                np.testing.assert_array_equal(got[k], expected[k])
+        state = workers.state()
+        assert state == {"next_batch": 3}
+    finally:
+        workers.close()
+    again = BatchIterator(entries, workers=0, **kw)
+    again.restore({"next_batch": 2})
+    np.testing.assert_array_equal(next(again)["fundamental"], batches[2]["fundamental"])
+    # Two processes of a multi-host run each build half of every global batch.
+    halves = [BatchIterator(entries, workers=0, process_index=i, process_count=2, **kw)
+              for i in range(2)]
+    joined = np.concatenate([next(h)["err_t"] for h in halves])
+    np.testing.assert_array_equal(joined, batches[0]["err_t"])
+    assert batches[0]["image_a"].shape == (4, 64, 64, 3)
+
+
+def test_validation_and_logs(pools, tmp_path):
+    from fsnet_jax.training.metrics_log import read_metrics
+    from fsnet_jax.training.trainer import train
+
+    summary = train(train_config(pools, total_steps=2, eval_every=2, checkpoint_every=2,
+                                 tensorboard=True, final_baselines=("ransac",),
+                                 **{"data.val_pools": (str(pools),), "data.val_loss_batches": 1,
+                                    "data.val_chunk_size": 4}), tmp_path / "val")
+    val = summary["final_validation"]
+    assert val["val_pairs"] == 4 and val["val_skipped"] == 0
+    # Hypothesis 0 of every pool is exact, so the oracle picks errors of 0.
+    assert val["val_maa_oracle"] == pytest.approx(1.0)
+    assert 0.0 <= val["val_maa"] <= 1.0 and 0.0 < val["val_maa_random"] < 1.0
+    assert "ransac" in val["splits"]
+    records = read_metrics(tmp_path / "val")
+    assert any("val_maa" in r and r["step"] == 2 for r in records)
+    assert any("loss" in r for r in records)
+    assert (tmp_path / "val" / "curves.png").stat().st_size > 1000
+    assert list((tmp_path / "val" / "tensorboard").iterdir())
+    assert (tmp_path / "val" / "model_best" / "config.json").is_file()
+    assert (tmp_path / "val" / "best").is_dir()
