@@ -162,11 +162,12 @@ class FSNetScorer:
         # Host path: taps (jit) -> fused attention kernel (numba, on the host arrays of the pair's
         # score maps and values, no copies) -> epipolar update + regressor (jit).
         taps = self._taps(self.variables, fundamentals, geometry)
-        host = epipolar_cpu_kernel.epipolar_attend_cpu
-        msg_a = host(np.asarray(pair.ctx_ab.scores)[None], np.asarray(pair.ctx_ab.values)[None],
-                     np.asarray(taps.idx_ab), np.asarray(taps.w_ab))
-        msg_b = host(np.asarray(pair.ctx_ba.scores)[None], np.asarray(pair.ctx_ba.values)[None],
-                     np.asarray(taps.idx_ba), np.asarray(taps.w_ba))
+        ab, ba = pair.ctx_ab, pair.ctx_ba
+        msg_a, msg_b = epipolar_cpu_kernel.epipolar_attend_cpu(
+            (np.asarray(ab.scores), np.asarray(ab.values), np.asarray(taps.idx_ab),
+             np.asarray(taps.w_ab)),
+            (np.asarray(ba.scores), np.asarray(ba.values), np.asarray(taps.idx_ba),
+             np.asarray(taps.w_ba)))
         return self._head(self.variables, pair, jnp.asarray(msg_a), jnp.asarray(msg_b),
                           taps.finite)
 

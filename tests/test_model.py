@@ -68,7 +68,8 @@ def test_edge_cases_are_finite_and_isolated(scorer, images):
     # ...the NaN hypothesis scores NaN...
     assert np.all(np.isnan(mixed[5]))
     # ...and nothing spills over to the other hypotheses of the batch.
-    np.testing.assert_allclose(np.concatenate([mixed[:2], mixed[6:]]), alone, rtol=1e-5, atol=1e-4)
+    rest = np.concatenate([mixed[:2], mixed[6:]])
+    np.testing.assert_allclose(rest, alone, rtol=1e-5, atol=1e-4)
 
 
 def test_chunking_and_padding_do_not_change_outputs(images):

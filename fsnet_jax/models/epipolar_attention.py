@@ -29,6 +29,8 @@ class EpipolarContext(NamedTuple):
       values: [P, C] Y's map projected by v_proj.
       scores: [Q, P, H] q . k / sqrt(Dh) for every query and map position, or None when the
         logits are computed from gathered keys instead (less memory, more work per hypothesis).
+      query_mlp: [Q, 2C] the queries' share of the layer's first MLP layer (it does not depend on
+        the hypothesis).
     """
 
     queries: jnp.ndarray
@@ -36,16 +38,17 @@ class EpipolarContext(NamedTuple):
     keys: jnp.ndarray
     values: jnp.ndarray
     scores: jnp.ndarray | None
+    query_mlp: jnp.ndarray
 
 
 def make_context(queries: jnp.ndarray, q: jnp.ndarray, keys: jnp.ndarray, values: jnp.ndarray,
-                 score_maps: bool) -> EpipolarContext:
+                 query_mlp: jnp.ndarray, score_maps: bool) -> EpipolarContext:
     """Builds the per-pair context; see `EpipolarContext` for shapes."""
     scores = None
     if score_maps:
         scale = 1.0 / jnp.sqrt(jnp.asarray(q.shape[-1], jnp.float32)).astype(q.dtype)
         scores = jnp.einsum("qhd,phd->qph", q * scale, keys)
-    return EpipolarContext(queries, q, keys, values, scores)
+    return EpipolarContext(queries, q, keys, values, scores, query_mlp)
 
 
 def attend(ctx: EpipolarContext, idx: jnp.ndarray, w: jnp.ndarray) -> jnp.ndarray:

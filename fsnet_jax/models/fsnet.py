@@ -156,8 +156,9 @@ class FSNet(nn.Module):
         q = epi.split_heads(epi.q_proj(queries))
         keys = epi.split_heads(epi.k_proj(flat_kv))
         values = epi.v_proj(flat_kv)
-        return jax.vmap(make_context, in_axes=(0, 0, 0, 0, None))(
-            queries, q, keys, values, self.score_maps)
+        query_mlp = epi.mlp_0.x_part(queries)
+        return jax.vmap(make_context, in_axes=(0, 0, 0, 0, 0, None))(
+            queries, q, keys, values, query_mlp, self.score_maps)
 
     # ----------------------------------------------------------------------------------------
     # Per hypothesis.
@@ -231,11 +232,11 @@ class FSNet(nn.Module):
         """
         dt = _dtype(self.dtype)
         epi = self.layers[-1]
-        qa, qb = pair.ctx_ab.queries, pair.ctx_ba.queries
-        if pair_axis is None:
-            qa, qb = qa[None], qb[None]
-        fa = epi.update(jnp.broadcast_to(qa, msg_a.shape).astype(dt), msg_a.astype(dt))
-        fb = epi.update(jnp.broadcast_to(qb, msg_b.shape).astype(dt), msg_b.astype(dt))
+        ca, cb = pair.ctx_ab, pair.ctx_ba
+        if pair_axis is None:  # the pair's queries broadcast over the hypotheses
+            ca, cb = jax.tree.map(lambda x: x[None], (ca, cb))
+        fa = epi.update(ca.queries.astype(dt), msg_a.astype(dt), ca.query_mlp)
+        fb = epi.update(cb.queries.astype(dt), msg_b.astype(dt), cb.query_mlp)
         n, g = msg_a.shape[0], self.map_size // self.query_step
         return fa.reshape(n, g, g, self.d_model), fb.reshape(n, g, g, self.d_model)
 

@@ -13,6 +13,34 @@ import jax.numpy as jnp
 from fsnet_jax.models.attention import full_attention, linear_attention
 
 
+class ConcatDense(nn.Module):
+    """A bias-free Dense layer on concat([x, y]) whose x part can be applied on its own.
+
+    The kernel is one [in_x + in_y, features] matrix (so it maps one-to-one onto the official
+    `mlp.0` weight); `x_part` lets callers apply the x rows once and reuse them.
+    """
+
+    features: int
+    in_x: int
+    in_y: int
+    dtype: Any = jnp.float32
+
+    def setup(self) -> None:
+        self.kernel = self.param("kernel", nn.initializers.lecun_normal(),
+                                 (self.in_x + self.in_y, self.features), jnp.float32)
+
+    def x_part(self, x: jnp.ndarray) -> jnp.ndarray:
+        """x: [..., in_x] -> [..., features], the contribution of x."""
+        return x.astype(self.dtype) @ self.kernel[: self.in_x].astype(self.dtype)
+
+    def __call__(self, x: jnp.ndarray | None, y: jnp.ndarray,
+                 x_part: jnp.ndarray | None = None) -> jnp.ndarray:
+        """concat([x, y]) @ kernel, with `x_part` (from `x_part(x)`) standing in for x if given."""
+        if x_part is None:
+            x_part = self.x_part(x)
+        return x_part + y.astype(self.dtype) @ self.kernel[self.in_x:].astype(self.dtype)
+
+
 class EncoderLayer(nn.Module):
     """One attention layer: multi-head attention message, LayerNorm, MLP on [x, message], residual.
 
@@ -34,7 +62,8 @@ class EncoderLayer(nn.Module):
         self.k_proj = dense(self.d_model, "k_proj")
         self.v_proj = dense(self.d_model, "v_proj")
         self.merge = dense(self.d_model, "merge")
-        self.mlp_0 = dense(2 * self.d_model, "mlp_0")
+        self.mlp_0 = ConcatDense(2 * self.d_model, self.d_model, self.d_model, self.dtype,
+                                 name="mlp_0")
         self.mlp_2 = dense(self.d_model, "mlp_2")
         self.norm1 = nn.LayerNorm(epsilon=self.ln_eps, name="norm1", dtype=self.dtype)
         self.norm2 = nn.LayerNorm(epsilon=self.ln_eps, name="norm2", dtype=self.dtype)
@@ -47,17 +76,19 @@ class EncoderLayer(nn.Module):
         """[..., C] -> [..., H, C / H]."""
         return x.reshape(*x.shape[:-1], self.num_heads, self.head_dim)
 
-    def update(self, x: jnp.ndarray, message: jnp.ndarray) -> jnp.ndarray:
+    def update(self, x: jnp.ndarray, message: jnp.ndarray, x_mlp: jnp.ndarray | None = None
+               ) -> jnp.ndarray:
         """Residual update from an attention message.
 
         Args:
-          x: [..., C] the layer input (queries).
+          x: [..., C] the layer input (queries); broadcast against `message`.
           message: [..., C] attention output before `merge` (heads concatenated).
+          x_mlp: optional `self.mlp_0.x_part(x)`, [..., 2C], precomputed once for many messages.
         Returns:
           [..., C] x + norm2(mlp([x, norm1(merge(message))])).
         """
         message = self.norm1(self.merge(message))
-        message = self.mlp_2(nn.relu(self.mlp_0(jnp.concatenate([x, message], axis=-1))))
+        message = self.mlp_2(nn.relu(self.mlp_0(x, message, x_part=x_mlp)))
         return x + self.norm2(message)
 
     def __call__(self, x: jnp.ndarray, source: jnp.ndarray) -> jnp.ndarray:
