@@ -177,3 +177,12 @@ def test_essential_to_fundamental():
     np.testing.assert_allclose(K_b.T @ F @ K_a, E, atol=1e-9)
     with pytest.raises(InputError, match="K_a"):
         FSNetScorer.essential_to_fundamental(E, np.zeros((3, 3)), K_b)
+
+
+def test_full_attention_config(images):
+    a, b = images
+    cfg = tiny_config(attention="full")
+    fs = random_fundamentals(3, seed=12, size=90.0)
+    full = FSNetScorer(cfg, VARIABLES).score_images(a, b, fs)
+    linear = FSNetScorer(CONFIG, VARIABLES).score_images(a, b, fs)
+    assert np.all(np.isfinite(full)) and not np.allclose(full, linear, atol=1e-3)

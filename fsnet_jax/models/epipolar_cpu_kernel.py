@@ -94,7 +94,8 @@ def epipolar_attend_cpu(ab: tuple[np.ndarray, ...], ba: tuple[np.ndarray, ...]
     """
     global _attend, _compiled
     if _compiled is None:
-        _attend = numba.njit(fastmath=False, cache=True, nogil=True)(_attend_one)
+        # Only contraction into FMAs: no reassociation, so sums keep their order.
+        _attend = numba.njit(fastmath={"contract"}, cache=True, nogil=True)(_attend_one)
         _compiled = numba.njit(parallel=True, fastmath=False, cache=True, nogil=True)(_kernel)
     args, outs = [], []
     for scores, values, idx, w in (ab, ba):
