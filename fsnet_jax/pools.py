@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -331,7 +332,7 @@ def load_pool(path: str | os.PathLike) -> dict[str, Any]:
     try:
         with np.load(path, allow_pickle=False) as data:
             pool: dict[str, Any] = {key: data[key] for key in data.files}
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise InputError(f"{path}: not a readable .npz pool ({err})") from err
     for key in _STRING_KEYS:
         if key in pool:

@@ -152,3 +152,13 @@ def test_load_pool_errors_name_the_file(tmp_path):
     np.savez(obj, kind=np.array([{"a": 1}], dtype=object))
     with pytest.raises(InputError, match="obj.npz"):
         load_pool(obj)
+
+
+def test_truncated_pool_is_an_input_error(tmp_path):
+    good = tmp_path / "good.npz"
+    np.savez(good, kind="fundamental", keypoints0=np.zeros((3, 2)), keypoints1=np.zeros((3, 2)),
+             fundamentals=np.zeros((0, 3, 3)), sample_indices=np.zeros((0, 7), np.int32))
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(InputError, match="cut.npz"):
+        load_pool(cut)

@@ -27,9 +27,11 @@ def _rotation(axis, angle_deg):
     return np.eye(3) + np.sin(a) * kx + (1 - np.cos(a)) * kx @ kx
 
 
-def make_pools(folder: Path, num_pairs: int = 4, hypotheses: int = 6, seed: int = 0) -> Path:
+def make_pools(folder: Path, num_pairs: int = 4, hypotheses: int = 6, seed: int = 0,
+               exact_first: bool = True) -> Path:
     """Pools of random image pairs whose hypotheses are the ground-truth pose perturbed by known
-    angles, so err_R / err_t are exact. Images are 80x64 (so the crop geometry is exercised)."""
+    angles, so err_R / err_t are exact; with `exact_first` hypothesis 0 is the ground truth.
+    Images are 80x64 (so the crop geometry is exercised)."""
     import cv2
 
     rng = np.random.default_rng(seed)
@@ -50,8 +52,9 @@ def make_pools(folder: Path, num_pairs: int = 4, hypotheses: int = 6, seed: int 
         t /= np.linalg.norm(t)
         fs, eR, et = [], [], []
         for h in range(hypotheses):
-            dr = 0.0 if h == 0 else rng.uniform(0, 60)
-            dt = 0.0 if h == 0 else rng.uniform(0, 90)
+            exact = exact_first and h == 0
+            dr = 0.0 if exact else rng.uniform(0, 60)
+            dt = 0.0 if exact else rng.uniform(0, 90)
             Rh = _rotation(rng.normal(size=3), dr) @ R
             th = _rotation(np.cross(t, rng.normal(size=3)), dt) @ t
             tx = np.array([[0, -th[2], th[1]], [th[2], 0, -th[0]], [-th[1], th[0], 0]])
@@ -103,10 +106,10 @@ def train_config(pools: Path, **overrides):
     return c
 
 
-def final_params(workdir: Path):
+def final_params(workdir: Path, export: str = "model_last"):
     from fsnet_jax.checkpoint.io import load_checkpoint
 
-    _, variables = load_checkpoint(workdir / "model_last")
+    _, variables = load_checkpoint(workdir / export)
     import jax
 
     return jax.tree.leaves(jax.tree.map(np.asarray, variables))
@@ -208,16 +211,17 @@ def test_overfits_a_handful_of_pairs(pools, tmp_path):
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
 
-    few = make_pools(tmp_path / "few", num_pairs=4, hypotheses=2, seed=3)
-    train(train_config(few, total_steps=80, checkpoint_every=80, log_every=1), tmp_path / "run")
+    # Four pairs, one (perturbed) hypothesis each: the model has to memorise four error pairs.
+    few = make_pools(tmp_path / "few", num_pairs=4, hypotheses=1, seed=3, exact_first=False)
+    train(train_config(few, total_steps=60, checkpoint_every=60, log_every=1,
+                       **{"data.min_hypotheses": 1}), tmp_path / "run")
     losses = [r["loss"] for r in read_metrics(tmp_path / "run") if "loss" in r]
-    assert len(losses) == 80
-    assert np.mean(losses[-10:]) < 0.4 * np.mean(losses[:5]), losses
+    assert len(losses) == 60
+    assert np.mean(losses[-10:]) < 0.3 * np.mean(losses[:5]), losses
 
 
 def test_non_finite_loss_stops_with_last_good_checkpoint(pools, tmp_path):
     import jax
-    import orbax.checkpoint as ocp
 
     from fsnet_jax.training.trainer import TrainingDiverged, train
 
@@ -227,10 +231,7 @@ def test_non_finite_loss_stops_with_last_good_checkpoint(pools, tmp_path):
     steps = sorted(int(p.name) for p in (tmp_path / "nan" / "checkpoints").iterdir()
                    if p.name.isdigit())
     assert steps, "the first steps were finite and must have been checkpointed"
-    mngr = ocp.CheckpointManager((tmp_path / "nan" / "checkpoints").absolute(),
-                                 item_names=("state", "data"))
-    restored = mngr.restore(steps[-1], args=ocp.args.Composite(
-        state=ocp.args.StandardRestore()))["state"]
+    restored = restore_state(tmp_path / "nan", steps[-1])
     assert all(np.isfinite(x).all() for x in jax.tree.leaves(restored["params"]))
 
 
@@ -284,3 +285,32 @@ def test_validation_and_logs(pools, tmp_path):
     assert list((tmp_path / "val" / "tensorboard").iterdir())
     assert (tmp_path / "val" / "model_best" / "config.json").is_file()
     assert (tmp_path / "val" / "best").is_dir()
+    # Fine-tuning from that workdir starts from its best weights (0 steps: nothing changes them).
+    train(train_config(pools, total_steps=0, init_from=str(tmp_path / "val")), tmp_path / "ft")
+    best = final_params(tmp_path / "val", "model_best")
+    for a, b in zip(best, final_params(tmp_path / "ft"), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_bfloat16_compute_keeps_float32_parameters(pools, tmp_path):
+    import jax
+
+    from fsnet_jax.training.metrics_log import read_metrics
+    from fsnet_jax.training.trainer import train
+
+    config = train_config(pools, total_steps=2, checkpoint_every=2)
+    config.model.dtype = "bfloat16"
+    train(config, tmp_path / "bf16")
+    losses = [r["loss"] for r in read_metrics(tmp_path / "bf16") if "loss" in r]
+    assert len(losses) == 2 and np.isfinite(losses).all()
+    # The checkpointed state (not the export, which always casts) holds float32 parameters.
+    restored = restore_state(tmp_path / "bf16", 2)
+    assert all(np.asarray(x).dtype == np.float32 for x in jax.tree.leaves(restored["params"]))
+
+
+def restore_state(workdir: Path, step: int):
+    import orbax.checkpoint as ocp
+
+    mngr = ocp.CheckpointManager((workdir / "checkpoints").absolute(),
+                                 item_names=("state", "data"))
+    return mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]

@@ -304,6 +304,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
                      pairs_per_s=window_steps * config.batch_size / elapsed,
                      input_wait_share=wait_in_window / elapsed, skipped_pairs=batches.skipped)
         bar.set_postfix(loss=f"{mean['loss']:.4f}", refresh=False)
+        writer.flush()
         pending = []
         window_start, window_steps, wait_in_window = now, 0, 0.0
 
