@@ -3,7 +3,7 @@
     python train.py --config configs/synthetic_cpu.py --workdir runs/synthetic_cpu
 
 Expected duration on a 2-core CPU: ~8 minutes to render the scenes and build their pools (cached
-in WORKDIR/data, done once), then ~20 minutes of training (2000 steps of 16 pairs, 64x64 input).
+in WORKDIR/data, done once), then ~10 minutes of training (2000 steps of 16 pairs, 64x64 input).
 The log reports the held-out mAA@10 of the model's selection next to random and oracle
 selection from the same pools; the final validation adds RANSAC and MAGSAC++.
 """

@@ -19,60 +19,56 @@ except ImportError:  # pragma: no cover - numba is a dependency; keep the module
     numba = None
 
 
-def _attend_one(scores, values, idx, w, out, b, q):  # pragma: no cover - compiled by numba
-    # One query: scores [Q, P, H], values [P, C], idx/w [B, Q, D, 4], out [B, Q, C].
-    nd = idx.shape[2]
-    nh = scores.shape[2]
-    nc = values.shape[1]
-    hd = nc // nh
-    logits = np.zeros((nd, nh), np.float32)
-    for d in range(nd):
-        for t in range(4):
-            wt = w[b, q, d, t]
-            if wt != 0.0:
-                p = idx[b, q, d, t]
-                for h in range(nh):
-                    logits[d, h] += wt * scores[q, p, h]
-    for h in range(nh):
-        m = logits[0, h]
-        for d in range(1, nd):
-            m = max(m, logits[d, h])
-        s = np.float32(0.0)
-        for d in range(nd):
-            e = np.exp(logits[d, h] - m)
-            logits[d, h] = e
-            s += e
-        for d in range(nd):
-            logits[d, h] /= s
-    acc = np.zeros(nc, np.float32)
-    for d in range(nd):
-        for t in range(4):
-            wt = w[b, q, d, t]
-            if wt != 0.0:
-                p = idx[b, q, d, t]
-                for h in range(nh):
-                    c = logits[d, h] * wt
-                    o = h * hd
-                    for k in range(hd):
-                        acc[o + k] += c * values[p, o + k]
-    for k in range(nc):
-        out[b, q, k] = acc[k]
-
-
 def _kernel(s0, v0, i0, w0, s1, v1, i1, w1, out0, out1):  # pragma: no cover - numba
-    # Both directions of a chunk of hypotheses in one parallel loop.
-    nb, nq = i0.shape[0], i0.shape[1]
+    # Both directions of a chunk of hypotheses in one parallel loop over (direction, b, q).
+    # Per direction: scores [Q, P, H], values [P, C], idx/w [B, Q, D, 4], out [B, Q, C].
+    nb, nq, nd = i0.shape[0], i0.shape[1], i0.shape[2]
+    nh = s0.shape[2]
+    nc = v0.shape[1]
+    hd = nc // nh
     for job in numba.prange(2 * nb * nq):
-        direction = job // (nb * nq)
+        first = job < nb * nq
+        scores = s0 if first else s1
+        values = v0 if first else v1
+        idx = i0 if first else i1
+        w = w0 if first else w1
+        out = out0 if first else out1
         b = (job // nq) % nb
         q = job % nq
-        if direction == 0:
-            _attend(s0, v0, i0, w0, out0, b, q)
-        else:
-            _attend(s1, v1, i1, w1, out1, b, q)
+        logits = np.zeros((nd, nh), np.float32)
+        for d in range(nd):
+            for t in range(4):
+                wt = w[b, q, d, t]
+                if wt != 0.0:
+                    p = idx[b, q, d, t]
+                    for h in range(nh):
+                        logits[d, h] += wt * scores[q, p, h]
+        for h in range(nh):
+            m = logits[0, h]
+            for d in range(1, nd):
+                m = max(m, logits[d, h])
+            s = np.float32(0.0)
+            for d in range(nd):
+                e = np.exp(logits[d, h] - m)
+                logits[d, h] = e
+                s += e
+            for d in range(nd):
+                logits[d, h] /= s
+        acc = np.zeros(nc, np.float32)
+        for d in range(nd):
+            for t in range(4):
+                wt = w[b, q, d, t]
+                if wt != 0.0:
+                    p = idx[b, q, d, t]
+                    for h in range(nh):
+                        c = logits[d, h] * wt
+                        o = h * hd
+                        for k in range(hd):
+                            acc[o + k] += c * values[p, o + k]
+        for k in range(nc):
+            out[b, q, k] = acc[k]
 
 
-_attend = None
 _compiled = None
 
 
@@ -92,11 +88,11 @@ def epipolar_attend_cpu(ab: tuple[np.ndarray, ...], ba: tuple[np.ndarray, ...]
     Returns:
       (messages_ab, messages_ba), [B, Q, C] float32 each (heads concatenated).
     """
-    global _attend, _compiled
+    global _compiled
     if _compiled is None:
         # Only contraction into FMAs: no reassociation, so sums keep their order.
-        _attend = numba.njit(fastmath={"contract"}, cache=True, nogil=True)(_attend_one)
-        _compiled = numba.njit(parallel=True, fastmath=False, cache=True, nogil=True)(_kernel)
+        _compiled = numba.njit(parallel=True, fastmath={"contract"}, cache=True,
+                               nogil=True)(_kernel)
     args, outs = [], []
     for scores, values, idx, w in (ab, ba):
         if scores.ndim != 3 or values.ndim != 2 or idx.ndim != 4 or idx.shape != w.shape:

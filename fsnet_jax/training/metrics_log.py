@@ -15,6 +15,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fsnet_jax.atomic_io import atomic_path
 
 log = logging.getLogger(__name__)
@@ -30,10 +32,18 @@ def read_metrics(workdir: str | Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)  # JSON has no NaN/inf; keep them readable instead of invalid
-    return value
+def jsonable(obj: Any) -> Any:
+    """`obj` with NumPy scalars as Python numbers and NaN/inf as strings (JSON has neither)."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else str(v)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
 
 
 class MetricsWriter:
@@ -68,7 +78,7 @@ class MetricsWriter:
 
     def write(self, step: int, **values: Any) -> None:
         """Adds one record {'step': step, **values} (floats; non-finite ones as strings)."""
-        record = {"step": int(step), **{k: _jsonable(v) for k, v in values.items()}}
+        record = {"step": int(step), **{k: jsonable(v) for k, v in values.items()}}
         self.records.append(record)
         self._dirty = True
         if self.tb is not None:

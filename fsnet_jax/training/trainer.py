@@ -29,6 +29,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from fsnet_jax.atomic_io import write_json
 from fsnet_jax.config import config_to_dict
 from fsnet_jax.errors import InputError
+from fsnet_jax.training.metrics_log import jsonable
 
 log = logging.getLogger(__name__)
 CONFIG_NAME = "config.json"
@@ -356,25 +357,12 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
         summary["final_validation"] = last_val
     if chief:
         _export(workdir, "model_last", config.model, _host_variables(state))
-        write_json(workdir / SUMMARY_NAME, _jsonable(summary))
+        write_json(workdir / SUMMARY_NAME, jsonable(summary))
         plot_curves(workdir)
     return summary
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if np.isfinite(v) else str(v)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
-
-
 def _config_json(config: ml_collections.ConfigDict) -> dict[str, Any]:
-    d = _jsonable(config.to_dict())
+    d = jsonable(config.to_dict())
     d["model"] = config_to_dict(config.model)
     return d

@@ -3,8 +3,9 @@
 Per pair, FSNet scores every hypothesis of the pool and the one with the smallest
 `losses.selection_cost` is taken; its ground-truth errors (from the pool, no refinement, so the
 comparison is about selection alone) go into mAA@10 and the medians. Two references need no
-model: `random` (the expected mAA of a uniformly random pick, computed exactly as the mean over
-the pool's hypotheses) and `oracle` (the hypothesis with the smallest true error). RANSAC and
+model: `random` (a uniformly random pick with a fixed seed; `val_maa_random` is its expected mAA,
+computed exactly as the mean over the pool's hypotheses) and `oracle` (the hypothesis with the
+smallest true error). RANSAC and
 MAGSAC++ (`fsnet_jax.selection` scorers) are available for the final report.
 """
 
@@ -61,7 +62,8 @@ def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str,
         from fsnet_jax.selection import magsac_scorer
 
         scorers["magsac"] = magsac_scorer(3.0)
-    methods = ["fsnet", "oracle", *scorers]
+    methods = ["fsnet", "random", "oracle", *scorers]
+    rng = np.random.default_rng(0)
     chosen: dict[str, list[tuple[float, float]]] = {m: [] for m in methods}
     random_maa, counts, skipped = [], [], 0
     it = entries
@@ -82,6 +84,7 @@ def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str,
             skipped += 1
             continue
         picks = {"fsnet": _pick(selection_cost(pred, loss)),
+                 "random": int(rng.integers(len(err_R))),
                  "oracle": _pick(np.maximum(err_R, err_t))}
         for name, fn in scorers.items():
             picks[name] = _pick(-np.asarray(fn(pool), np.float64))
@@ -102,3 +105,42 @@ def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str,
         "val_maa_oracle": mean_average_accuracy(oracle.max(axis=1)) if len(oracle) else 0.0,
         "val_pairs": len(counts), "val_skipped": skipped, "splits": splits,
     }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m fsnet_jax.training.validation --workdir DIR`: selection metrics of a trained
+    run's exported model on its validation pools (or others), next to random, oracle, RANSAC and
+    MAGSAC++; writes DIR/validation.json and prints it."""
+    import argparse
+    import json
+    from pathlib import Path
+
+    from fsnet_jax.atomic_io import write_json
+    from fsnet_jax.checkpoint.io import load_checkpoint
+    from fsnet_jax.scoring import FSNetScorer
+    from fsnet_jax.training.input_pipeline import list_pools
+    from fsnet_jax.training.metrics_log import jsonable
+
+    p = argparse.ArgumentParser(prog="python -m fsnet_jax.training.validation",
+                                description=main.__doc__)
+    p.add_argument("--workdir", required=True, help="training workdir (holds config.json)")
+    p.add_argument("--weights", help="exported model folder (default WORKDIR/model_best)")
+    p.add_argument("--pools", nargs="+", help="pool folders (default: the run's val_pools)")
+    p.add_argument("--baselines", nargs="*", default=["ransac", "magsac"],
+                   choices=["ransac", "magsac"], help="also select with these")
+    p.add_argument("--chunk-size", type=int, default=100, help="hypotheses per scoring call")
+    args = p.parse_args(argv)
+    workdir = Path(args.workdir)
+    run = json.loads((workdir / "config.json").read_text())
+    config, variables = load_checkpoint(Path(args.weights or workdir / "model_best"))
+    entries, _ = list_pools(args.pools or run["data"]["val_pools"], 1,
+                            run["data"].get("image_root") or None)
+    result = validate(FSNetScorer(config, variables, chunk_size=args.chunk_size), entries,
+                      run["loss"], args.baselines, progress=True)
+    write_json(workdir / "validation.json", jsonable(result))
+    print(json.dumps({m: v["all"] for m, v in result["splits"].items()}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
