@@ -56,10 +56,11 @@ def _compiled_functions(model: FSNet):
     encode = jax.jit(lambda v, a, b: jax.tree.map(
         lambda x: x[0], model.apply(v, a, b, method=FSNet.encode)))
     score = jax.jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo, method=FSNet.score))
-    taps = jax.jit(lambda v, f, geo: model.apply(v, f, geo, method=FSNet.hypothesis_taps))
+    samples = jax.jit(lambda v, f, geo: model.apply(v, f, geo,
+                                                    method=FSNet.hypothesis_samples))
     head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok,
                                                            method=FSNet.head))
-    return encode, score, taps, head
+    return encode, score, samples, head
 
 
 class FSNetScorer:
@@ -94,7 +95,7 @@ class FSNetScorer:
         if epipolar_kernel == "host" and not score_maps:
             raise InputError("epipolar_kernel='host' needs score_maps=True")
         self.epipolar_kernel = epipolar_kernel
-        self._encode, self._score, self._taps, self._head = _compiled_functions(self.model)
+        self._encode, self._score, self._samples, self._head = _compiled_functions(self.model)
 
     @property
     def image_size(self) -> int:
@@ -159,17 +160,16 @@ class FSNetScorer:
                      ) -> jnp.ndarray:
         if self.epipolar_kernel == "xla":
             return self._score(self.variables, pair, fundamentals, geometry)
-        # Host path: taps (jit) -> fused attention kernel (numba, on the host arrays of the pair's
-        # score maps and values, no copies) -> epipolar update + regressor (jit).
-        taps = self._taps(self.variables, fundamentals, geometry)
+        # Host path: sampling positions (jit) -> fused taps + attention kernel (numba, on the host
+        # arrays of the pair's score maps and values, no copies) -> epipolar update + regressor
+        # (jit).
+        in_b, in_a, finite = self._samples(self.variables, fundamentals, geometry)
         ab, ba = pair.ctx_ab, pair.ctx_ba
+        s = self.model.map_size
         msg_a, msg_b = epipolar_cpu_kernel.epipolar_attend_cpu(
-            (np.asarray(ab.scores), np.asarray(ab.values), np.asarray(taps.idx_ab),
-             np.asarray(taps.w_ab)),
-            (np.asarray(ba.scores), np.asarray(ba.values), np.asarray(taps.idx_ba),
-             np.asarray(taps.w_ba)))
-        return self._head(self.variables, pair, jnp.asarray(msg_a), jnp.asarray(msg_b),
-                          taps.finite)
+            (np.asarray(ab.scores), np.asarray(ab.values), np.asarray(in_b)),
+            (np.asarray(ba.scores), np.asarray(ba.values), np.asarray(in_a)), (s, s))
+        return self._head(self.variables, pair, jnp.asarray(msg_a), jnp.asarray(msg_b), finite)
 
     def score_preprocessed(self, image_a: Any, image_b: Any, fundamentals: Any, disp_a: Any,
                            scale_a: Any, disp_b: Any, scale_b: Any, progress: bool = False

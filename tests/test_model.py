@@ -83,7 +83,7 @@ def test_chunking_and_padding_do_not_change_outputs(images):
 def test_compiles_once_per_chunk_size(images):
     a, b = images
     sc = FSNetScorer(CONFIG, VARIABLES, chunk_size=8)
-    jitted = sc._score if sc.epipolar_kernel == "xla" else sc._taps
+    jitted = sc._score if sc.epipolar_kernel == "xla" else sc._samples
     # Chunks of 8; remainders padded to 1, 2, 4 or 8: four shapes whatever N is.
     for n in (1, 2, 3, 8):
         sc.score_images(a, b, random_fundamentals(n, seed=n, size=90.0))

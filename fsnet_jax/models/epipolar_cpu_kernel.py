@@ -19,28 +19,60 @@ except ImportError:  # pragma: no cover - numba is a dependency; keep the module
     numba = None
 
 
-def _kernel(s0, v0, i0, w0, s1, v1, i1, w1, out0, out1):  # pragma: no cover - numba
+def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cover
     # Both directions of a chunk of hypotheses in one parallel loop over (direction, b, q).
-    # Per direction: scores [Q, P, H], values [P, C], idx/w [B, Q, D, 4], out [B, Q, C].
-    nb, nq, nd = i0.shape[0], i0.shape[1], i0.shape[2]
+    # Per direction: scores [Q, P, H], values [P, C], positions [B, Q, D, 2], out [B, Q, C].
+    nb, nq, nd = p0.shape[0], p0.shape[1], p0.shape[2]
     nh = s0.shape[2]
     nc = v0.shape[1]
     hd = nc // nh
+    one = np.float32(1.0)
+    # The same clamp as `epipolar_sampling.bilinear_taps` (grid_sample's [-2, 2] range).
+    x_lo, x_hi = np.float32(-(map_w - 1) / 2.0), np.float32(1.5 * (map_w - 1))
+    y_lo, y_hi = np.float32(-(map_h - 1) / 2.0), np.float32(1.5 * (map_h - 1))
     for job in numba.prange(2 * nb * nq):
         first = job < nb * nq
         scores = s0 if first else s1
         values = v0 if first else v1
-        idx = i0 if first else i1
-        w = w0 if first else w1
+        pos = p0 if first else p1
         out = out0 if first else out1
         b = (job // nq) % nb
         q = job % nq
+        # Bilinear taps (align_corners=True, zero padding), as `bilinear_taps` computes them.
+        tidx = np.zeros((nd, 4), np.int64)
+        tw = np.zeros((nd, 4), np.float32)
+        for d in range(nd):
+            x = pos[b, q, d, 0]
+            y = pos[b, q, d, 1]
+            if x != x:
+                x = np.float32(-map_w)
+            if y != y:
+                y = np.float32(-map_h)
+            x = min(max(x, x_lo), x_hi)
+            y = min(max(y, y_lo), y_hi)
+            x0 = np.floor(x)
+            y0 = np.floor(y)
+            fx = x - x0
+            fy = y - y0
+            x0i = int(x0)
+            y0i = int(y0)
+            t = 0
+            for oy in range(2):
+                wy = fy if oy == 1 else one - fy
+                yi = y0i + oy
+                for ox in range(2):
+                    wx = fx if ox == 1 else one - fx
+                    xi = x0i + ox
+                    if xi >= 0 and xi < map_w and yi >= 0 and yi < map_h:
+                        tidx[d, t] = yi * map_w + xi
+                        tw[d, t] = wx * wy
+                    t += 1
         logits = np.zeros((nd, nh), np.float32)
         for d in range(nd):
             for t in range(4):
-                wt = w[b, q, d, t]
+                wt = tw[d, t]
                 if wt != 0.0:
-                    p = idx[b, q, d, t]
+                    p = tidx[d, t]
                     for h in range(nh):
                         logits[d, h] += wt * scores[q, p, h]
         for h in range(nh):
@@ -57,9 +89,9 @@ def _kernel(s0, v0, i0, w0, s1, v1, i1, w1, out0, out1):  # pragma: no cover - n
         acc = np.zeros(nc, np.float32)
         for d in range(nd):
             for t in range(4):
-                wt = w[b, q, d, t]
+                wt = tw[d, t]
                 if wt != 0.0:
-                    p = idx[b, q, d, t]
+                    p = tidx[d, t]
                     for h in range(nh):
                         c = logits[d, h] * wt
                         o = h * hd
@@ -77,14 +109,15 @@ def available() -> bool:
     return numba is not None
 
 
-def epipolar_attend_cpu(ab: tuple[np.ndarray, ...], ba: tuple[np.ndarray, ...]
-                        ) -> tuple[np.ndarray, np.ndarray]:
+def epipolar_attend_cpu(ab: tuple[np.ndarray, ...], ba: tuple[np.ndarray, ...],
+                        map_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Host implementation of epipolar attention, both directions of a batch of hypotheses.
 
     Args:
       ab, ba: one tuple per direction of (scores [Q, P, H] float32 score maps, values [P, C]
-        float32 projected values, idx [B, Q, D, 4] int32 flat bilinear tap indices into P,
-        w [B, Q, D, 4] float32 tap weights, zero off the map).
+        float32 projected values, positions [B, Q, D, 2] float32 sampling positions in the
+        sampled map, feature-map pixels).
+      map_hw: (H, W) of the sampled maps, P = H * W.
     Returns:
       (messages_ab, messages_ba), [B, Q, C] float32 each (heads concatenated).
     """
@@ -94,14 +127,15 @@ def epipolar_attend_cpu(ab: tuple[np.ndarray, ...], ba: tuple[np.ndarray, ...]
         _compiled = numba.njit(parallel=True, fastmath={"contract"}, cache=True,
                                nogil=True)(_kernel)
     args, outs = [], []
-    for scores, values, idx, w in (ab, ba):
-        if scores.ndim != 3 or values.ndim != 2 or idx.ndim != 4 or idx.shape != w.shape:
+    for scores, values, pos in (ab, ba):
+        if (scores.ndim != 3 or values.ndim != 2 or pos.ndim != 4 or pos.shape[-1] != 2
+                or scores.shape[1] != map_hw[0] * map_hw[1]):
             raise ValueError(f"bad kernel inputs: scores {scores.shape}, values {values.shape}, "
-                             f"idx {idx.shape}, w {w.shape}")
+                             f"positions {pos.shape}, map {map_hw}")
         args += [np.ascontiguousarray(scores, np.float32), np.ascontiguousarray(values, np.float32),
-                 np.ascontiguousarray(idx, np.int32), np.ascontiguousarray(w, np.float32)]
-        outs.append(np.empty((idx.shape[0], idx.shape[1], values.shape[1]), np.float32))
-    if args[2].shape != args[6].shape:
+                 np.ascontiguousarray(pos, np.float32)]
+        outs.append(np.empty((pos.shape[0], pos.shape[1], values.shape[1]), np.float32))
+    if args[2].shape != args[5].shape:
         raise ValueError("both directions must have the same number of hypotheses and queries")
-    _compiled(*args, *outs)
+    _compiled(*args, *outs, int(map_hw[0]), int(map_hw[1]))
     return outs[0], outs[1]

@@ -182,9 +182,10 @@ class FSNet(nn.Module):
                     num_samples=self.num_samples,
                     spacing_net=self.sample_spacing * self.image_size / 256.0)
 
-    def hypothesis_taps(self, fundamentals: jnp.ndarray, geometry: Geometry,
-                        pair_axis: int | None = None) -> HypothesisTaps:
-        """Bilinear taps of every hypothesis' epipolar samples, both directions.
+    def hypothesis_samples(self, fundamentals: jnp.ndarray, geometry: Geometry,
+                           pair_axis: int | None = None
+                           ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+        """Epipolar sampling positions of every hypothesis, both directions.
 
         The per-hypothesis code is written for ONE hypothesis and `jax.vmap`-ed over the batch.
 
@@ -192,7 +193,8 @@ class FSNet(nn.Module):
           fundamentals: [N, 3, 3] in original pixels (x_B^T F x_A = 0); any scale or sign.
           geometry: `Geometry` with [2] entries, or [N, 2] with `pair_axis=0`.
         Returns:
-          `HypothesisTaps` with leading axis N.
+          (in_b, in_a, finite): [N, Q, D, 2] positions in B's and A's feature maps (feature-map
+          pixels), and [N] bool, False for hypotheses that are not finite (outputs NaN).
         """
         norm = jnp.sqrt(jnp.sum(fundamentals.astype(jnp.float32) ** 2, axis=(1, 2)))
         finite = jnp.isfinite(norm) & (norm > 0)
@@ -202,14 +204,23 @@ class FSNet(nn.Module):
                          fundamentals / jnp.where(finite, norm, 1.0)[:, None, None],
                          jnp.eye(3, dtype=jnp.float32))
         kwargs = self._sampling_kwargs()
-        hw = (self.map_size, self.map_size)
 
         def one(fundamental: jnp.ndarray, geo: Geometry):
-            in_b, in_a = hypothesis_positions(fundamental, geo, **kwargs)
-            return (*bilinear_taps(in_b, hw), *bilinear_taps(in_a, hw))
+            return hypothesis_positions(fundamental, geo, **kwargs)
 
-        idx_ab, w_ab, idx_ba, w_ba = jax.vmap(one, in_axes=(0, pair_axis))(safe, geometry)
-        return HypothesisTaps(idx_ab, w_ab, idx_ba, w_ba, finite)
+        in_b, in_a = jax.vmap(one, in_axes=(0, pair_axis))(safe, geometry)
+        return in_b, in_a, finite
+
+    def hypothesis_taps(self, fundamentals: jnp.ndarray, geometry: Geometry,
+                        pair_axis: int | None = None) -> HypothesisTaps:
+        """Bilinear taps of every hypothesis' epipolar samples (see `hypothesis_samples`).
+
+        Returns:
+          `HypothesisTaps` with leading axis N.
+        """
+        in_b, in_a, finite = self.hypothesis_samples(fundamentals, geometry, pair_axis)
+        hw = (self.map_size, self.map_size)
+        return HypothesisTaps(*bilinear_taps(in_b, hw), *bilinear_taps(in_a, hw), finite)
 
     def epipolar_messages(self, pair: PairFeatures, taps: HypothesisTaps,
                           pair_axis: int | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
