@@ -2,9 +2,10 @@
 
 XLA's CPU backend lowers gathers to scalar loops (about 1 ns per gathered float here), and the
 value gather alone is Q x 4D x C = 23.6M floats per hypothesis and direction at the official size.
-This kernel does, for each query: logits from the score map's bilinear taps, the softmax over the D
+This kernel does, for each query: the bilinear taps of its D sampling positions (as
+`epipolar_sampling.bilinear_taps`), logits from the score map's taps, the softmax over the D
 samples, and the softmax- and bilinear-weighted sum of value rows, without materialising any
-[Q, 4D, C] volume, in parallel over (direction, hypothesis, query). It computes exactly what
+[Q, 4D, C] volume, in parallel over (direction, hypothesis, query). It computes what
 `epipolar_attention.attend` computes (the pure-JAX path used on accelerators and for gradients);
 `tests/test_model.py` pins the two together.
 """
