@@ -15,7 +15,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import ml_collections
-import numpy as np
 
 from fsnet_jax.config import DOWN_FACTOR, validate_model_config
 from fsnet_jax.models.backbone import ResNetFPN
@@ -314,9 +313,3 @@ def hypothesis_positions(fundamental: jnp.ndarray, geometry: Geometry, *, map_si
     in_a = epipolar_line_samples(fundamental.T, grid, geometry.disp_b, gb, geometry.disp_a, ga, hw,
                                  num_samples, spacing_net / geometry.scale_a[0])
     return in_b, in_a
-
-
-def identity_geometry() -> Geometry:
-    """Geometry of images already square at the network size (no crop offset, scale 1)."""
-    z, o = np.zeros(2, np.float32), np.ones(2, np.float32)
-    return Geometry(z, o, z, o)
