@@ -277,9 +277,13 @@ class BatchIterator:
     def close(self) -> None:
         """Stops the workers."""
         if self._pool is not None:
-            self._pool.terminate()
-            self._pool.join()
-            self._pool = None
+            # A graceful close, not terminate(): terminate can deadlock when a worker holds the
+            # result queue's lock mid-write (seen in CI); the in-flight tasks are bounded by the
+            # prefetch depth, so letting them finish costs at most a few batches.
+            pool, self._pool = self._pool, None
+            self._pending.clear()
+            pool.close()
+            pool.join()
 
     def __del__(self):  # pragma: no cover - best effort at interpreter exit
         try:
