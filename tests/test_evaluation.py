@@ -158,6 +158,15 @@ def test_runner_reports_and_skips_missing_images_and_corrupt_pools(pools, tmp_pa
         from_pools_dir(tmp_path / "nowhere", "fundamental")
 
 
+def test_pool_folder_kind_comes_from_its_index(pools, tmp_path):
+    folder = tmp_path / "fundamental"
+    write_pool_index(folder, [_save(folder, f"p{i}", pools[i]) for i in range(2)])
+    assert from_pools_dir(folder, None).description["kind"] == "fundamental"
+    assert from_pools_dir(tmp_path, None).description["kind"] == "fundamental"
+    with pytest.raises(InputError, match="not --kind essential"):
+        from_pools_dir(folder, "essential")
+
+
 def test_empty_pools_count_as_failures(tmp_path):
     s = make_scene(0, n=5)
     pool = generate_pool(s.kpts0, s.kpts1, num=NUM, K0=s.K0, K1=s.K1, T_0to1=s.T)

@@ -62,9 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--limit", type=int, help="only the first N pairs")
     src.add_argument("--num", type=int, help="hypotheses per pool (default 500; "
                      f"{BENCHMARK_NUM_HYPOTHESES} for the embedded benchmark)")
-    src.add_argument("--kind", choices=("fundamental", "essential"), default="fundamental",
+    src.add_argument("--kind", choices=("fundamental", "essential"), default=None,
                      help="estimate F (7-point, pixels) or E (5-point, calibrated) "
-                     "(default fundamental)")
+                     "(default fundamental; with --pools, the kind the pools hold)")
     src.add_argument("--synthetic-scenes", type=int, default=BENCHMARK_SCENES,
                      help=f"embedded benchmark: scenes (default {BENCHMARK_SCENES})")
     src.add_argument("--synthetic-pairs-per-scene", type=int, default=BENCHMARK_PAIRS_PER_SCENE,
@@ -169,7 +169,13 @@ def _source(args: argparse.Namespace, cache: Path):
     progress = not args.no_progress
     num = args.num or 500
     if args.pools:
-        return sources.from_pools_dir(args.pools, args.kind), "pools"
+        src = sources.from_pools_dir(args.pools, args.kind)
+        args.kind = src.description["kind"]
+        if args.limit is not None:
+            src.pairs = src.pairs[: args.limit]
+        return src, "pools"
+    if args.kind is None:
+        args.kind = "fundamental"
     if args.pairs:
         images = Path(args.images)
         depth = Path(args.depth) if args.depth else images.parent / "depth"

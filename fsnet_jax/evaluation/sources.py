@@ -143,25 +143,44 @@ def build_dir(cache: str | os.PathLike, key: dict[str, Any]) -> Path:
     return Path(cache) / "eval_pools" / _digest(key)
 
 
-def from_pools_dir(folder: str | os.PathLike, kind: str) -> Source:
+def from_pools_dir(folder: str | os.PathLike, kind: str | None) -> Source:
     """Pools built earlier: `folder/<kind>/pools.json` (a build-pools output) or
     `folder/pools.json` (one kind's folder).
 
+    Args:
+      kind: 'fundamental' | 'essential', or None for the kind the folder holds (fundamental
+        when a build-pools output holds both).
+
     Raises:
-      InputError naming the folder when neither index exists.
+      InputError naming the folder when neither index exists, or when a one-kind folder holds
+      another kind than `kind`.
     """
     from fsnet_jax.pools import POOL_INDEX_NAME, read_pool_index
 
     folder = Path(folder)
-    if (folder / kind / POOL_INDEX_NAME).is_file():
+    if kind is None:
+        present = [k for k in ("fundamental", "essential")
+                   if (folder / k / POOL_INDEX_NAME).is_file()]
+        kind = present[0] if present else None
+    if kind is not None and (folder / kind / POOL_INDEX_NAME).is_file():
         index_dir, top = folder / kind, folder
     elif (folder / POOL_INDEX_NAME).is_file():
         index_dir, top = folder, folder.parent
     else:
-        raise InputError(f"--pools {folder}: expected {folder / kind / POOL_INDEX_NAME} or "
+        want = folder / (kind or "<kind>") / POOL_INDEX_NAME
+        raise InputError(f"--pools {folder}: expected {want} or "
                          f"{folder / POOL_INDEX_NAME} (a build-pools output folder)")
+    entries = read_pool_index(index_dir)
+    held = {str(e.get("kind", "")) for e in entries} - {""}
+    if len(held) == 1:
+        (held_kind,) = held
+        if kind is not None and kind != held_kind:
+            raise InputError(f"--pools {folder}: the pools hold {held_kind} hypotheses, not "
+                             f"--kind {kind}")
+        kind = held_kind
+    kind = kind or "fundamental"
     pairs = []
-    for entry in read_pool_index(index_dir):
+    for entry in entries:
         file = str(entry["file"])
         pairs.append(PoolRef(file[:-4] if file.endswith(".npz") else file, index_dir / file))
     skipped = _read_skipped(top)
