@@ -115,7 +115,11 @@ def save_checkpoint(out_dir: str | os.PathLike, config: ml_collections.ConfigDic
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         (tmp / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
-        ckptr = ocp.StandardCheckpointer()
+        # Host arrays written by this process alone: in a multi-process job only the chief
+        # exports, and orbax's default would wait at a barrier for the other processes.
+        me = jax.process_index()
+        ckptr = ocp.StandardCheckpointer(multiprocessing_options=ocp.options.MultiprocessingOptions(
+            primary_host=me, active_processes={me}))
         ckptr.save(tmp / "variables", jax.tree.map(np.asarray, variables))
         ckptr.wait_until_finished()
         if out.exists():

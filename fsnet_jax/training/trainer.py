@@ -46,8 +46,9 @@ def maybe_initialize_distributed() -> bool:
     Triggered by JAX_COORDINATOR_ADDRESS (with JAX_NUM_PROCESSES and JAX_PROCESS_ID) or by
     FSNET_DISTRIBUTED=1 (auto-detection on TPU pods, SLURM, ...). Returns whether it initialised.
     """
-    if jax.process_count() > 1:
-        return False  # already initialised
+    # Not jax.process_count(): it would start the XLA backend, after which initialize() fails.
+    if jax.distributed.is_initialized():
+        return False
     address = os.environ.get("JAX_COORDINATOR_ADDRESS")
     if address:
         jax.distributed.initialize(
@@ -83,8 +84,11 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
     splits = {"train": (s.train_scenes, s.seed, True), "val": (s.val_scenes, s.seed + 10_000,
                                                                 False)}
     if not ready.is_file() and jax.process_index() == 0:
+        defaults = SynthConfig()
         synth = SynthConfig(image_size=tuple(s.image_size), overlap_range=tuple(s.overlap_range),
                             rotation_range=tuple(s.rotation_range),
+                            baseline_range=tuple(s.get("baseline_range",
+                                                       defaults.baseline_range)),
                             untextured_prob=float(s.untextured_prob), noise=float(s.noise))
         summaries = {}
         for split, (scenes, seed, add_gt) in splits.items():
@@ -239,7 +243,8 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
 
     common = dict(global_batch_size=int(config.batch_size), image_size=int(config.model.image_size),
                   loss=config.loss, bin_edges=tuple(config.data.bin_edges),
-                  process_index=jax.process_index(), process_count=jax.process_count())
+                  process_index=jax.process_index(), process_count=jax.process_count(),
+                  hypotheses_per_pair=int(config.data.get("hypotheses_per_pair", 1)))
     val_batches = []
     if val_entries and int(config.data.val_loss_batches) > 0:
         val_iter = BatchIterator(val_entries, seed=int(config.data.seed) + 1, workers=0,
