@@ -15,12 +15,15 @@ from fsnet_jax.training.defaults import base_config
 
 def get_config() -> ml_collections.ConfigDict:
     c = base_config()
-    c.total_steps = 2000
+    c.total_steps = 5000
     c.batch_size = 16
     c.learning_rate = 3e-4
+    c.lr_schedule = "cosine"
+    c.lr_final_fraction = 0.05
+    c.warmup_steps = 100
     c.log_every = 25
-    c.checkpoint_every = 250
-    c.eval_every = 250
+    c.checkpoint_every = 500
+    c.eval_every = 500
     c.keep_checkpoints = 2
 
     m = c.model
@@ -35,22 +38,26 @@ def get_config() -> ml_collections.ConfigDict:
 
     d = c.data
     d.workers = 1
+    d.hypotheses_per_pair = 4  # each pair encoded once for 4 hypotheses from distinct bins
     d.prefetch = 4
-    d.max_val_pairs = 200
+    d.max_val_pairs = 400
     d.val_loss_batches = 4
     d.val_chunk_size = 100
     s = d.synthetic
     s.enabled = True
     s.seed = 0
-    s.train_scenes = 150
-    s.val_scenes = 15
+    s.train_scenes = 400
+    s.val_scenes = 40
     s.pairs_per_scene = 5
     s.image_size = (320, 240)  # rendered size (SIFT needs the detail; the network sees 64x64)
-    s.overlap_range = (0.2, 0.6)
+    s.overlap_range = (0.35, 0.75)
     s.rotation_range = (5.0, 40.0)
-    s.untextured_prob = 0.35
+    # Baselines long enough for parallax: with short ones every line through the
+    # infinite-homography point passes near the match, and translation errors are invisible.
+    s.baseline_range = (0.5, 2.0)  # metres
+    s.untextured_prob = 0.2
     s.noise = 2.0
     s.kinds = ("essential",)  # 5-point pools hold far more good hypotheses than 7-point F
-    s.num_hypotheses = 100
+    s.num_hypotheses = 128
     s.workers = 2
     return c

@@ -5,6 +5,7 @@ import pytest
 
 from fsnet_jax.training.bin_sampler import (
     PairOrder,
+    draw_hypotheses,
     draw_hypothesis,
     epoch_permutation,
     example_rng,
@@ -54,6 +55,28 @@ def test_draws_are_a_function_of_seed_and_example():
     assert a == b and a != c
     with pytest.raises(ValueError, match="finite"):
         draw_hypothesis([np.nan, np.inf], example_rng(0, 0))
+
+
+def test_several_hypotheses_per_pair_come_from_distinct_uniform_bins():
+    errors = np.array([0.5] + [2.0, 3.0, 4.0] + list(np.linspace(30, 170, 96)) + [np.nan] * 5)
+    bins = hypothesis_bins(errors, EDGES)
+    # k = 1 is the paper's single draw, from the same generator.
+    for k in range(20):
+        assert draw_hypotheses(errors, example_rng(7, k), 1, EDGES).tolist() == [
+            draw_hypothesis(errors, example_rng(7, k), EDGES)]
+    n = 3000
+    draws = np.stack([draw_hypotheses(errors, example_rng(7, k), 2, EDGES) for k in range(n)])
+    assert draws.shape == (n, 2) and np.isfinite(errors[draws]).all()
+    assert (bins[draws[:, 0]] != bins[draws[:, 1]]).all()  # 3 non-empty bins >= 2 draws
+    # Marginally every draw is still uniform over the non-empty bins (chi-square, df = 2).
+    for column in draws.T:
+        observed = np.bincount(bins[column], minlength=4)[[0, 1, 3]]
+        assert ((observed - n / 3) ** 2 / (n / 3)).sum() < 13.8, observed
+    # More draws than non-empty bins: bins repeat, every bin still appears.
+    many = draw_hypotheses(errors, example_rng(0, 0), 7, EDGES)
+    assert len(many) == 7 and set(bins[many]) == {0, 1, 3}
+    with pytest.raises(ValueError, match="finite"):
+        draw_hypotheses([np.nan], example_rng(0, 0), 3)
 
 
 def test_epochs_are_shuffled_permutations():

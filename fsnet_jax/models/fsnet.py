@@ -286,14 +286,21 @@ class FSNet(nn.Module):
 
     def __call__(self, image_a: jnp.ndarray, image_b: jnp.ndarray, fundamentals: jnp.ndarray,
                  geometry: Geometry, train: bool = False) -> jnp.ndarray:
-        """Training-style forward: B pairs, one hypothesis each.
+        """Training-style forward: B pairs, k >= 1 hypotheses each (the paper: k = 1).
 
         Args:
-          image_a, image_b: [B, S, S, 3]; fundamentals: [B, 3, 3]; geometry: [B, 2] entries.
+          image_a, image_b: [B, S, S, 3]; fundamentals: [B * k, 3, 3], pair-major (hypotheses
+            j * k ... j * k + k - 1 belong to pair j); geometry: [B * k, 2] entries, likewise.
         Returns:
-          [B, 2] (translation error, rotation error), degrees.
+          [B * k, 2] (translation error, rotation error), degrees.
         """
         pair = self.encode(image_a, image_b, train)
+        b, n = image_a.shape[0], fundamentals.shape[0]
+        if n != b:
+            if n % b:
+                raise ValueError(f"fundamentals: expected a multiple of the {b} pairs, got {n}")
+            # Each pair is encoded once and its features shared by its k hypotheses.
+            pair = jax.tree.map(lambda x: jnp.repeat(x, n // b, axis=0), pair)
         return self.score(pair, fundamentals, geometry, train, pair_axis=0)
 
 

@@ -66,6 +66,33 @@ def draw_hypothesis(errors_deg: Any, rng: np.random.Generator,
     return int(members[rng.integers(members.size)])
 
 
+def draw_hypotheses(errors_deg: Any, rng: np.random.Generator, count: int,
+                    edges: Sequence[float] = DEFAULT_BIN_EDGES) -> np.ndarray:
+    """`count` hypothesis indices of one pair: distinct bins (while there are enough), each
+    drawn uniformly, then a hypothesis in each uniformly.
+
+    Each draw is still uniform over the non-empty bins (marginally), as in the paper; drawing
+    the bins without replacement spreads one pair's hypotheses over the error range, so the
+    shared image encoding is supervised with good and bad hypotheses together. `count == 1` is
+    exactly `draw_hypothesis` with the same generator.
+
+    Returns:
+      [count] int indices into the H hypotheses. Raises ValueError when none is usable.
+    """
+    if count == 1:
+        return np.array([draw_hypothesis(errors_deg, rng, edges)])
+    bins = hypothesis_bins(errors_deg, edges)
+    present = np.unique(bins[bins >= 0])
+    if present.size == 0:
+        raise ValueError("no hypothesis with a finite pose error")
+    chosen = rng.choice(present, size=count, replace=count > present.size)
+    out = []
+    for b in chosen:
+        members = np.flatnonzero(bins == b)
+        out.append(int(members[rng.integers(members.size)]))
+    return np.asarray(out)
+
+
 def epoch_permutation(num_pairs: int, seed: int, epoch: int) -> np.ndarray:
     """[num_pairs] order in which epoch `epoch` visits the pairs (seeded, independent per epoch)."""
     rng = np.random.default_rng([int(seed), _PERMUTATION_STREAM, int(epoch)])

@@ -15,6 +15,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.total_steps = 300_000
     c.batch_size = 56  # pairs per global batch (one hypothesis each), all devices together
     c.learning_rate = 1e-4
+    c.lr_schedule = "constant"  # the paper; or 'cosine' (decay to lr * lr_final_fraction)
+    c.lr_final_fraction = 0.0
     c.warmup_steps = 0
     c.grad_clip_norm = 0.0  # 0 = no clipping (the paper does not mention any)
     c.adam_b1, c.adam_b2, c.adam_eps = 0.9, 0.999, 1e-8
@@ -42,6 +44,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.image_root = ""  # folder relative image paths in the pools are read from
     c.data.min_hypotheses = 2  # pairs with smaller pools are left out of training
     c.data.bin_edges = DEFAULT_BIN_EDGES  # degrees
+    # Hypotheses per pair and step, from distinct error bins; the paper uses 1. With k > 1 each
+    # pair is encoded once for k hypotheses, k times the supervision for little more compute.
+    c.data.hypotheses_per_pair = 1
     c.data.workers = 4  # input worker processes (0 = in the training process)
     c.data.prefetch = 4  # batches in flight
     c.data.max_val_pairs = 1000  # validation pairs (the first ones of the val pools' indices)

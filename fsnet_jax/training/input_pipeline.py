@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from fsnet_jax.errors import InputError
-from fsnet_jax.training.bin_sampler import PairOrder, draw_hypothesis, example_rng
+from fsnet_jax.training.bin_sampler import PairOrder, draw_hypotheses, example_rng
 
 # Fallback pairs tried for an unreadable one before the example is given up (then the batch fails).
 _MAX_FALLBACKS = 16
@@ -111,29 +111,37 @@ def usable_errors(pool: dict[str, np.ndarray], loss: str) -> np.ndarray:
 
 
 def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, loss: str,
-                 bin_edges: Sequence[float]) -> dict[str, np.ndarray]:
+                 bin_edges: Sequence[float], hypotheses_per_pair: int = 1
+                 ) -> dict[str, np.ndarray]:
     """Builds global example `example` from pair `entry` (see the module docstring).
 
     Returns:
       {image_a, image_b: [S, S, 3] float32; fundamental: [3, 3] float32 (original pixels);
-      disp_*, scale_*: [2] float32; err_t, err_R (degrees), re1 (pixels): float32 scalars}.
+      disp_*, scale_*: [2] float32; err_t, err_R (degrees), re1 (pixels): float32 scalars};
+      with `hypotheses_per_pair` k > 1, fundamental is [k, 3, 3] and err_t / err_R / re1 [k].
       Raises on unreadable inputs (the caller falls back to another pair).
     """
     from fsnet_jax.preprocessing import preprocess, read_image
 
     pool = read_pool_arrays(entry.pool_file)
-    h = draw_hypothesis(usable_errors(pool, loss), example_rng(seed, example), bin_edges)
+    k = int(hypotheses_per_pair)
+    h = draw_hypotheses(usable_errors(pool, loss), example_rng(seed, example), k, bin_edges)
     pa = preprocess(read_image(entry.image0), image_size, entry.image0)
     pb = preprocess(read_image(entry.image1), image_size, entry.image1)
     f32 = np.float32
-    return {
+    re1 = pool["re1"][h]
+    out = {
         "image_a": pa.image[0].astype(f32), "image_b": pb.image[0].astype(f32),
         "fundamental": np.asarray(pool["fundamentals"][h], f32),
         "disp_a": np.asarray(pa.disp, f32), "scale_a": np.asarray(pa.scale, f32),
         "disp_b": np.asarray(pb.disp, f32), "scale_b": np.asarray(pb.scale, f32),
-        "err_t": f32(pool["err_t"][h]), "err_R": f32(pool["err_R"][h]),
-        "re1": f32(pool["re1"][h]) if np.isfinite(pool["re1"][h]) else f32(0.0),
+        "err_t": pool["err_t"][h].astype(f32), "err_R": pool["err_R"][h].astype(f32),
+        "re1": np.where(np.isfinite(re1), re1, 0.0).astype(f32),
     }
+    if k == 1:  # the paper's layout: one hypothesis per example, no hypothesis axis
+        for key in ("fundamental", "err_t", "err_R", "re1"):
+            out[key] = out[key][0]
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -164,7 +172,7 @@ def _build_example(example: int) -> tuple[dict[str, np.ndarray] | None, list[str
         entry = entries[(first + j) % len(entries)]
         try:
             return load_example(entry, example, s["seed"], s["image_size"], s["loss"],
-                                s["bin_edges"]), skipped
+                                s["bin_edges"], s["hypotheses_per_pair"]), skipped
         except Exception as err:  # noqa: BLE001 - a bad pair is skipped, never the end of a run
             skipped.append(f"{entry.pool_file}: {type(err).__name__}: {err}")
     return None, skipped
@@ -193,14 +201,19 @@ class BatchIterator:
       prefetch: batches in flight ahead of the consumer.
       process_index, process_count: this host's slice of each global batch.
       start_batch: the first batch to hand out (from a checkpoint's `state()`).
+      hypotheses_per_pair: k hypotheses drawn per pair (`bin_sampler.draw_hypotheses`); with
+        k > 1 `fundamental` is [B, k, 3, 3] and the errors [B, k] (k = 1: [B, 3, 3], [B]).
     """
 
     def __init__(self, entries: Sequence[PoolEntry], global_batch_size: int, seed: int,
                  image_size: int, loss: str, bin_edges: Sequence[float], workers: int = 2,
                  prefetch: int = 4, process_index: int = 0, process_count: int = 1,
-                 start_batch: int = 0):
+                 start_batch: int = 0, hypotheses_per_pair: int = 1):
         if not entries:
             raise InputError("config.data.train_pools: no training pairs (empty pools?)")
+        if hypotheses_per_pair < 1:
+            raise InputError(f"config.data.hypotheses_per_pair: expected >= 1, got "
+                             f"{hypotheses_per_pair}")
         if global_batch_size % process_count:
             raise InputError(f"config.batch_size ({global_batch_size}) must be divisible by the "
                              f"number of processes ({process_count})")
@@ -209,7 +222,8 @@ class BatchIterator:
         self.local_batch_size = self.global_batch_size // process_count
         self.process_index = int(process_index)
         self.settings = {"seed": int(seed), "image_size": int(image_size), "loss": loss,
-                         "bin_edges": tuple(float(x) for x in bin_edges)}
+                         "bin_edges": tuple(float(x) for x in bin_edges),
+                         "hypotheses_per_pair": int(hypotheses_per_pair)}
         self.workers = int(workers)
         self.prefetch = max(int(prefetch), 1)
         self.skipped = 0

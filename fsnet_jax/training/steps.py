@@ -15,8 +15,27 @@ Batch = Mapping[str, jnp.ndarray]
 LossFn = Callable[[jnp.ndarray, Batch], jnp.ndarray]
 
 
+HYPOTHESIS_KEYS = ("fundamental", "err_t", "err_R", "re1")
+
+
+def flatten_hypotheses(batch: Batch) -> Batch:
+    """A batch with k hypotheses per pair ([B, k, 3, 3] fundamentals, [B, k] errors) as B * k
+    pair-major examples, the per-pair geometry repeated to match; images stay [B, S, S, 3].
+    A batch with one hypothesis per pair is returned as is."""
+    if batch["fundamental"].ndim != 4:
+        return batch
+    k = batch["fundamental"].shape[1]
+    out = dict(batch)
+    for key in HYPOTHESIS_KEYS:
+        if key in batch:
+            out[key] = batch[key].reshape((-1, *batch[key].shape[2:]))
+    for key in ("disp_a", "scale_a", "disp_b", "scale_b"):
+        out[key] = jnp.repeat(batch[key], k, axis=0)
+    return out
+
+
 def batch_geometry(batch: Batch) -> Geometry:
-    """The crop/resize geometry of a batch: [B, 2] entries."""
+    """The crop/resize geometry of a (flattened) batch: [N, 2] entries."""
     return Geometry(batch["disp_a"], batch["scale_a"], batch["disp_b"], batch["scale_b"])
 
 
@@ -24,12 +43,14 @@ def make_train_step(model: FSNet, tx: optax.GradientTransformation, loss_fn: Los
                     ) -> Callable[[TrainState, Batch], tuple[TrainState, dict[str, jnp.ndarray]]]:
     """`train_step(state, batch) -> (state, metrics)`: one Adam step on the batch's mean loss.
 
-    The batch holds one hypothesis per pair (`input_pipeline.EXAMPLE_KEYS`, leading axis B).
+    The batch holds B pairs (`input_pipeline.EXAMPLE_KEYS`, leading axis B) with one or k
+    hypotheses each (`flatten_hypotheses`); the loss is the mean over all B * k hypotheses.
     BatchNorm statistics are over the whole (global) batch, so the step does not depend on how
     the batch is split over devices. Metrics: loss, grad_norm (before clipping), pred_t / pred_R
     (batch means, degrees), finite (1.0 when loss and gradients are finite).
     """
     def train_step(state: TrainState, batch: Batch):
+        batch = flatten_hypotheses(batch)
         rng, step_rng = jax.random.split(state.rng)
 
         def objective(params):
@@ -57,9 +78,10 @@ def make_train_step(model: FSNet, tx: optax.GradientTransformation, loss_fn: Los
 
 def make_eval_step(model: FSNet, loss_fn: LossFn
                    ) -> Callable[[TrainState, Batch], dict[str, jnp.ndarray]]:
-    """`eval_step(state, batch) -> {'loss': [B], 'pred': [B, 2]}` in inference mode (running
-    BatchNorm statistics), on a batch shaped like a training batch."""
+    """`eval_step(state, batch) -> {'loss': [N], 'pred': [N, 2]}` in inference mode (running
+    BatchNorm statistics), on a batch shaped like a training batch (N = B * k hypotheses)."""
     def eval_step(state: TrainState, batch: Batch):
+        batch = flatten_hypotheses(batch)
         pred = model.apply(state.variables(), batch["image_a"], batch["image_b"],
                            batch["fundamental"], batch_geometry(batch), train=False)
         pred = pred.astype(jnp.float32)

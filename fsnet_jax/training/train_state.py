@@ -37,16 +37,33 @@ class TrainState:
         return {"params": self.params, "batch_stats": self.batch_stats}
 
 
-def make_optimizer(config: ml_collections.ConfigDict) -> optax.GradientTransformation:
-    """Adam (the paper: lr 1e-4, constant) with optional linear warm-up and global-norm clipping.
+def learning_rate_schedule(config: ml_collections.ConfigDict) -> optax.Schedule:
+    """The learning rate per step: the paper's constant `learning_rate`, or (`lr_schedule` =
+    'cosine') a cosine decay to `learning_rate * lr_final_fraction` at `total_steps`; either
+    after an optional linear warm-up of `warmup_steps`."""
+    lr = float(config.learning_rate)
+    warmup = int(config.get("warmup_steps", 0))
+    kind = str(config.get("lr_schedule", "constant"))
+    if kind == "constant":
+        main = optax.constant_schedule(lr)
+    elif kind == "cosine":
+        decay = max(int(config.total_steps) - warmup, 1)
+        main = optax.cosine_decay_schedule(lr, decay, float(config.get("lr_final_fraction", 0.0)))
+    else:
+        raise ValueError(f"config.lr_schedule: expected 'constant' or 'cosine', got {kind!r}")
+    if warmup > 0:
+        return optax.join_schedules([optax.linear_schedule(0.0, lr, warmup), main], [warmup])
+    return main
 
-    Config fields: learning_rate, warmup_steps (0 = none), grad_clip_norm (0 = none),
-    adam_b1, adam_b2, adam_eps.
+
+def make_optimizer(config: ml_collections.ConfigDict) -> optax.GradientTransformation:
+    """Adam (the paper: lr 1e-4, constant) with the `learning_rate_schedule` and optional
+    global-norm clipping.
+
+    Config fields: learning_rate, lr_schedule, lr_final_fraction, warmup_steps (0 = none),
+    total_steps, grad_clip_norm (0 = none), adam_b1, adam_b2, adam_eps.
     """
-    lr: Any = float(config.learning_rate)
-    if int(config.get("warmup_steps", 0)) > 0:
-        lr = optax.linear_schedule(0.0, lr, int(config.warmup_steps))
-    adam = optax.adam(lr, b1=float(config.get("adam_b1", 0.9)),
+    adam = optax.adam(learning_rate_schedule(config), b1=float(config.get("adam_b1", 0.9)),
                       b2=float(config.get("adam_b2", 0.999)),
                       eps=float(config.get("adam_eps", 1e-8)))
     clip = float(config.get("grad_clip_norm", 0.0))
