@@ -47,6 +47,11 @@ def base_config() -> ml_collections.ConfigDict:
     # Hypotheses per pair and step, from distinct error bins; the paper uses 1. With k > 1 each
     # pair is encoded once for k hypotheses, k times the supervision for little more compute.
     c.data.hypotheses_per_pair = 1
+    # Share of the drawn training hypotheses replaced by the ground truth perturbed by up to
+    # these angles (degrees); 0 = the paper (see fsnet_jax/training/perturbed_hypotheses.py).
+    c.data.perturbed_fraction = 0.0
+    c.data.perturbed_max_rotation = 15.0
+    c.data.perturbed_max_translation = 30.0
     c.data.workers = 4  # input worker processes (0 = in the training process)
     c.data.prefetch = 4  # batches in flight
     c.data.max_val_pairs = 1000  # validation pairs (the first ones of the val pools' indices)

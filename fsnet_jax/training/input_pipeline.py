@@ -28,6 +28,7 @@ import numpy as np
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.training.bin_sampler import PairOrder, draw_hypotheses, example_rng
+from fsnet_jax.training.perturbed_hypotheses import replace_with_perturbed
 
 # Fallback pairs tried for an unreadable one before the example is given up (then the batch fails).
 _MAX_FALLBACKS = 16
@@ -91,13 +92,19 @@ def list_pools(folders: Sequence[str], min_hypotheses: int = 1,
     return entries, left_out
 
 
-def read_pool_arrays(path: str) -> dict[str, np.ndarray]:
-    """The arrays of a pool file that training needs (fundamentals, err_R, err_t, re1)."""
+def read_pool_arrays(path: str, ground_truth: bool = False) -> dict[str, np.ndarray]:
+    """The arrays of a pool file that training needs (fundamentals, err_R, err_t, re1), plus
+    with `ground_truth` the pose, intrinsics and correspondences (None where absent)."""
+    from fsnet_jax.training.perturbed_hypotheses import POOL_KEYS
+
     with np.load(path, allow_pickle=False) as data:
         h = data["fundamentals"].shape[0]
         out = {"fundamentals": data["fundamentals"]}
         for key in ("err_R", "err_t", "re1"):
             out[key] = data[key] if key in data.files else np.full(h, np.nan)
+        if ground_truth:
+            for key in POOL_KEYS:
+                out[key] = data[key] if key in data.files else None
     return out
 
 
@@ -111,32 +118,43 @@ def usable_errors(pool: dict[str, np.ndarray], loss: str) -> np.ndarray:
 
 
 def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, loss: str,
-                 bin_edges: Sequence[float], hypotheses_per_pair: int = 1
-                 ) -> dict[str, np.ndarray]:
+                 bin_edges: Sequence[float], hypotheses_per_pair: int = 1,
+                 perturbation: Sequence[float] = (0.0, 0.0, 0.0)) -> dict[str, np.ndarray]:
     """Builds global example `example` from pair `entry` (see the module docstring).
 
     Returns:
       {image_a, image_b: [S, S, 3] float32; fundamental: [3, 3] float32 (original pixels);
       disp_*, scale_*: [2] float32; err_t, err_R (degrees), re1 (pixels): float32 scalars};
       with `hypotheses_per_pair` k > 1, fundamental is [k, 3, 3] and err_t / err_R / re1 [k].
+      `perturbation` (fraction, max rotation, max translation angle, degrees): each drawn
+      hypothesis is replaced with that probability by a perturbed ground truth
+      (`perturbed_hypotheses`; re1 0 for those).
       Raises on unreadable inputs (the caller falls back to another pair).
     """
     from fsnet_jax.preprocessing import preprocess, read_image
 
-    pool = read_pool_arrays(entry.pool_file)
+    fraction, max_rot, max_trans = (float(x) for x in perturbation)
+    pool = read_pool_arrays(entry.pool_file, ground_truth=fraction > 0)
     k = int(hypotheses_per_pair)
-    h = draw_hypotheses(usable_errors(pool, loss), example_rng(seed, example), k, bin_edges)
+    rng = example_rng(seed, example)
+    h = draw_hypotheses(usable_errors(pool, loss), rng, k, bin_edges)
+    fundamentals = np.asarray(pool["fundamentals"][h], np.float64)
+    err_t, err_R = pool["err_t"][h].astype(np.float64), pool["err_R"][h].astype(np.float64)
+    re1 = np.where(np.isfinite(pool["re1"][h]), pool["re1"][h], 0.0)
+    swap = replace_with_perturbed(pool, rng, k, fraction, max_rot, max_trans)
+    if swap is not None:
+        m = swap["mask"]
+        fundamentals[m], err_R[m], err_t[m], re1[m] = (swap["fundamentals"], swap["err_R"],
+                                                       swap["err_t"], 0.0)
     pa = preprocess(read_image(entry.image0), image_size, entry.image0)
     pb = preprocess(read_image(entry.image1), image_size, entry.image1)
     f32 = np.float32
-    re1 = pool["re1"][h]
     out = {
         "image_a": pa.image[0].astype(f32), "image_b": pb.image[0].astype(f32),
-        "fundamental": np.asarray(pool["fundamentals"][h], f32),
+        "fundamental": fundamentals.astype(f32),
         "disp_a": np.asarray(pa.disp, f32), "scale_a": np.asarray(pa.scale, f32),
         "disp_b": np.asarray(pb.disp, f32), "scale_b": np.asarray(pb.scale, f32),
-        "err_t": pool["err_t"][h].astype(f32), "err_R": pool["err_R"][h].astype(f32),
-        "re1": np.where(np.isfinite(re1), re1, 0.0).astype(f32),
+        "err_t": err_t.astype(f32), "err_R": err_R.astype(f32), "re1": re1.astype(f32),
     }
     if k == 1:  # the paper's layout: one hypothesis per example, no hypothesis axis
         for key in ("fundamental", "err_t", "err_R", "re1"):
@@ -172,7 +190,8 @@ def _build_example(example: int) -> tuple[dict[str, np.ndarray] | None, list[str
         entry = entries[(first + j) % len(entries)]
         try:
             return load_example(entry, example, s["seed"], s["image_size"], s["loss"],
-                                s["bin_edges"], s["hypotheses_per_pair"]), skipped
+                                s["bin_edges"], s["hypotheses_per_pair"],
+                                s["perturbation"]), skipped
         except Exception as err:  # noqa: BLE001 - a bad pair is skipped, never the end of a run
             skipped.append(f"{entry.pool_file}: {type(err).__name__}: {err}")
     return None, skipped
@@ -203,14 +222,23 @@ class BatchIterator:
       start_batch: the first batch to hand out (from a checkpoint's `state()`).
       hypotheses_per_pair: k hypotheses drawn per pair (`bin_sampler.draw_hypotheses`); with
         k > 1 `fundamental` is [B, k, 3, 3] and the errors [B, k] (k = 1: [B, 3, 3], [B]).
+      perturbation: (fraction, max rotation, max translation angle in degrees) of drawn
+        hypotheses replaced by perturbed ground truths (`perturbed_hypotheses`); 0 = off.
     """
 
     def __init__(self, entries: Sequence[PoolEntry], global_batch_size: int, seed: int,
                  image_size: int, loss: str, bin_edges: Sequence[float], workers: int = 2,
                  prefetch: int = 4, process_index: int = 0, process_count: int = 1,
-                 start_batch: int = 0, hypotheses_per_pair: int = 1):
+                 start_batch: int = 0, hypotheses_per_pair: int = 1,
+                 perturbation: Sequence[float] = (0.0, 0.0, 0.0)):
         if not entries:
             raise InputError("config.data.train_pools: no training pairs (empty pools?)")
+        if not 0.0 <= float(perturbation[0]) <= 1.0:
+            raise InputError(f"config.data.perturbed_fraction: expected in [0, 1], got "
+                             f"{perturbation[0]}")
+        if float(perturbation[0]) > 0 and loss == "re1":
+            raise InputError("config.data.perturbed_fraction: must be 0 with loss 're1' (a "
+                             "perturbed hypothesis has no dense RE1 ground truth)")
         if hypotheses_per_pair < 1:
             raise InputError(f"config.data.hypotheses_per_pair: expected >= 1, got "
                              f"{hypotheses_per_pair}")
@@ -223,7 +251,8 @@ class BatchIterator:
         self.process_index = int(process_index)
         self.settings = {"seed": int(seed), "image_size": int(image_size), "loss": loss,
                          "bin_edges": tuple(float(x) for x in bin_edges),
-                         "hypotheses_per_pair": int(hypotheses_per_pair)}
+                         "hypotheses_per_pair": int(hypotheses_per_pair),
+                         "perturbation": tuple(float(x) for x in perturbation)}
         self.workers = int(workers)
         self.prefetch = max(int(prefetch), 1)
         self.skipped = 0

@@ -250,9 +250,14 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
         val_iter = BatchIterator(val_entries, seed=int(config.data.seed) + 1, workers=0,
                                  prefetch=1, **common)
         val_batches = [next(val_iter) for _ in range(int(config.data.val_loss_batches))]
+    d = config.data
+    perturbation = (float(d.get("perturbed_fraction", 0.0)),
+                    float(d.get("perturbed_max_rotation", 0.0)),
+                    float(d.get("perturbed_max_translation", 0.0)))
     batches = BatchIterator(train_entries, seed=int(config.data.seed),
                             workers=int(config.data.workers), prefetch=int(config.data.prefetch),
-                            start_batch=int(data_state["next_batch"]), **common)
+                            start_batch=int(data_state["next_batch"]),
+                            perturbation=perturbation, **common)
     scorer = None
     if val_entries:
         scorer = FSNetScorer(config.model, _host_variables(state),

@@ -29,6 +29,32 @@ def expected_random_maa(err_R: np.ndarray, err_t: np.ndarray) -> float:
     return float(accuracies(e, THRESHOLDS).mean()) if e.size else 0.0
 
 
+def gain_over_random(chosen_max_err: np.ndarray, random_maa: np.ndarray,
+                     resamples: int = 2000, seed: int = 0) -> dict[str, float]:
+    """The model's mAA@10 minus random selection's, with a paired bootstrap over pairs.
+
+    Args:
+      chosen_max_err: [P] max(e_R, e_t) of the hypothesis the model picked per pair, degrees.
+      random_maa: [P] expected mAA@10 of a random pick per pair (`expected_random_maa`).
+      resamples: bootstrap resamples (pairs drawn with replacement, both methods together).
+
+    Returns:
+      {"gain": mean difference, "gain_lo" / "gain_hi": its 95 % percentile interval,
+       "p_gain_le_0": share of resamples without a gain}; zeros when P = 0.
+    """
+    e = np.asarray(chosen_max_err, np.float64).reshape(-1)
+    r = np.asarray(random_maa, np.float64).reshape(-1)
+    if e.size == 0:
+        return {"gain": 0.0, "gain_lo": 0.0, "gain_hi": 0.0, "p_gain_le_0": 1.0}
+    e = np.where(np.isfinite(e), e, 180.0)
+    diff = (e[:, None] < THRESHOLDS[None, :]).mean(axis=1) - r
+    idx = np.random.default_rng(seed).integers(0, e.size, (int(resamples), e.size))
+    boot = diff[idx].mean(axis=1)
+    return {"gain": float(diff.mean()), "gain_lo": float(np.percentile(boot, 2.5)),
+            "gain_hi": float(np.percentile(boot, 97.5)),
+            "p_gain_le_0": float(np.mean(boot <= 0))}
+
+
 def _pick(cost: np.ndarray) -> int:
     cost = np.where(np.isfinite(cost), cost, np.inf)
     return int(np.argmin(cost))
@@ -47,7 +73,9 @@ def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str,
 
     Returns:
       {"val_maa", "val_maa_R", "val_maa_t", "val_median_R", "val_median_t" (FSNet, all pairs),
-       "val_maa_random", "val_maa_oracle", "val_pairs", "val_skipped",
+       "val_maa_random", "val_maa_oracle", "val_maa_gain" (FSNet minus random, paired over
+       pairs) with its bootstrap 95 % interval "val_maa_gain_lo" / "val_maa_gain_hi" and
+       "val_p_gain_le_0", "val_pairs", "val_skipped",
        "splits": {method: pose_metrics(...)}} with mAA in [0, 1] and medians in degrees.
     """
     from fsnet_jax.pools import load_pool
@@ -98,11 +126,15 @@ def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str,
         splits[name] = pose_metrics(arr[:, 0], arr[:, 1], counts)
     fs = splits["fsnet"]["all"]
     oracle = np.asarray(chosen["oracle"]).reshape(-1, 2)
+    picked = np.asarray(chosen["fsnet"], np.float64).reshape(-1, 2).max(axis=1)
+    gain = gain_over_random(picked, np.asarray(random_maa))
     return {
         "val_maa": fs["maa"], "val_maa_R": fs["maa_R"], "val_maa_t": fs["maa_t"],
         "val_median_R": fs["median_R"], "val_median_t": fs["median_t"],
         "val_maa_random": float(np.mean(random_maa)) if random_maa else 0.0,
         "val_maa_oracle": mean_average_accuracy(oracle.max(axis=1)) if len(oracle) else 0.0,
+        "val_maa_gain": gain["gain"], "val_maa_gain_lo": gain["gain_lo"],
+        "val_maa_gain_hi": gain["gain_hi"], "val_p_gain_le_0": gain["p_gain_le_0"],
         "val_pairs": len(counts), "val_skipped": skipped, "splits": splits,
     }
 
@@ -139,6 +171,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                       run["loss"], args.baselines, progress=True)
     write_json(workdir / "validation.json", jsonable(result))
     print(json.dumps({m: v["all"] for m, v in result["splits"].items()}, indent=2))
+    print(f"FSNet mAA@10 {result['val_maa']:.4f} against random {result['val_maa_random']:.4f}: "
+          f"gain {result['val_maa_gain']:+.4f} (95 % bootstrap interval "
+          f"[{result['val_maa_gain_lo']:+.4f}, {result['val_maa_gain_hi']:+.4f}]) on "
+          f"{result['val_pairs']} pairs")
     return 0
 
 
