@@ -62,6 +62,7 @@ def _case(args: argparse.Namespace) -> dict:
         config.log_every = args.window
         if args.case == "paper":
             config.model = official_model_config()
+            config.data.hypotheses_per_pair = 1  # the paper's sampling, not synthetic_cpu's
             config.batch_size = args.paper_batch
             config.total_steps = args.paper_steps + 1
             config.log_every = 1

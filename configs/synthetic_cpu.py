@@ -2,10 +2,15 @@
 
     python train.py --config configs/synthetic_cpu.py --workdir runs/synthetic_cpu
 
-Expected duration on a 2-core CPU: ~8 minutes to render the scenes and build their pools (cached
-in WORKDIR/data, done once), then ~10 minutes of training (2000 steps of 16 pairs, 64x64 input).
-The log reports the held-out mAA@10 of the model's selection next to random and oracle
-selection from the same pools; the final validation adds RANSAC and MAGSAC++.
+Expected duration on a 2-core CPU: ~15 minutes to render 440 scenes and build their pools
+(cached in WORKDIR/data, done once), then ~35 minutes of training (5000 steps of 16 pairs x 4
+hypotheses, 64x64 input, validation every 500 steps included): about 50 minutes in all. The log
+reports the held-out mAA@10 of the model's selection next to random and oracle selection from
+the same pools; the final validation adds RANSAC and MAGSAC++ and the gain over random with a
+bootstrap interval. Measured result: BENCHMARKS.md ("Learning evidence").
+
+A smoke run of the same pipeline in a few minutes: add `--config.total_steps=200
+--config.data.synthetic.train_scenes=20 --config.data.synthetic.val_scenes=4`.
 """
 
 import ml_collections
