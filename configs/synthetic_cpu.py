@@ -9,7 +9,7 @@ reports the held-out mAA@10 of the model's selection next to random and oracle s
 the same pools; the final validation adds RANSAC and MAGSAC++ and the gain over random with a
 bootstrap interval. Measured result: BENCHMARKS.md ("Learning evidence").
 
-A smoke run of the same pipeline in a few minutes: add `--config.total_steps=200
+A smoke run of the same pipeline (about 3 minutes): add `--config.total_steps=200
 --config.data.synthetic.train_scenes=20 --config.data.synthetic.val_scenes=4`.
 """
 
