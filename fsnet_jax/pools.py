@@ -62,12 +62,6 @@ _INT_KEYS = ("format_version", "num_requested", "seed", "gt_index")
 _MAX_DRAWS_PER_HYPOTHESIS = 20
 
 
-def _ground_truth_essential(T_0to1: np.ndarray) -> np.ndarray:
-    R, t = T_0to1[:3, :3], T_0to1[:3, 3]
-    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-    return tx @ R
-
-
 def _unit(M: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(M.reshape(len(M), 9), axis=1)
     return M / np.where(n > 0, n, 1.0)[:, None, None]
@@ -123,6 +117,7 @@ def generate_pool(
     from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
     from fsnet_jax.geometry.two_view import (
         essential_from_fundamental,
+        essential_from_pose,
         fundamental_from_essential,
         normalize_points,
         pose_errors_of_fundamentals,
@@ -185,7 +180,7 @@ def generate_pool(
     idx_arr = np.concatenate(indices) if indices else np.zeros((0, s), np.int32)
     gt_index = -1
     if add_ground_truth and num > 0:
-        E_gt = _ground_truth_essential(T)
+        E_gt = essential_from_pose(T[:3, :3], T[:3, 3])
         gt = E_gt if kind == "essential" else fundamental_from_essential(E_gt, K0, K1)
         gt = _unit(gt[None])
         keep = min(len(models_arr), int(num) - 1)

@@ -8,6 +8,7 @@ from geometry_synthetic import make_scene, model_distance, rotation, skew
 
 from fsnet_jax.geometry.two_view import (
     essential_from_fundamental,
+    essential_from_pose,
     fundamental_from_essential,
     normalize_points,
     pose_errors_of_fundamentals,
@@ -28,6 +29,19 @@ def test_fundamental_essential_round_trip_and_constraint():
     assert np.abs(residual).max() < 1e-10 * np.abs(F).max() * 640**2
     batch = fundamental_from_essential(np.stack([s.E, 2 * s.E]), s.K0, s.K1)
     assert batch.shape == (2, 3, 3) and model_distance(batch[1], s.F) < 1e-12
+
+
+def test_essential_from_pose_numpy_jax_and_batched():
+    s = make_scene(0)
+    R, t = s.T[:3, :3], s.T[:3, 3]
+    E = essential_from_pose(R, t)
+    np.testing.assert_allclose(E, skew(t) @ R, atol=1e-15)
+    assert model_distance(E, s.E) < 1e-12
+    both = essential_from_pose(np.stack([R, R]), np.stack([t, 2 * t]))
+    np.testing.assert_allclose(both[1], 2 * E, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(essential_from_pose(jnp.asarray(R, jnp.float32),
+                                                              jnp.asarray(t, jnp.float32))),
+                               E, atol=1e-5)
 
 
 def test_normalize_points_inverts_the_projection():

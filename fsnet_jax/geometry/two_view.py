@@ -31,6 +31,24 @@ def _mT(a: Array) -> Array:
     return a.swapaxes(-1, -2)
 
 
+def essential_from_pose(R: Array, t: Array) -> Array:
+    """E = [t]_x R, so that x1n^T E x0n = 0 for normalised points of a pose x1 = R x0 + t.
+
+    Args:
+      R: [..., 3, 3] rotations; t: [..., 3] translations (any scale; E has the same scale).
+
+    Returns:
+      [..., 3, 3] essential matrices.
+    """
+    xp = _xp(R, t)
+    R, t = xp.asarray(R), xp.asarray(t)
+    z = xp.zeros_like(t[..., 0])
+    tx = xp.stack([xp.stack([z, -t[..., 2], t[..., 1]], axis=-1),
+                   xp.stack([t[..., 2], z, -t[..., 0]], axis=-1),
+                   xp.stack([-t[..., 1], t[..., 0], z], axis=-1)], axis=-2)
+    return tx @ R
+
+
 def fundamental_from_essential(E: Array, K0: Array, K1: Array) -> Array:
     """F = K1^-T E K0^-1.
 

@@ -57,11 +57,19 @@ def draw_hypothesis(errors_deg: Any, rng: np.random.Generator,
     Returns:
       index into the H hypotheses. Raises ValueError when no hypothesis is usable.
     """
+    bins, present = _nonempty_bins(errors_deg, edges)
+    return _member(bins, present[rng.integers(present.size)], rng)
+
+
+def _nonempty_bins(errors_deg: Any, edges: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
     bins = hypothesis_bins(errors_deg, edges)
     present = np.unique(bins[bins >= 0])
     if present.size == 0:
         raise ValueError("no hypothesis with a finite pose error")
-    chosen = present[rng.integers(present.size)]
+    return bins, present
+
+
+def _member(bins: np.ndarray, chosen: int, rng: np.random.Generator) -> int:
     members = np.flatnonzero(bins == chosen)
     return int(members[rng.integers(members.size)])
 
@@ -81,16 +89,9 @@ def draw_hypotheses(errors_deg: Any, rng: np.random.Generator, count: int,
     """
     if count == 1:
         return np.array([draw_hypothesis(errors_deg, rng, edges)])
-    bins = hypothesis_bins(errors_deg, edges)
-    present = np.unique(bins[bins >= 0])
-    if present.size == 0:
-        raise ValueError("no hypothesis with a finite pose error")
+    bins, present = _nonempty_bins(errors_deg, edges)
     chosen = rng.choice(present, size=count, replace=count > present.size)
-    out = []
-    for b in chosen:
-        members = np.flatnonzero(bins == b)
-        out.append(int(members[rng.integers(members.size)]))
-    return np.asarray(out)
+    return np.array([_member(bins, b, rng) for b in chosen])
 
 
 def epoch_permutation(num_pairs: int, seed: int, epoch: int) -> np.ndarray:

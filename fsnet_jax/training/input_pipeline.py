@@ -28,7 +28,7 @@ import numpy as np
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.training.bin_sampler import PairOrder, draw_hypotheses, example_rng
-from fsnet_jax.training.perturbed_hypotheses import replace_with_perturbed
+from fsnet_jax.training.perturbed_hypotheses import POOL_KEYS, replace_with_perturbed
 
 # Fallback pairs tried for an unreadable one before the example is given up (then the batch fails).
 _MAX_FALLBACKS = 16
@@ -95,8 +95,6 @@ def list_pools(folders: Sequence[str], min_hypotheses: int = 1,
 def read_pool_arrays(path: str, ground_truth: bool = False) -> dict[str, np.ndarray]:
     """The arrays of a pool file that training needs (fundamentals, err_R, err_t, re1), plus
     with `ground_truth` the pose, intrinsics and correspondences (None where absent)."""
-    from fsnet_jax.training.perturbed_hypotheses import POOL_KEYS
-
     with np.load(path, allow_pickle=False) as data:
         h = data["fundamentals"].shape[0]
         out = {"fundamentals": data["fundamentals"]}

@@ -19,7 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from fsnet_jax.geometry.two_view import fundamental_from_essential, pose_errors_of_fundamentals
+from fsnet_jax.geometry.two_view import (
+    essential_from_pose,
+    fundamental_from_essential,
+    pose_errors_of_fundamentals,
+)
 
 POOL_KEYS = ("K0", "K1", "T_0to1", "keypoints0", "keypoints1")
 
@@ -62,8 +66,7 @@ def perturbed_fundamentals(T_0to1: np.ndarray, K0: np.ndarray, K1: np.ndarray,
         perp = rng.normal(size=3)
         perp = _unit(perp - perp.dot(t_dir) * t_dir)
         t_h = _axis_angle(perp, np.radians(rng.uniform(0.0, max_translation_deg))) @ t_dir
-        tx = np.array([[0.0, -t_h[2], t_h[1]], [t_h[2], 0.0, -t_h[0]], [-t_h[1], t_h[0], 0.0]])
-        F = fundamental_from_essential(tx @ R_h, K0, K1)
+        F = fundamental_from_essential(essential_from_pose(R_h, t_h), K0, K1)
         out[i] = F / np.linalg.norm(F)
     return out
 
