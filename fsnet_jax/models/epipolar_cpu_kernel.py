@@ -5,9 +5,9 @@ value gather alone is Q x 4D x C = 23.6M floats per hypothesis and direction at 
 This kernel does, for each query: the bilinear taps of its D sampling positions (as
 `epipolar_sampling.bilinear_taps`), logits from the score map's taps, the softmax over the D
 samples, and the softmax- and bilinear-weighted sum of value rows, without materialising any
-[Q, 4D, C] volume, in parallel over (direction, hypothesis, query). It computes what
-`epipolar_attention.attend` computes (the pure-JAX path used on accelerators and for gradients);
-`tests/test_model.py` pins the two together.
+[Q, 4D, C] volume, in parallel over (direction, query) with the hypotheses innermost. It
+computes what `epipolar_attention.attend` computes (the pure-JAX path used on accelerators and
+for gradients); `tests/test_model.py` pins the two together.
 """
 
 from __future__ import annotations
@@ -20,89 +20,117 @@ except ImportError:  # pragma: no cover - numba is a dependency; keep the module
     numba = None
 
 
-def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cover
-    # Both directions of a chunk of hypotheses in one parallel loop over (direction, b, q).
-    # Per direction: scores [Q, P, H], values [P, C], positions [B, Q, D, 2], out [B, Q, C].
-    nb, nq, nd = p0.shape[0], p0.shape[1], p0.shape[2]
-    nh = s0.shape[2]
-    nc = v0.shape[1]
+def _attend_one(slab, values, pos, out, tidx, tw, logits, acc, map_h, map_w):  # pragma: no cover
+    # One (hypothesis, query): slab [P, H] the query's score map, values [P, C], pos [D, 2],
+    # out [C]; tidx, tw [D, 4], logits [D, H] and acc [C] are scratch. A function of its own (not
+    # inlined into the parallel loop's body) so that LLVM vectorises the head and channel loops.
+    nd = pos.shape[0]
+    nh = slab.shape[1]
+    nc = values.shape[1]
     hd = nc // nh
     one = np.float32(1.0)
     # The same clamp as `epipolar_sampling.bilinear_taps` (grid_sample's [-2, 2] range).
     x_lo, x_hi = np.float32(-(map_w - 1) / 2.0), np.float32(1.5 * (map_w - 1))
     y_lo, y_hi = np.float32(-(map_h - 1) / 2.0), np.float32(1.5 * (map_h - 1))
-    for job in numba.prange(2 * nb * nq):
-        first = job < nb * nq
-        scores = s0 if first else s1
-        values = v0 if first else v1
-        pos = p0 if first else p1
-        out = out0 if first else out1
-        b = (job // nq) % nb
-        q = job % nq
-        # Bilinear taps (align_corners=True, zero padding), as `bilinear_taps` computes them.
-        tidx = np.zeros((nd, 4), np.int64)
-        tw = np.zeros((nd, 4), np.float32)
-        for d in range(nd):
-            x = pos[b, q, d, 0]
-            y = pos[b, q, d, 1]
-            if x != x:
-                x = np.float32(-map_w)
-            if y != y:
-                y = np.float32(-map_h)
-            x = min(max(x, x_lo), x_hi)
-            y = min(max(y, y_lo), y_hi)
-            x0 = np.floor(x)
-            y0 = np.floor(y)
-            fx = x - x0
-            fy = y - y0
-            x0i = int(x0)
-            y0i = int(y0)
-            t = 0
-            for oy in range(2):
-                wy = fy if oy == 1 else one - fy
-                yi = y0i + oy
-                for ox in range(2):
-                    wx = fx if ox == 1 else one - fx
-                    xi = x0i + ox
-                    if xi >= 0 and xi < map_w and yi >= 0 and yi < map_h:
-                        tidx[d, t] = yi * map_w + xi
-                        tw[d, t] = wx * wy
-                    t += 1
-        logits = np.zeros((nd, nh), np.float32)
-        for d in range(nd):
-            for t in range(4):
-                wt = tw[d, t]
-                if wt != 0.0:
-                    p = tidx[d, t]
-                    for h in range(nh):
-                        logits[d, h] += wt * scores[q, p, h]
+    # Bilinear taps (align_corners=True, zero padding), as `bilinear_taps` computes them.
+    for d in range(nd):
+        x = pos[d, 0]
+        y = pos[d, 1]
+        if x != x:
+            x = np.float32(-map_w)
+        if y != y:
+            y = np.float32(-map_h)
+        x = min(max(x, x_lo), x_hi)
+        y = min(max(y, y_lo), y_hi)
+        x0 = np.floor(x)
+        y0 = np.floor(y)
+        fx = x - x0
+        fy = y - y0
+        x0i = int(x0)
+        y0i = int(y0)
+        t = 0
+        for oy in range(2):
+            wy = fy if oy == 1 else one - fy
+            yi = y0i + oy
+            for ox in range(2):
+                wx = fx if ox == 1 else one - fx
+                xi = x0i + ox
+                if xi >= 0 and xi < map_w and yi >= 0 and yi < map_h:
+                    tidx[d, t] = yi * map_w + xi
+                    tw[d, t] = wx * wy
+                else:
+                    tidx[d, t] = 0
+                    tw[d, t] = 0.0
+                t += 1
+    for d in range(nd):
+        lg = logits[d]
         for h in range(nh):
-            m = logits[0, h]
-            for d in range(1, nd):
-                m = max(m, logits[d, h])
-            s = np.float32(0.0)
-            for d in range(nd):
-                e = np.exp(logits[d, h] - m)
-                logits[d, h] = e
-                s += e
-            for d in range(nd):
-                logits[d, h] /= s
-        acc = np.zeros(nc, np.float32)
+            lg[h] = 0.0
+        for t in range(4):
+            wt = tw[d, t]
+            if wt != 0.0:
+                row = slab[tidx[d, t]]
+                for h in range(nh):
+                    lg[h] += wt * row[h]
+    for h in range(nh):
+        m = logits[0, h]
+        for d in range(1, nd):
+            m = max(m, logits[d, h])
+        s = np.float32(0.0)
         for d in range(nd):
-            for t in range(4):
-                wt = tw[d, t]
-                if wt != 0.0:
-                    p = tidx[d, t]
-                    for h in range(nh):
-                        c = logits[d, h] * wt
-                        o = h * hd
-                        for k in range(hd):
-                            acc[o + k] += c * values[p, o + k]
-        for k in range(nc):
-            out[b, q, k] = acc[k]
+            e = np.exp(logits[d, h] - m)
+            logits[d, h] = e
+            s += e
+        for d in range(nd):
+            logits[d, h] /= s
+    for k in range(nc):
+        acc[k] = 0.0
+    for d in range(nd):
+        for t in range(4):
+            wt = tw[d, t]
+            if wt != 0.0:
+                row = values[tidx[d, t]]
+                for h in range(nh):
+                    c = logits[d, h] * wt
+                    o = h * hd
+                    for k in range(hd):
+                        acc[o + k] += c * row[o + k]
+    for k in range(nc):
+        out[k] = acc[k]
 
 
+def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cover
+    # Both directions of a chunk of hypotheses in one parallel loop over (direction, query), the
+    # hypotheses innermost: a query's [P, H] score-map slab (128 KB at the official size) then
+    # stays in cache for all of them instead of being fetched again from memory per hypothesis,
+    # and the scratch arrays are allocated once per query rather than once per (hypothesis, query).
+    # Per direction: scores [Q, P, H], values [P, C], positions [B, Q, D, 2], out [B, Q, C].
+    nb, nq, nd = p0.shape[0], p0.shape[1], p0.shape[2]
+    nh = s0.shape[2]
+    nc = v0.shape[1]
+    for job in numba.prange(2 * nq):
+        first = job < nq
+        q = job % nq
+        tidx = np.empty((nd, 4), np.int64)
+        tw = np.empty((nd, 4), np.float32)
+        logits = np.empty((nd, nh), np.float32)
+        acc = np.empty(nc, np.float32)
+        for b in range(nb):
+            if first:
+                _attend(s0[q], v0, p0[b, q], out0[b, q], tidx, tw, logits, acc, map_h, map_w)
+            else:
+                _attend(s1[q], v1, p1[b, q], out1[b, q], tidx, tw, logits, acc, map_h, map_w)
+
+
+# Only contraction into FMAs: no reassociation, so sums keep their order.
+_FLAGS = dict(fastmath={"contract"}, cache=True, nogil=True)
+# numba compiles lazily, on the first call.
+_attend = numba.njit(**_FLAGS)(_attend_one) if numba is not None else None
 _compiled = None
+
+
+def _compile():
+    return numba.njit(parallel=True, **_FLAGS)(_kernel)
 
 
 def available() -> bool:
@@ -124,9 +152,7 @@ def epipolar_attend_cpu(ab: tuple[np.ndarray, ...], ba: tuple[np.ndarray, ...],
     """
     global _compiled
     if _compiled is None:
-        # Only contraction into FMAs: no reassociation, so sums keep their order.
-        _compiled = numba.njit(parallel=True, fastmath={"contract"}, cache=True,
-                               nogil=True)(_kernel)
+        _compiled = _compile()
     args, outs = [], []
     for scores, values, pos in (ab, ba):
         if (scores.ndim != 3 or values.ndim != 2 or pos.ndim != 4 or pos.shape[-1] != 2
