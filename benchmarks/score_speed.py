@@ -26,6 +26,7 @@ import json
 import os
 import platform
 import resource
+import signal
 import subprocess
 import sys
 import tempfile
@@ -247,6 +248,9 @@ class _Side:
 
 
 def _compare(args) -> dict:
+    # SIGTERM (e.g. `timeout`) unwinds like Ctrl-C, so the workers are stopped and the extracted
+    # tree is removed.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     args.sizes = args.sizes or [20, 100, 500]
     repeats = args.repeats or 5
     rev = subprocess.run(["git", "rev-parse", "--short", args.compare], cwd=REPO, check=True,
