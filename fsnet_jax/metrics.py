@@ -4,7 +4,12 @@ The Image Matching Challenge / SuperGlue conventions (see `evaluation-protocol.m
 tau is the fraction of pairs whose error is below tau; mAA@10 is the mean of the accuracies at
 tau = 1, 2, ..., 10 degrees; medians over pairs; splits by the pair's number of correspondences
 (0-100, more than 100, all). A failed pair (no hypothesis, a NaN error) counts as an error of
-180 degrees so that it lowers every accuracy instead of silently disappearing.
+180 degrees so that it lowers every accuracy instead of silently disappearing. Beside mAA@10,
+the LoFTR / SuperGlue AUC@5/10/20 of max(e_R, e_t): the area under the recall-error curve up to
+each threshold, divided by it (e_t already folds the sign of t, min(a, 180 - a)).
+
+An empty split has no metrics: its mAA, AUC and medians are NaN (null in JSON, "-" in tables),
+never 0.0, which would read as "every pair failed".
 """
 
 from __future__ import annotations
@@ -15,6 +20,10 @@ from typing import Any
 import numpy as np
 
 FAILURE_ERROR_DEG = 180.0
+# The paper's split: pairs with at most this many correspondences form "0-100" (and get FSNet in
+# the correspondence filter); more form "100-inf".
+LOW_CORRESPONDENCE_MAX = 100
+AUC_THRESHOLDS_DEG = (5.0, 10.0, 20.0)
 
 
 def _clean(errors_deg: Any) -> np.ndarray:
@@ -60,6 +69,42 @@ def median_error(errors_deg: Any) -> float:
     return float(np.median(e)) if e.size else float("nan")
 
 
+def pose_auc(errors_deg: Any, thresholds_deg: Sequence[float] = AUC_THRESHOLDS_DEG) -> np.ndarray:
+    """AUC of the recall-error curve up to each threshold, divided by it (LoFTR / SuperGlue).
+
+    The curve starts at (0, 0) and rises by 1/P at each sorted per-pair error; the area is taken
+    with the trapezoidal rule, the curve held flat from the last error below tau to tau.
+
+    Args:
+      errors_deg: [P] per-pair errors, degrees (NaN/inf = failure = 180 deg).
+      thresholds_deg: [T] thresholds, degrees (> 0).
+
+    Returns:
+      [T] AUCs in [0, 1]; NaN when P = 0.
+    """
+    t = np.asarray(thresholds_deg, dtype=np.float64).reshape(-1)
+    if np.any(t <= 0):
+        raise ValueError(f"thresholds_deg must be positive, got {t.tolist()}")
+    e = np.sort(_clean(errors_deg))
+    if e.size == 0:
+        return np.full(t.shape, np.nan)
+    errors = np.concatenate([[0.0], e])
+    recall = np.linspace(0.0, 1.0, errors.size)
+    out = []
+    for thr in t:
+        last = int(np.searchsorted(errors, thr))
+        x = np.concatenate([errors[:last], [thr]])
+        y = np.concatenate([recall[:last], [recall[last - 1]]])
+        out.append(float(np.sum((x[1:] - x[:-1]) * (y[1:] + y[:-1]) / 2.0)) / thr)
+    return np.asarray(out)
+
+
+def is_low_correspondence(num_correspondences: Any) -> Any:
+    """Whether pairs belong to the paper's "0-100" split: at most `LOW_CORRESPONDENCE_MAX`
+    correspondences ([P] bool for an array, a bool for a number)."""
+    return np.asarray(num_correspondences) <= LOW_CORRESPONDENCE_MAX
+
+
 def split_masks(num_correspondences: Any) -> dict[str, np.ndarray]:
     """Boolean masks of the paper's splits by correspondence count.
 
@@ -69,8 +114,12 @@ def split_masks(num_correspondences: Any) -> dict[str, np.ndarray]:
     Returns:
       {"0-100": M <= 100, "100-inf": M > 100, "all": everything}, each [P] bool.
     """
-    m = np.asarray(num_correspondences).reshape(-1)
-    return {"0-100": m <= 100, "100-inf": m > 100, "all": np.ones(m.shape, dtype=bool)}
+    low = is_low_correspondence(np.asarray(num_correspondences).reshape(-1))
+    return {"0-100": low, "100-inf": ~low, "all": np.ones(low.shape, dtype=bool)}
+
+
+def _split_maa(errors_deg: np.ndarray, max_threshold: int) -> float:
+    return mean_average_accuracy(errors_deg, max_threshold) if errors_deg.size else float("nan")
 
 
 def pose_metrics(
@@ -87,8 +136,10 @@ def pose_metrics(
       max_threshold: mAA threshold, degrees.
 
     Returns:
-      {split: {"num_pairs", "maa_R", "maa_t", "maa", "median_R", "median_t", "median"}} with
-      splits "0-100", "100-inf", "all" (mAA in [0, 1], medians in degrees).
+      {split: {"num_pairs", "maa_R", "maa_t", "maa", "auc@5", "auc@10", "auc@20", "median_R",
+      "median_t", "median"}} with splits "0-100", "100-inf", "all" (mAA and AUC of
+      max(e_R, e_t) in [0, 1], medians in degrees); every value but num_pairs is NaN for an
+      empty split.
     """
     eR, et = _clean(err_R_deg), _clean(err_t_deg)
     if eR.shape != et.shape:
@@ -104,13 +155,21 @@ def pose_metrics(
             )
     out = {}
     for name, mask in masks.items():
+        n = int(mask.sum())
         out[name] = {
-            "num_pairs": int(mask.sum()),
-            "maa_R": mean_average_accuracy(eR[mask], max_threshold),
-            "maa_t": mean_average_accuracy(et[mask], max_threshold),
-            "maa": mean_average_accuracy(e[mask], max_threshold),
+            "num_pairs": n,
+            "maa_R": _split_maa(eR[mask], max_threshold),
+            "maa_t": _split_maa(et[mask], max_threshold),
+            "maa": _split_maa(e[mask], max_threshold),
+            **{auc_key(thr): float(v) for thr, v in zip(AUC_THRESHOLDS_DEG, pose_auc(e[mask]),
+                                                        strict=True)},
             "median_R": median_error(eR[mask]),
             "median_t": median_error(et[mask]),
             "median": median_error(e[mask]),
         }
     return out
+
+
+def auc_key(threshold_deg: float) -> str:
+    """The key of AUC@threshold in `pose_metrics`' dicts: "auc@5", "auc@10", "auc@20"."""
+    return f"auc@{threshold_deg:g}"

@@ -18,7 +18,7 @@ from fsnet_jax.geometry.dense_correspondences import dense_correspondences
 
 METHODS = ("ransac", "magsac", "fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter")
 SPLITS = ("0-100", "100-inf", "all")
-KEYS = {"mAA_R", "mAA_t", "mAA_max", "median_R", "median_t", "pairs"}
+KEYS = {"mAA_R", "mAA_t", "mAA_max", "AUC@5", "AUC@10", "AUC@20", "median_R", "median_t", "pairs"}
 
 
 def _matches(record, n, rng, noise_px=0.1, outliers=0.1):

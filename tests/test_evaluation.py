@@ -19,7 +19,7 @@ from fsnet_jax.evaluation.methods import (
 )
 from fsnet_jax.evaluation.runner import evaluate_pairs
 from fsnet_jax.evaluation.sources import PoolRef, from_pools_dir
-from fsnet_jax.metrics import mean_average_accuracy
+from fsnet_jax.metrics import mean_average_accuracy, split_masks
 from fsnet_jax.pools import generate_pool, pool_index_entry, save_pool, write_pool_index
 
 NUM = 40
@@ -93,9 +93,9 @@ def test_fsnet_methods_and_filters_pick_what_their_definitions_say(pools):
     # k = 1 is MAGSAC++; k = pool size is FSNet alone.
     assert best_index(ctx.candidate_scores(1)) == best_index(magsac)
     assert best_index(ctx.candidate_scores(ctx.num_hypotheses)) == int(np.argmin(truth))
-    # Fewer correspondences than the threshold -> FSNet, otherwise MAGSAC++ (threshold exclusive).
+    # At most `threshold` correspondences -> FSNet, otherwise MAGSAC++ (inclusive, as the splits).
     m = ctx.num_correspondences
-    for threshold, expected in ((m + 1, "fsnet"), (m, "magsac")):
+    for threshold, expected in ((m, "fsnet"), (m - 1, "magsac")):
         c = PairContext("p", pool, MethodConfig(refine=False, corresp_threshold=threshold), fsnet)
         assert c.run("fsnet_corresp_filter").index == c.run(expected).index
     # Every hypothesis was predicted once for the first context, however many methods asked.
@@ -103,8 +103,29 @@ def test_fsnet_methods_and_filters_pick_what_their_definitions_say(pools):
     ctx.run("fsnet")
     ctx.candidate_scores(10)
     assert fsnet.scored == before
-    # The same picked hypothesis gives the same (cached) refined selection.
-    assert ctx.run("fsnet") is ctx.select_scores(-truth)
+    # The same picked hypothesis reuses the cached refinement, with each caller's own scores.
+    assert ctx.run("fsnet").F is ctx.select_scores(-truth).F
+
+
+def test_a_pair_of_the_0_100_split_gets_fsnet_in_the_correspondence_filter(pools):
+    # Exactly 100 correspondences is in the paper's "0-100" split, so the filter must use FSNet.
+    s = make_scene(3, n=100, noise_px=0.1, outlier_ratio=0.2)
+    pool = generate_pool(s.kpts0, s.kpts1, num=NUM, seed=3, K0=s.K0, K1=s.K1, T_0to1=s.T)
+    assert len(pool["keypoints0"]) == 100
+    assert split_masks([100])["0-100"][0]
+    ctx = PairContext("p", pool, MethodConfig(refine=False), GroundTruthFSNet())
+    np.testing.assert_array_equal(ctx.method_scores("fsnet_corresp_filter"),
+                                  ctx.method_scores("fsnet"))
+
+
+def test_methods_picking_the_same_hypothesis_report_their_own_scores(pools):
+    ctx = PairContext("p", pools[0], MethodConfig(refine=True), GroundTruthFSNet())
+    truth = pool_error(pools[0])
+    first = ctx.select_scores(-truth)
+    second = ctx.select_scores(-2.0 * truth)  # the same argmax, other scores
+    assert first.index == second.index and ctx.refinements == 1
+    np.testing.assert_allclose(first.scores, -truth, rtol=1e-6)
+    np.testing.assert_allclose(second.scores, -2.0 * truth, rtol=1e-6)
 
 
 def test_refinement_is_shared_and_refined_errors_come_from_select(pools):
@@ -214,8 +235,8 @@ def test_tables_hold_every_method_and_split_in_every_format(pools):
     for m in methods:
         assert set(summary[m]) == {"0-100", "100-inf", "all"}
         assert summary[m]["100-inf"]["pairs"] == 1 and summary[m]["all"]["pairs"] == 4
-        assert set(summary[m]["all"]) == {"mAA_R", "mAA_t", "mAA_max", "median_R",
-                                          "median_t", "pairs"}
+        assert set(summary[m]["all"]) == {"mAA_R", "mAA_t", "mAA_max", "AUC@5", "AUC@10",
+                                          "AUC@20", "median_R", "median_t", "pairs"}
     assert summary["fsnet"]["all"]["mAA_max"] >= summary["ransac"]["all"]["mAA_max"]
     text = tables.format_terminal(summary, methods, "fundamental")
     md = tables.format_markdown(summary, methods, "fundamental")
@@ -227,6 +248,25 @@ def test_tables_hold_every_method_and_split_in_every_format(pools):
     for token in ("\\toprule", "\\midrule", "\\bottomrule", "100-Inf", "(1 pairs)"):
         assert token in tex
     assert tex.count("\\\\") == 3 + 1 + len(methods)  # 3 header rows, the kind, methods
+    assert "AUC@5/10/20" in text and "AUC@5 / 10 / 20" in md and "@5 / 10 / 20" in tex
+
+
+def test_an_empty_split_shows_a_dash_and_null_not_zero(pools):
+    methods = ["ransac", "magsac"]
+    records = _records(pools[:2], methods)
+    # Every pair in the 100-inf split leaves 0-100 empty.
+    for r in records:
+        r["num_correspondences"] = 150
+    summary = tables.summarise(records, methods)
+    low = summary["ransac"]["0-100"]
+    assert low["pairs"] == 0
+    assert all(low[k] is None for k in tables.MAA_KEYS + tables.AUC_KEYS + tables.MEDIAN_KEYS)
+    assert summary["ransac"]["all"]["mAA_max"] is not None
+    md = tables.format_markdown(summary, methods, "fundamental")
+    row = next(line for line in md.splitlines() if line.startswith("| RANSAC"))
+    assert row.split(" | ")[1] == "- / - / -" and "0.00 / 0.00 / 0.00" not in row
+    text = tables.format_terminal(summary, methods, "fundamental")
+    assert "- / - / -" in text
     assert tables.json_safe({"a": float("nan"), "b": np.float32(2), "c": [np.inf]}) == {
         "a": None, "b": 2.0, "c": [None]}
 

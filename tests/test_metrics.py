@@ -7,6 +7,7 @@ from fsnet_jax.metrics import (
     accuracies,
     mean_average_accuracy,
     median_error,
+    pose_auc,
     pose_metrics,
     split_masks,
 )
@@ -66,3 +67,22 @@ def test_splits_and_pose_metrics():
     assert set(pose_metrics(eR, et)) == {"all"}
     with pytest.raises(ValueError, match="num_correspondences"):
         pose_metrics(eR, et, [1, 2])
+
+
+def test_pose_auc_by_hand():
+    # Recall curve (0, 0), (2.5, 0.5), (7.5, 1). Up to 5: 2.5 * 0.25 + 2.5 * 0.5 = 1.875 -> / 5.
+    # Up to 10: 0.625 + 5 * 0.75 + 2.5 * 1 = 6.875 -> / 10. Up to 20: 0.625 + 3.75 + 12.5 -> / 20.
+    np.testing.assert_allclose(pose_auc([7.5, 2.5]), [0.375, 0.6875, 0.84375])
+    # A failure (NaN) is an error of 180 deg: below every threshold it never counts.
+    np.testing.assert_allclose(pose_auc([2.5, np.nan], [5]), [0.375])
+    np.testing.assert_allclose(pose_auc([0.0, 0.0], [5, 10]), [1.0, 1.0])
+    assert np.isnan(pose_auc([])).all()
+    with pytest.raises(ValueError, match="positive"):
+        pose_auc([1.0], [0])
+
+
+def test_an_empty_split_has_nan_metrics_not_zero():
+    m = pose_metrics([1.0], [1.0], [500])
+    assert m["0-100"]["num_pairs"] == 0
+    assert all(np.isnan(v) for k, v in m["0-100"].items() if k != "num_pairs")
+    assert m["100-inf"]["maa"] == pytest.approx(0.9) and m["100-inf"]["auc@5"] > 0

@@ -31,11 +31,12 @@ import numpy as np
 
 from fsnet_jax.data.pair import PairRecord, load_depth, load_image
 from fsnet_jax.errors import InputError
+from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
 
 log = logging.getLogger(__name__)
 
 # The paper reports pairs with at most 100 correspondences apart from the others.
-CORRESPONDENCE_SPLIT = 100
+CORRESPONDENCE_SPLIT = LOW_CORRESPONDENCE_MAX
 HISTOGRAM_EDGES = (0, 10, 25, 50, 100, 200, 500, 1000, 2000)
 SUMMARY_NAME = "build_summary.json"
 SKIPPED_NAME = "skipped.json"

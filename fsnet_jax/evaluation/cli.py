@@ -24,6 +24,7 @@ from fsnet_jax.evaluation.sources import (
     BENCHMARK_PAIRS_PER_SCENE,
     BENCHMARK_SCENES,
 )
+from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
 
 # Where `train.py --config configs/synthetic_cpu.py` keeps its run unless told otherwise.
 DEFAULT_TRAIN_WORKDIR = "runs/synthetic_cpu"
@@ -86,9 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
                    f"(default {DEFAULT_TRAIN_WORKDIR})")
     m.add_argument("--candidate-k", type=int, help="candidate filter: MAGSAC++ top k scored by "
                    "FSNet (default 10 for F, 20 for E)")
-    m.add_argument("--corresp-threshold", type=int, default=100,
-                   help="correspondence filter: FSNet below this many correspondences "
-                   "(default 100)")
+    m.add_argument("--corresp-threshold", type=int, default=LOW_CORRESPONDENCE_MAX,
+                   help="correspondence filter: FSNet for pairs with at most this many "
+                   f"correspondences (default {LOW_CORRESPONDENCE_MAX}, the paper's 0-100 split)")
     m.add_argument("--ransac-threshold", type=float, default=1.0,
                    help="RANSAC inlier threshold, pixels (default 1)")
     m.add_argument("--magsac-tau", type=float, default=3.0,

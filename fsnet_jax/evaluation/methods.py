@@ -7,15 +7,16 @@ refinement and the error computation:
 - `ransac`: inlier counts at `ransac_threshold_px`.
 - `magsac`: MAGSAC++ quality with `magsac_tau_max_px`.
 - `fsnet`: -max(e_t, e_R) of FSNet's predicted errors.
-- `fsnet_corresp_filter`: FSNet when the pair has fewer than `corresp_threshold` correspondences,
-  MAGSAC++ otherwise.
+- `fsnet_corresp_filter`: FSNet when the pair has at most `corresp_threshold` correspondences
+  (the paper's "0-100" split, `metrics.LOW_CORRESPONDENCE_MAX`), MAGSAC++ otherwise.
 - `fsnet_candidate_filter`: MAGSAC++ keeps its top k hypotheses (k = 10 for F, 20 for E unless
   `candidate_k` says otherwise), FSNet picks among them.
 
 `PairContext` holds one pair's pool and caches what the methods share: the RANSAC and MAGSAC++
 scores, FSNet's pair encoding and per-hypothesis predictions (each hypothesis is scored at most once
-per pair, whichever methods ask) and one `Selection` per selected hypothesis index (the refinement
-of a hypothesis does not depend on which method picked it). It also times each component.
+per pair, whichever methods ask) and one refined model per selected hypothesis index (the
+refinement of a hypothesis does not depend on which method picked it; each method's `Selection`
+still carries its own scores). It also times each component.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from fsnet_jax.errors import InputError
+from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
 from fsnet_jax.selection import Scorer, Selection, magsac_scorer, ransac_scorer, select
 
 METHOD_NAMES = ("ransac", "magsac", "fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter")
@@ -46,7 +48,8 @@ class MethodConfig:
       magsac_tau_max_px: MAGSAC++ largest threshold tau_max, pixels.
       inlier_threshold_px: threshold of the inliers the refinement uses, pixels (all methods).
       refine: refine selected hypotheses (least squares + Levenberg-Marquardt).
-      corresp_threshold: the correspondence filter uses FSNet below this many correspondences.
+      corresp_threshold: the correspondence filter uses FSNet for pairs with at most this many
+        correspondences (default: the paper's 0-100 split).
       candidate_k: MAGSAC++ candidates FSNet chooses from; None = 10 for F pools, 20 for E.
     """
 
@@ -54,7 +57,7 @@ class MethodConfig:
     magsac_tau_max_px: float = 3.0
     inlier_threshold_px: float = 1.0
     refine: bool = True
-    corresp_threshold: int = 100
+    corresp_threshold: int = LOW_CORRESPONDENCE_MAX
     candidate_k: int | None = None
 
     def k_for(self, kind: str) -> int:
@@ -254,6 +257,11 @@ class PairContext:
             return self.magsac_scores()
         return scores
 
+    def corresp_filter_uses_fsnet(self) -> bool:
+        """Whether the correspondence filter hands this pair to FSNet (at most
+        `corresp_threshold` correspondences, inclusive like the paper's 0-100 split)."""
+        return self.num_correspondences <= self.config.corresp_threshold
+
     def method_scores(self, method: str) -> np.ndarray:
         """[H] scores of one method (see the module docstring), higher is better."""
         if method == "ransac":
@@ -263,15 +271,14 @@ class PairContext:
         if method == "fsnet":
             return self.fsnet_scores()
         if method == "fsnet_corresp_filter":
-            if self.num_correspondences < self.config.corresp_threshold:
-                return self.fsnet_scores()
-            return self.magsac_scores()
+            return self.fsnet_scores() if self.corresp_filter_uses_fsnet() else self.magsac_scores()
         if method == "fsnet_candidate_filter":
             return self.candidate_scores(self.config.k_for(self.kind))
         raise InputError(f"--methods: unknown method {method!r}; expected one of {METHOD_NAMES}")
 
     def select_scores(self, scores: np.ndarray) -> Selection:
-        """`select` with precomputed scores, cached by the hypothesis they pick."""
+        """`select` with precomputed scores; the refined model is cached by the hypothesis the
+        scores pick, the returned `Selection` carries these scores."""
         if self.num_hypotheses == 0:
             return select(self.pool, lambda _: scores, refine=self.config.refine,
                           inlier_threshold_px=self.config.inlier_threshold_px)
@@ -284,7 +291,8 @@ class PairContext:
             )
             self.timings["refinement"] += time.perf_counter() - start
             self.refinements += 1
-        return self._selections[index]
+        return dataclasses.replace(self._selections[index],
+                                   scores=np.asarray(scores, np.float64).astype(np.float32))
 
     def run(self, method: str) -> Selection:
         """The selection of one method on this pair."""
@@ -311,7 +319,7 @@ class PairContext:
         if method == "fsnet":
             return fsnet_cost(self.num_hypotheses) + refine
         if method == "fsnet_corresp_filter":
-            if self.num_correspondences < self.config.corresp_threshold:
+            if self.corresp_filter_uses_fsnet():
                 return fsnet_cost(self.num_hypotheses) + refine
             return t["magsac"] + refine
         k = min(self.config.k_for(self.kind), self.num_hypotheses)

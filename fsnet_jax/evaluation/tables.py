@@ -2,7 +2,9 @@
 
 The numbers come from `fsnet_jax.metrics.pose_metrics` over the evaluated pairs that have ground
 truth: for each method and split (`0-100`, `100-inf`, `all` correspondences), `mAA_R`, `mAA_t`,
-`mAA_max` (mAA@10 deg, in [0, 1]), `median_R`, `median_t` (degrees) and `pairs`.
+`mAA_max` (mAA@10 deg, in [0, 1]), `AUC@5`, `AUC@10`, `AUC@20` (LoFTR's AUC of max(e_R, e_t), in
+[0, 1]), `median_R`, `median_t` (degrees) and `pairs`. An empty split's values are null in JSON
+and "-" in the tables.
 """
 
 from __future__ import annotations
@@ -15,9 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from fsnet_jax.metrics import AUC_THRESHOLDS_DEG, auc_key, pose_metrics
+
 SPLITS = ("0-100", "100-inf", "all")
 SPLIT_TITLES = {"0-100": "0-100", "100-inf": "100-Inf", "all": "All"}
 MAA_KEYS = ("mAA_R", "mAA_t", "mAA_max")
+AUC_KEYS = ("AUC@5", "AUC@10", "AUC@20")
 MEDIAN_KEYS = ("median_R", "median_t")
 COMBINED_METHODS = ("fsnet_corresp_filter", "fsnet_candidate_filter")
 
@@ -46,19 +51,18 @@ def method_errors(records: Sequence[dict[str, Any]], method: str) -> tuple[np.nd
 
 def metrics_from_errors(err_R: Any, err_t: Any, num_correspondences: Any,
                         max_threshold: int = 10) -> dict[str, dict[str, Any]]:
-    """{split: {mAA_R, mAA_t, mAA_max, median_R, median_t, pairs}} (medians None when empty)."""
-    from fsnet_jax.metrics import pose_metrics
-
+    """{split: {mAA_R, mAA_t, mAA_max, AUC@5, AUC@10, AUC@20, median_R, median_t, pairs}}
+    (every value but pairs None for an empty split)."""
     raw = pose_metrics(err_R, err_t, num_correspondences, max_threshold)
     out = {}
     for split in SPLITS:
         m = raw[split]
-        out[split] = {
-            "mAA_R": m["maa_R"], "mAA_t": m["maa_t"], "mAA_max": m["maa"],
-            "median_R": None if math.isnan(m["median_R"]) else m["median_R"],
-            "median_t": None if math.isnan(m["median_t"]) else m["median_t"],
-            "pairs": m["num_pairs"],
-        }
+        values = {"mAA_R": m["maa_R"], "mAA_t": m["maa_t"], "mAA_max": m["maa"],
+                  **{key: m[auc_key(thr)] for key, thr in zip(AUC_KEYS, AUC_THRESHOLDS_DEG,
+                                                              strict=True)},
+                  "median_R": m["median_R"], "median_t": m["median_t"]}
+        out[split] = {k: None if math.isnan(v) else v for k, v in values.items()}
+        out[split]["pairs"] = m["num_pairs"]
     return out
 
 
@@ -77,7 +81,7 @@ def _best(summary, methods, split, key, lower: bool):
 
 
 def _cells(summary, methods, method, split, mark):
-    """(mAA cell, median cell) strings; `mark(text)` highlights the best value of a column."""
+    """(mAA cell, AUC cell, median cell) strings; `mark(text)` highlights a column's best."""
     s = summary[method][split]
 
     def fmt(key, digits, lower):
@@ -89,8 +93,9 @@ def _cells(summary, methods, method, split, mark):
         return mark(text) if best is not None and round(best, digits) == round(v, digits) else text
 
     maa = " / ".join(fmt(k, 2, False) for k in MAA_KEYS)
+    auc = " / ".join(fmt(k, 2, False) for k in AUC_KEYS)
     med = " / ".join(fmt(k, 2, True) for k in MEDIAN_KEYS)
-    return maa, med
+    return maa, auc, med
 
 
 def _pair_counts(summary, methods):
@@ -102,20 +107,20 @@ def format_terminal(summary: dict, methods: Sequence[str], kind: str) -> str:
     """The table in the paper's layout as plain text (Table 2: splits side by side)."""
     counts = _pair_counts(summary, methods)
     label_w = max([len(display_name(m, kind)) for m in methods] + [len(kind.capitalize()), 8])
-    col_w = (18, 13)
-    group_w = col_w[0] + 2 + col_w[1]
+    col_w = (18, 18, 13)
+    group_w = sum(col_w) + 4
     head1 = " " * label_w + "".join(
         f" | {(SPLIT_TITLES[s] + f' ({counts[s]} pairs)').center(group_w)}" for s in SPLITS)
     head2 = " " * label_w + "".join(
-        f" | {'mAA@10 R/t/max'.center(col_w[0])}  {'median eR/et'.center(col_w[1])}"
-        for _ in SPLITS)
+        f" | {'mAA@10 R/t/max'.center(col_w[0])}  {'AUC@5/10/20'.center(col_w[1])}  "
+        f"{'median eR/et'.center(col_w[2])}" for _ in SPLITS)
     rule = "-" * len(head1)
     lines = [head1, head2, rule, kind.capitalize()]
     for m in methods:
         row = display_name(m, kind).ljust(label_w)
         for s in SPLITS:
-            maa, med = _cells(summary, methods, m, s, lambda t: t)
-            row += f" | {maa.center(col_w[0])}  {med.center(col_w[1])}"
+            maa, auc, med = _cells(summary, methods, m, s, lambda t: t)
+            row += f" | {maa.center(col_w[0])}  {auc.center(col_w[1])}  {med.center(col_w[2])}"
         lines.append(row)
     return "\n".join(lines)
 
@@ -126,6 +131,7 @@ def format_markdown(summary: dict, methods: Sequence[str], kind: str) -> str:
     header = ["Method"]
     for s in SPLITS:
         header += [f"{SPLIT_TITLES[s]} ({counts[s]}) mAA@10 R / t / max",
+                   f"{SPLIT_TITLES[s]} AUC@5 / 10 / 20",
                    f"{SPLIT_TITLES[s]} median e_R / e_t (deg)"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines.append("| " + " | ".join([f"*{kind.capitalize()}*"] + [""] * (len(header) - 1)) + " |")
@@ -141,22 +147,23 @@ def format_latex(summary: dict, methods: Sequence[str], kind: str) -> str:
     """The table as a LaTeX booktabs `tabular` (needs `\\usepackage{booktabs}`)."""
     counts = _pair_counts(summary, methods)
     lines = [
-        "\\begin{tabular}{l cc cc cc}",
+        "\\begin{tabular}{l ccc ccc ccc}",
         "\\toprule",
-        " & " + " & ".join(f"\\multicolumn{{2}}{{c}}{{\\textbf{{{SPLIT_TITLES[s]}}} "
+        " & " + " & ".join(f"\\multicolumn{{3}}{{c}}{{\\textbf{{{SPLIT_TITLES[s]}}} "
                            f"({counts[s]} pairs)}}" for s in SPLITS) + " \\\\",
-        "\\cmidrule(lr){2-3} \\cmidrule(lr){4-5} \\cmidrule(lr){6-7}",
-        " & " + " & ".join("mAA@10$^\\circ$ $\\uparrow$ & Median ($^\\circ$) $\\downarrow$"
+        "\\cmidrule(lr){2-4} \\cmidrule(lr){5-7} \\cmidrule(lr){8-10}",
+        " & " + " & ".join("mAA@10$^\\circ$ $\\uparrow$ & AUC $\\uparrow$ & "
+                           "Median ($^\\circ$) $\\downarrow$" for _ in SPLITS) + " \\\\",
+        " & " + " & ".join("R / t / max(R, t) & @5 / 10 / 20$^\\circ$ & $e_R$ / $e_t$"
                            for _ in SPLITS) + " \\\\",
-        " & " + " & ".join("R / t / max(R, t) & $e_R$ / $e_t$" for _ in SPLITS) + " \\\\",
         "\\midrule",
-        f"\\multicolumn{{7}}{{l}}{{\\textit{{{kind.capitalize()}}}}} \\\\",
+        f"\\multicolumn{{10}}{{l}}{{\\textit{{{kind.capitalize()}}}}} \\\\",
     ]
     combined = False
     for m in methods:
         if m in COMBINED_METHODS and not combined:
             # The paper sets the combinations apart from the single scoring functions.
-            lines.append("\\cmidrule(lr){1-7}")
+            lines.append("\\cmidrule(lr){1-10}")
             combined = True
         row = [display_name(m, kind).replace("++", "{+}{+}")]
         for s in SPLITS:
