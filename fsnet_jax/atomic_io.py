@@ -1,12 +1,15 @@
 """Atomic file writes: write to a temporary name in the destination folder, then rename.
 
 A crash or a kill at any moment leaves either the old file or the new one, never half of one.
+JSON has one policy for what it cannot hold: NaN and inf are written as null (`json_safe`), in
+every file the package writes (results.json, train_summary.json, metrics.jsonl, ...).
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -39,10 +42,33 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         raise
 
 
+def json_safe(obj: Any) -> Any:
+    """NaN / inf -> None and NumPy scalars / arrays -> Python, recursively (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def json_dumps(obj: Any, indent: int | None = None) -> str:
+    """`obj` as strict JSON text (through `json_safe`: NaN / inf as null)."""
+    return json.dumps(json_safe(obj), indent=indent, sort_keys=False, allow_nan=False)
+
+
 def write_json(path: str | os.PathLike, obj: Any, indent: int = 2) -> None:
-    """Writes `obj` as JSON to `path` atomically."""
+    """Writes `obj` as strict JSON to `path` atomically (NaN / inf as null, see `json_safe`)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=indent, sort_keys=False) + "\n")
+        tmp.write_text(json_dumps(obj, indent=indent) + "\n")
 
 
 def write_npz(path: str | os.PathLike, **arrays: Any) -> None:

@@ -267,8 +267,6 @@ def test_an_empty_split_shows_a_dash_and_null_not_zero(pools):
     assert row.split(" | ")[1] == "- / - / -" and "0.00 / 0.00 / 0.00" not in row
     text = tables.format_terminal(summary, methods, "fundamental")
     assert "- / - / -" in text
-    assert tables.json_safe({"a": float("nan"), "b": np.float32(2), "c": [np.inf]}) == {
-        "a": None, "b": 2.0, "c": [None]}
 
 
 def test_degeneracy_is_a_homography_explaining_the_inliers():

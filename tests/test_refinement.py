@@ -1,6 +1,7 @@
 """Refinement: exact on clean data, stays on its manifold, lowers the pose error on noisy data."""
 
 import numpy as np
+import pytest
 from geometry_synthetic import make_scene, model_distance
 
 from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
@@ -79,6 +80,18 @@ def test_refinement_lowers_pose_error_in_most_seeds():
     assert trials >= 8
     assert better_F >= 0.8 * trials, (better_F, trials)
     assert better_E >= 0.8 * trials, (better_E, trials)
+
+
+def test_lm_fundamental_always_returns_unit_norm():
+    s = make_scene(2, n=30, noise_px=0.5)
+    for scale in (1e-6, 1.0, 1e3):
+        for n in (30, 5):  # LM, and too few points for LM
+            F = lm_fundamental(s.F * scale, s.kpts0[:n], s.kpts1[:n])
+            assert np.linalg.norm(F) == pytest.approx(1.0, abs=1e-12)
+    # A zero or non-finite start has no unit-norm version: a clear error, not a zero matrix.
+    for bad in (np.zeros((3, 3)), np.full((3, 3), np.nan)):
+        with pytest.raises(ValueError, match="finite and non-zero"):
+            lm_fundamental(bad, s.kpts0, s.kpts1)
 
 
 def test_refinement_survives_too_few_or_degenerate_inliers():

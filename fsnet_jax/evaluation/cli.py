@@ -318,7 +318,6 @@ def run(args: argparse.Namespace) -> int:
         "analyses": analyses,
         "pairs": records,
     }
-    result = tables.json_safe(result)
     write_json(out, result)
     text = {
         ".md": tables.format_markdown(summary, methods, args.kind),

@@ -115,14 +115,20 @@ def lm_fundamental(
       max_iter: LM iteration budget.
 
     Returns:
-      [3, 3] refined F, unit Frobenius norm (the start when the problem is underdetermined).
+      [3, 3] refined F, unit Frobenius norm (the normalised start when the problem is
+      underdetermined).
+
+    Raises:
+      ValueError for a start that is zero or not finite (it has no unit-norm version).
     """
     F = np.asarray(F, dtype=np.float64)
+    norm = np.linalg.norm(F)
+    if not np.isfinite(norm) or norm == 0.0:
+        raise ValueError(f"lm_fundamental: the start F must be finite and non-zero, got {F}")
+    F = F / norm
     if len(x0) < 7:
-        return F / np.linalg.norm(F)
-    U, d, V = _svd_rotations(F)
-    if d[0] <= 0:
         return F
+    U, d, V = _svd_rotations(F)
     s0 = d[1] / d[0]
 
     def model(p):

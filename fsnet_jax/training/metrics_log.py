@@ -15,11 +15,11 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from fsnet_jax.atomic_io import atomic_path
+from fsnet_jax.atomic_io import atomic_path, json_dumps, json_safe
 
 log = logging.getLogger(__name__)
+# The JSON policy of every file the package writes (NaN / inf as null); the name trainer.py uses.
+jsonable = json_safe
 METRICS_NAME = "metrics.jsonl"
 PLOT_NAME = "curves.png"
 
@@ -30,20 +30,6 @@ def read_metrics(workdir: str | Path) -> list[dict[str, Any]]:
     if not path.is_file():
         return []
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
-def jsonable(obj: Any) -> Any:
-    """`obj` with NumPy scalars as Python numbers and NaN/inf as strings (JSON has neither)."""
-    if isinstance(obj, dict):
-        return {k: jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else str(v)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
 
 
 class MetricsWriter:
@@ -77,7 +63,7 @@ class MetricsWriter:
             self.flush()
 
     def write(self, step: int, **values: Any) -> None:
-        """Adds one record {'step': step, **values} (floats; non-finite ones as strings)."""
+        """Adds one record {'step': step, **values} (floats; non-finite ones as null)."""
         record = {"step": int(step), **{k: jsonable(v) for k, v in values.items()}}
         self.records.append(record)
         self._dirty = True
@@ -91,7 +77,7 @@ class MetricsWriter:
         if not self.enabled:
             return
         with atomic_path(self.path) as tmp:
-            tmp.write_text("".join(json.dumps(r) + "\n" for r in self.records))
+            tmp.write_text("".join(json_dumps(r) + "\n" for r in self.records))
         self._dirty = False
         if self.tb is not None:
             self.tb.flush()
