@@ -38,19 +38,6 @@ class SiftConfig:
     sigma: float = 1.6
 
 
-def load_image_gray(path: str | os.PathLike) -> np.ndarray:
-    """Reads an image as [H, W] uint8 grayscale (InputError naming the file if unreadable)."""
-    import cv2
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such image file")
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise InputError(f"{path}: not an image OpenCV can read")
-    return image
-
-
 def _to_gray_uint8(image: np.ndarray, name: str) -> np.ndarray:
     image = np.asarray(image)
     was_uint8 = image.dtype == np.uint8
@@ -65,6 +52,17 @@ def _to_gray_uint8(image: np.ndarray, name: str) -> np.ndarray:
         hi = 255.0 if was_uint8 else (1.0 if image.max() <= 1.0 else image.max())
         image = np.clip(np.rint(image / max(hi, 1e-12) * 255.0), 0, 255).astype(np.uint8)
     return image
+
+
+def sift_correspondences_rgb(
+    image0: np.ndarray, image1: np.ndarray, config: SiftConfig = SiftConfig()
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """SIFT correspondences between two RGB images as `fsnet_jax.data.pair.load_image` reads
+    them: the one image-to-SIFT path of `build-pools` and `hypotheses`, so that one pair gives
+    the same keypoints whichever command builds its pool (see `sift_correspondences`)."""
+    # sift_correspondences takes OpenCV's BGR order.
+    return sift_correspondences(np.asarray(image0)[..., ::-1], np.asarray(image1)[..., ::-1],
+                                config)
 
 
 def sift_correspondences(

@@ -197,3 +197,34 @@ def test_cli_build_pools(dataset, tmp_path, capsys):
     with pytest.raises(InputError, match="--matches .*not a folder"):
         _cli(["build-pools", "--dataset", "pairs", "--root", str(root), "--out", str(tmp_path),
               "--matches", str(tmp_path / "nowhere")])
+
+
+def test_hypotheses_and_build_pools_make_the_same_pool_for_a_pair_and_seed(dataset, tmp_path):
+    """One image-to-SIFT path and one seed rule: `fsnet-jax hypotheses` on a pair gives the pool
+    `build-pools` gives it."""
+    from fsnet_jax.commands import hypotheses as hypotheses_cmd
+
+    root, records = dataset
+    r = records[0]
+    assert _cli(["build-pools", "--dataset", "pairs", "--root", str(root), "--out",
+                 str(tmp_path / "bp"), "--num", "30", "--seed", "5", "--limit", "1",
+                 "--no-progress"]) == 0
+    built = load_pool(pool_path(tmp_path / "bp", "fundamental", r.name))
+    files = {}
+    for key, m in (("K-a", r.K0), ("K-b", r.K1), ("T-ab", r.T_0to1)):
+        files[key] = tmp_path / f"{key}.txt"
+        np.savetxt(files[key], m, fmt="%.17g")
+    parser = argparse.ArgumentParser()
+    hypotheses_cmd.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args([
+        "hypotheses", "--image-a", r.image0_path, "--image-b", r.image1_path,
+        "--K-a", str(files["K-a"]), "--K-b", str(files["K-b"]), "--T-ab", str(files["T-ab"]),
+        "--depth-a", r.depth0_path, "--depth-b", r.depth1_path,
+        "--num", "30", "--seed", "5", "--name", r.name, "--out", str(tmp_path / "h.npz")])
+    assert args.func(args) == 0
+    single = load_pool(tmp_path / "h.npz")
+    assert len(built["keypoints0"]) > 0
+    for key in ("keypoints0", "keypoints1", "fundamentals", "err_R", "err_t", "image_shape0"):
+        np.testing.assert_array_equal(single[key], built[key], err_msg=key)
+    # RE1 over the dense ground truth: the two depth readers agree to float32 rounding.
+    np.testing.assert_allclose(single["re1"], built["re1"], rtol=1e-5)

@@ -6,7 +6,6 @@ import pytest
 
 from fsnet_jax.correspondences import (
     SiftConfig,
-    load_image_gray,
     load_matches,
     sift_correspondences,
 )
@@ -52,15 +51,6 @@ def test_sift_settings_cap_and_filter():
     assert k0.shape == (0, 2) and k1.shape == (0, 2) and s.shape == (0,)
     with pytest.raises(InputError, match="image0"):
         sift_correspondences(np.zeros((4, 4, 2)), b)
-
-
-def test_load_image_gray_errors(tmp_path):
-    with pytest.raises(InputError, match="nope.png"):
-        load_image_gray(tmp_path / "nope.png")
-    bad = tmp_path / "bad.png"
-    bad.write_bytes(b"garbage")
-    with pytest.raises(InputError, match="bad.png"):
-        load_image_gray(bad)
 
 
 def test_load_matches_round_trip_and_errors(tmp_path):

@@ -203,7 +203,7 @@ def test_hypotheses_reads_depth_for_re1(tmp_path, capsys):
     np.save(tmp_path / "d1.npy", np.full((48, 64), 6.0))
     base = ["hypotheses", "--image-a", tmp_path / "a.png", "--image-b", tmp_path / "b.png",
             "--K-a", tmp_path / "K.txt", "--K-b", tmp_path / "K.txt", "--T-ab", tmp_path / "T.txt",
-            "--matches", tmp_path / "m.npz", "--num", 10, "--add-gt"]
+            "--matches", tmp_path / "m.npz", "--num", 10, "--add-gt", "--name", "pair"]
     assert _run([*base, "--depth-a", tmp_path / "d0.png", "--out", tmp_path / "p.npz"]) == 0
     pool = load_pool(tmp_path / "p.npz")
     assert pool["re1"].shape == (10,) and pool["re1"][pool["gt_index"]] < 1e-3

@@ -1,4 +1,9 @@
-"""`fsnet-jax hypotheses`: the hypothesis pool of one image pair, written as a pool `.npz`."""
+"""`fsnet-jax hypotheses`: the hypothesis pool of one image pair, written as a pool `.npz`.
+
+It reads images, runs SIFT and derives the sampling seed exactly as `build-pools` does
+(`data.pair.load_image`, `correspondences.sift_correspondences_rgb`, `build_pools.pair_seed` of
+the pair's name), so one pair and one `--seed` give the same pool from either command.
+"""
 
 from __future__ import annotations
 
@@ -66,8 +71,11 @@ def register(subparsers) -> None:
     p.add_argument("--matches", help=".npz with keypoints0, keypoints1 [M, 2] (pixels), scores [M]")
     p.add_argument("--kind", choices=("fundamental", "essential"), default="fundamental")
     p.add_argument("--num", type=int, default=500, help="hypotheses per pair (default 500)")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="base sampling seed (default 0); the "
+                   "pair's seed derives from it and --name, as in build-pools")
     p.add_argument("--out", required=True, help="output pool .npz")
+    p.add_argument("--name", help="the pair's name, for its seed (default: --out's file stem, "
+                   "which is how build-pools names a pair's pool)")
     p.add_argument("--depth-a", help="depth of image 0 (.npy, or 16-bit .png times --depth-scale)")
     p.add_argument("--depth-b", help="depth of image 1, for the depth-consistency check")
     p.add_argument("--depth-scale", type=float, default=0.001,
@@ -82,12 +90,9 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fsnet_jax.correspondences import (
-        SiftConfig,
-        load_image_gray,
-        load_matches,
-        sift_correspondences,
-    )
+    from fsnet_jax.correspondences import SiftConfig, load_matches, sift_correspondences_rgb
+    from fsnet_jax.data.build_pools import pair_seed
+    from fsnet_jax.data.pair import load_image
     from fsnet_jax.pools import add_to_pool_index, generate_pool, pool_index_entry, save_pool
 
     if args.num < 0:
@@ -104,8 +109,8 @@ def run(args: argparse.Namespace) -> int:
     depth0 = read_depth(args.depth_a, args.depth_scale) if args.depth_a else None
     depth1 = read_depth(args.depth_b, args.depth_scale) if args.depth_b else None
 
-    image0 = load_image_gray(args.image_a)
-    image1 = load_image_gray(args.image_b)
+    image0 = load_image(args.image_a)
+    image1 = load_image(args.image_b)
     if args.matches:
         kpts0, kpts1, scores = load_matches(args.matches)
         source = args.matches
@@ -113,11 +118,12 @@ def run(args: argparse.Namespace) -> int:
         config = SiftConfig(
             max_keypoints=args.max_keypoints, ratio=args.ratio, mutual=not args.no_mutual
         )
-        kpts0, kpts1, scores = sift_correspondences(image0, image1, config)
+        kpts0, kpts1, scores = sift_correspondences_rgb(image0, image1, config)
         source = "SIFT"
 
     pool = generate_pool(
-        kpts0, kpts1, kind=args.kind, num=args.num, seed=args.seed, K0=K0, K1=K1, T_0to1=T,
+        kpts0, kpts1, kind=args.kind, num=args.num,
+        seed=pair_seed(args.seed, args.name or Path(args.out).stem), K0=K0, K1=K1, T_0to1=T,
         depth0=depth0, depth1=depth1, add_ground_truth=args.add_gt, scores=scores,
     )
     pool["image0"], pool["image1"] = str(args.image_a), str(args.image_b)

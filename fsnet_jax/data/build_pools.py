@@ -124,11 +124,10 @@ def _correspondences(record: PairRecord, image0, image1, config: BuildConfig):
             return load_matches(path)
         except InputError as err:
             raise SkipPair("corrupt matches", str(err)) from err
-    from fsnet_jax.correspondences import SiftConfig, sift_correspondences
+    from fsnet_jax.correspondences import SiftConfig, sift_correspondences_rgb
 
     sift = SiftConfig(max_keypoints=config.max_keypoints, ratio=config.ratio, mutual=config.mutual)
-    # sift_correspondences takes BGR colour (OpenCV order); the loader gives RGB.
-    return sift_correspondences(image0[..., ::-1], image1[..., ::-1], sift)
+    return sift_correspondences_rgb(image0, image1, sift)
 
 
 def build_pair(record: PairRecord, out: str, config: BuildConfig) -> dict[str, Any]:
