@@ -58,7 +58,7 @@ def _case(args: argparse.Namespace) -> dict:
         config.checkpoint_every = 10**9
         config.tensorboard = False
         config.progress = False
-        config.final_baselines = ()
+        config.evals.validation.final_methods = ()
         config.log_every = args.window
         if args.case == "paper":
             config.model = official_model_config()

@@ -19,6 +19,7 @@ from fsnet_jax.errors import InputError
 from fsnet_jax.models import epipolar_cpu_kernel
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures
 from fsnet_jax.preprocessing import preprocess
+from fsnet_jax.selection import best_index, predicted_max_error
 
 
 class BestHypothesis(NamedTuple):
@@ -237,8 +238,8 @@ class FSNetScorer:
         p = np.asarray(predictions, np.float64)
         if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] == 0:
             raise InputError(f"predictions: expected a non-empty [N, 2] array, got {p.shape}")
-        err = np.max(p, axis=1)
+        err = predicted_max_error(p)
         if not np.isfinite(err).any():
             raise InputError("predictions: every hypothesis scored NaN; nothing to select")
-        i = int(np.nanargmin(np.where(np.isfinite(err), err, np.nan)))
+        i = best_index(-err)
         return BestHypothesis(i, float(p[i, 0]), float(p[i, 1]), float(err[i]))

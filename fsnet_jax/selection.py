@@ -71,6 +71,25 @@ class Selection:
         return out
 
 
+def best_index(scores: Any) -> int:
+    """The row with the highest score, NaN counting as worst: the one argmax rule of every
+    method (`select`, the evaluation's methods, validation, `FSNetScorer.best`).
+
+    Args:
+      scores: [H] scores, higher is better (H >= 1).
+    """
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    return int(np.argmax(np.where(np.isfinite(scores), scores, -np.inf)))
+
+
+def predicted_max_error(predictions: Any) -> np.ndarray:
+    """[N] max(e_t, e_R) of FSNet's [N, 2] (translation, rotation) predictions, degrees: the
+    error FSNet ranks hypotheses by (lower is better; NaN stays NaN). Its negation is FSNet's
+    score, so "the smallest predicted max(e_t, e_R) wins" is `best_index(-predicted_max_error)`.
+    """
+    return np.max(np.asarray(predictions, dtype=np.float64), axis=-1)
+
+
 def _has_intrinsics(pool: dict[str, Any]) -> bool:
     return pool.get("K0") is not None and pool.get("K1") is not None
 
@@ -182,7 +201,7 @@ def select(
     scores = np.asarray(scorer(pool), dtype=np.float64).reshape(-1)
     if scores.shape != (h,):
         raise ValueError(f"scorer returned {scores.shape} scores for a pool of {h} hypotheses")
-    index = int(np.argmax(np.where(np.isfinite(scores), scores, -np.inf)))
+    index = best_index(scores)
 
     models, x0, x1, thr = scoring_inputs(pool, inlier_threshold_px)
     model = models[index] / np.linalg.norm(models[index])

@@ -96,7 +96,7 @@ def train_config(pools: Path, **overrides):
     c.data.val_pools = ()
     c.data.workers = 0
     c.data.val_loss_batches = 0
-    c.final_baselines = ()
+    c.evals.validation.final_methods = ()
     for key, value in overrides.items():
         target = c
         *parents, leaf = key.split(".")
@@ -321,8 +321,9 @@ def test_validation_and_logs(pools, tmp_path):
     from fsnet_jax.training.trainer import train
 
     summary = train(train_config(pools, total_steps=2, eval_every=2, checkpoint_every=2,
-                                 tensorboard=True, final_baselines=("ransac",),
+                                 tensorboard=True,
                                  **{"data.val_pools": (str(pools),), "data.val_loss_batches": 1,
+                                    "evals.validation.final_methods": ("ransac",),
                                     "data.val_chunk_size": 4}), tmp_path / "val")
     val = summary["final_validation"]
     assert val["val_pairs"] == 4 and val["val_skipped"] == 0

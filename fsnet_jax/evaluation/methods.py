@@ -12,6 +12,10 @@ refinement and the error computation:
 - `fsnet_candidate_filter`: MAGSAC++ keeps its top k hypotheses (k = 10 for F, 20 for E unless
   `candidate_k` says otherwise), FSNet picks among them.
 
+Two references need no model (validation reports them beside FSNet): `random`, a uniformly
+random hypothesis (seeded by `MethodConfig.seed` and the pair's name), and `oracle`, the
+hypothesis with the smallest true max(e_R, e_t) (pools with ground truth only).
+
 `PairContext` holds one pair's pool and caches what the methods share: the RANSAC and MAGSAC++
 scores, FSNet's pair encoding and per-hypothesis predictions (each hypothesis is scored at most once
 per pair, whichever methods ask) and one refined model per selected hypothesis index (the
@@ -23,15 +27,24 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import zlib
 from typing import Any
 
 import numpy as np
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
-from fsnet_jax.selection import Scorer, Selection, magsac_scorer, ransac_scorer, select
+from fsnet_jax.selection import (
+    Selection,
+    best_index,
+    magsac_scorer,
+    ransac_scorer,
+    select,
+)
+from fsnet_jax.training.losses import selection_cost
 
 METHOD_NAMES = ("ransac", "magsac", "fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter")
+REFERENCE_METHODS = ("random", "oracle")
 FSNET_METHODS = frozenset({"fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter"})
 # The paper's candidate-filter k, from its validation search.
 DEFAULT_CANDIDATE_K = {"fundamental": 10, "essential": 20}
@@ -51,6 +64,10 @@ class MethodConfig:
       corresp_threshold: the correspondence filter uses FSNet for pairs with at most this many
         correspondences (default: the paper's 0-100 split).
       candidate_k: MAGSAC++ candidates FSNet chooses from; None = 10 for F pools, 20 for E.
+      loss: the loss the FSNet weights were trained with; it decides how FSNet's outputs rank
+        hypotheses (`training.losses.selection_cost`; for the paper's losses the smallest
+        predicted max(e_t, e_R) wins).
+      seed: base seed of the `random` reference.
     """
 
     ransac_threshold_px: float = 1.0
@@ -59,6 +76,8 @@ class MethodConfig:
     refine: bool = True
     corresp_threshold: int = LOW_CORRESPONDENCE_MAX
     candidate_k: int | None = None
+    loss: str = "soft_l1"
+    seed: int = 0
 
     def k_for(self, kind: str) -> int:
         """The candidate-filter k for a pool of `kind`."""
@@ -67,9 +86,10 @@ class MethodConfig:
 
 def check_methods(methods: list[str] | tuple[str, ...]) -> tuple[str, ...]:
     """Validates method names (InputError naming `--methods` otherwise); keeps the given order."""
-    bad = [m for m in methods if m not in METHOD_NAMES]
+    known = METHOD_NAMES + REFERENCE_METHODS
+    bad = [m for m in methods if m not in known]
     if bad or not methods:
-        raise InputError(f"--methods: expected names from {', '.join(METHOD_NAMES)}, got "
+        raise InputError(f"--methods: expected names from {', '.join(known)}, got "
                          f"{', '.join(methods) or 'none'}")
     return tuple(dict.fromkeys(methods))
 
@@ -143,22 +163,6 @@ class FSNetPoolScorer:
         if indices is not None:
             fs = fs[np.asarray(indices, dtype=np.int64)]
         return self.scorer.score_encoded(features, fs, geometry)
-
-
-def fsnet_scorer(fsnet: FSNetPoolScorer) -> Scorer:
-    """A `select` scorer from FSNet: -max(e_t, e_R) of its predictions (NaN stays NaN)."""
-
-    def scorer(pool: dict[str, Any]) -> np.ndarray:
-        return -np.max(fsnet.predict(pool).astype(np.float64), axis=1)
-
-    scorer.__name__ = "fsnet"
-    return scorer
-
-
-def best_index(scores: np.ndarray) -> int:
-    """The row `select` picks for these scores (NaN counts as worst)."""
-    scores = np.asarray(scores, dtype=np.float64)
-    return int(np.argmax(np.where(np.isfinite(scores), scores, -np.inf)))
 
 
 def top_k(scores: np.ndarray, k: int) -> np.ndarray:
@@ -237,12 +241,26 @@ class PairContext:
         return self._fsnet
 
     def fsnet_scores(self, indices: np.ndarray | None = None) -> np.ndarray:
-        """[H] -max(e_t, e_R) of FSNet's predictions; -inf outside `indices`."""
+        """[H] FSNet's scores, -selection_cost of its predictions (-max(e_t, e_R) for the
+        paper's losses); -inf outside `indices`."""
         pred = self.fsnet_predictions(indices)
         scores = np.full(self.num_hypotheses, -np.inf)
         rows = np.arange(self.num_hypotheses) if indices is None else np.asarray(indices)
-        scores[rows] = -np.max(pred[rows], axis=1)
+        scores[rows] = -np.asarray(selection_cost(pred[rows], self.config.loss), np.float64)
         return scores
+
+    def random_scores(self) -> np.ndarray:
+        """[H] uniform random scores (their argmax is a uniformly random hypothesis), seeded by
+        the config's seed and the pair's name, so a pair's pick does not depend on pair order."""
+        rng = np.random.default_rng([int(self.config.seed), zlib.crc32(self.name.encode())])
+        return rng.uniform(size=self.num_hypotheses)
+
+    def oracle_scores(self) -> np.ndarray:
+        """[H] -max(e_R, e_t) of the pool's ground truth (InputError without it)."""
+        if "err_R" not in self.pool or "err_t" not in self.pool:
+            raise InputError(f"{self.name}: the oracle needs pools with ground-truth errors")
+        return -np.maximum(np.asarray(self.pool["err_R"], np.float64),
+                           np.asarray(self.pool["err_t"], np.float64))
 
     # Methods -----------------------------------------------------------------------------------
 
@@ -274,6 +292,10 @@ class PairContext:
             return self.fsnet_scores() if self.corresp_filter_uses_fsnet() else self.magsac_scores()
         if method == "fsnet_candidate_filter":
             return self.candidate_scores(self.config.k_for(self.kind))
+        if method == "random":
+            return self.random_scores()
+        if method == "oracle":
+            return self.oracle_scores()
         raise InputError(f"--methods: unknown method {method!r}; expected one of {METHOD_NAMES}")
 
     def select_scores(self, scores: np.ndarray) -> Selection:
@@ -314,6 +336,8 @@ class PairContext:
 
         if method == "ransac":
             return t["ransac"] + refine
+        if method in REFERENCE_METHODS:
+            return refine
         if method == "magsac":
             return t["magsac"] + refine
         if method == "fsnet":

@@ -1,8 +1,10 @@
 """The loop over pairs: every method on every pool, per-pair records, timings, skipped pairs.
 
-A pair whose pool file is corrupt, whose images FSNet cannot read, or that fails in any other way
-is reported (`skipped`, with its reason) and left out of every method's metrics, so all methods
-are always compared on the same pairs; it never ends the run.
+`evaluate.py` and training validation both run through `evaluate_pairs`. A pair with one of the
+documented per-pair input failures (a corrupt or unreadable pool file, no image paths, a missing
+or undecodable image: `PairSkipped`) is reported (`skipped`, with its reason) and left out of
+every method's metrics, so all methods are always compared on the same pairs; it never ends the
+run. Anything else is a bug and raises, so that it cannot pass for a pair that "failed".
 """
 
 from __future__ import annotations
@@ -89,6 +91,8 @@ def evaluate_pair(ref: PoolRef, methods: Sequence[str], config: MethodConfig,
         # A truncated or foreign .npz can fail inside NumPy before load_pool can name it.
         raise PairSkipped("unreadable pool", f"{ref.path}: not a readable pool "
                                              f"({type(err).__name__}: {err})") from err
+    if ref.images is not None:
+        pool = dict(pool, image0=ref.images[0], image1=ref.images[1])
     ctx = PairContext(ref.name, pool, config, fsnet)
     if fsnet is not None and ctx.num_hypotheses and (
             FSNET_METHODS.intersection(methods) or NEEDS_FSNET.intersection(hooks)):
@@ -148,9 +152,6 @@ def evaluate_pairs(pairs: Sequence[PoolRef], methods: Sequence[str], config: Met
             records.append(evaluate_pair(ref, methods, config, fsnet, hooks))
         except PairSkipped as skip:
             skipped[ref.name] = {"reason": skip.reason, "detail": skip.detail}
-        except Exception as err:  # noqa: BLE001 - one bad pair must not end a long job
-            skipped[ref.name] = {"reason": f"error: {type(err).__name__}",
-                                 "detail": f"{type(err).__name__}: {err}"}
         if ref.name in skipped:
             log.warning("skipped pair %s: %s", ref.name, skipped[ref.name]["detail"])
         bar.set_postfix(skipped=len(skipped), refresh=False)

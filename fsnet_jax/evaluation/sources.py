@@ -35,11 +35,13 @@ BENCHMARK_NUM_HYPOTHESES = 128
 
 @dataclasses.dataclass
 class PoolRef:
-    """One pair to evaluate: its name, pool file and (when known) its `PairRecord`."""
+    """One pair to evaluate: its name, pool file, (when known) its `PairRecord`, and (when they
+    differ from the pool's own, e.g. resolved against an image root) its image paths."""
 
     name: str
     path: Path
     record: Any = None
+    images: tuple[str, str] | None = None
 
 
 @dataclasses.dataclass

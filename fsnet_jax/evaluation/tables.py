@@ -35,6 +35,8 @@ def display_name(method: str, kind: str = "fundamental") -> str:
         "fsnet": f"FSNet ({'E' if kind == 'essential' else 'F'})",
         "fsnet_corresp_filter": "w/ Corresp. filter",
         "fsnet_candidate_filter": "w/ Candidate filter",
+        "random": "Random",
+        "oracle": "Oracle (best in pool)",
     }.get(method, method)
 
 

@@ -7,6 +7,22 @@ import ml_collections
 from fsnet_jax.config import official_model_config
 from fsnet_jax.training.bin_sampler import DEFAULT_BIN_EDGES
 
+# Validation's evaluator (`fsnet_jax.training.validation`): methods of `evaluation.methods`.
+DEFAULT_VALIDATION_METHODS = ("fsnet", "random", "oracle")
+DEFAULT_FINAL_METHODS = ("ransac", "magsac")
+
+
+def evals_config() -> ml_collections.ConfigDict:
+    """The default `config.evals` (big_vision style): {'validation': {methods (every
+    validation), final_methods (added at the end of training), refine (False: selection
+    alone)}}."""
+    evals = ml_collections.ConfigDict()
+    evals.validation = ml_collections.ConfigDict()
+    evals.validation.methods = DEFAULT_VALIDATION_METHODS
+    evals.validation.final_methods = DEFAULT_FINAL_METHODS
+    evals.validation.refine = False
+    return evals
+
 
 def base_config() -> ml_collections.ConfigDict:
     """Paper defaults: Adam, lr 1e-4, batch 56 pairs, soft-L1 with t_s = 25, official model."""
@@ -60,7 +76,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.synthetic = ml_collections.ConfigDict()
     c.data.synthetic.enabled = False  # generate and cache data in WORKDIR/data if absent
 
-    c.final_baselines = ("ransac", "magsac")  # also reported at the end of training
+    # The evaluators of validation (big_vision's config.evals; fsnet_jax.training.validation):
+    # methods of every validation, those added at the end of training, refinement or not.
+    c.evals = evals_config()
     c.debug_kill_at_step = -1  # tests: SIGKILL the process right after this step (-1 = never)
     return c
 

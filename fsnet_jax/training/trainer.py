@@ -182,7 +182,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
     from fsnet_jax.training.metrics_log import MetricsWriter, plot_curves
     from fsnet_jax.training.steps import make_eval_step, make_train_step
     from fsnet_jax.training.train_state import create_train_state, make_optimizer
-    from fsnet_jax.training.validation import validate
+    from fsnet_jax.training.validation import run_evals
 
     maybe_initialize_distributed()
     workdir = Path(workdir)
@@ -278,9 +278,8 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
             out["val_loss"] = float(np.mean(np.concatenate(losses)))
         if scorer is not None:
             scorer.variables = _host_variables(state)
-            baselines = tuple(config.final_baselines) if final else ()
-            out.update(validate(scorer, val_entries, config.loss, baselines,
-                                progress=bool(config.progress) and chief))
+            out.update(run_evals(scorer, val_entries, config, final=final,
+                                 progress=bool(config.progress) and chief))
         return out
 
     total = int(config.total_steps)

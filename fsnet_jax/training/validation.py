@@ -1,26 +1,49 @@
-"""Validation on held-out pools: the hypothesis each method prefers, scored by `fsnet_jax.metrics`.
+"""Validation on held-out pools: a thin client of `fsnet_jax.evaluation`.
 
-Per pair, FSNet scores every hypothesis of the pool and the one with the smallest
-`losses.selection_cost` is taken; its ground-truth errors (from the pool, no refinement, so the
-comparison is about selection alone) go into mAA@10 and the medians. Two references need no
-model: `random` (a uniformly random pick with a fixed seed; `val_maa_random` is its expected mAA,
-computed exactly as the mean over the pool's hypotheses) and `oracle` (the hypothesis with the
-smallest true error). RANSAC and
-MAGSAC++ (`fsnet_jax.selection` scorers) are available for the final report.
+The evaluators a run validates with are listed in its config, big_vision style:
+`config.evals.validation` names the methods of every validation (`methods`, default FSNet and the
+`random` / `oracle` references), those added at the end of training (`final_methods`, default
+RANSAC and MAGSAC++) and whether selections are refined (`refine`, default False: validation is
+about selection alone, so an unrefined pick reports exactly its pool errors). Every pair runs
+through `evaluation.runner.evaluate_pairs` (the `PairContext` methods of `evaluate.py`) and the
+metrics come from `evaluation.tables.summarise`, so validation's mAA@10 and AUC and evaluate.py's
+are the same function of the same selections.
+
+Beside the per-method metrics, `val_maa_random` is the *expected* mAA@10 of a uniformly random
+pick (the mean over each pool's hypotheses) and `val_maa_gain` FSNet's gain over it with a paired
+bootstrap interval. Pairs with a documented input failure (unreadable pool, missing or
+undecodable image) are skipped and counted by reason; anything else raises.
 """
 
 from __future__ import annotations
 
+import argparse
+import collections
+import json
+import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
+import ml_collections
 import numpy as np
 
-from fsnet_jax.metrics import accuracies, mean_average_accuracy, pose_metrics
+from fsnet_jax.atomic_io import write_json
+from fsnet_jax.errors import InputError
+from fsnet_jax.evaluation.methods import FSNET_METHODS, FSNetPoolScorer, MethodConfig
+from fsnet_jax.evaluation.runner import evaluate_pairs
+from fsnet_jax.evaluation.sources import PoolRef
+from fsnet_jax.evaluation.tables import AUC_KEYS, method_errors, summarise
+from fsnet_jax.metrics import FAILURE_ERROR_DEG, accuracies
+from fsnet_jax.training.defaults import (
+    DEFAULT_FINAL_METHODS,
+    DEFAULT_VALIDATION_METHODS,
+    evals_config,
+)
 from fsnet_jax.training.input_pipeline import PoolEntry
-from fsnet_jax.training.losses import selection_cost
 
 THRESHOLDS = np.arange(1, 11)
+RANDOM_HOOK = "random_expectation"
 
 
 def expected_random_maa(err_R: np.ndarray, err_t: np.ndarray) -> float:
@@ -46,7 +69,7 @@ def gain_over_random(chosen_max_err: np.ndarray, random_maa: np.ndarray,
     r = np.asarray(random_maa, np.float64).reshape(-1)
     if e.size == 0:
         return {"gain": 0.0, "gain_lo": 0.0, "gain_hi": 0.0, "p_gain_le_0": 1.0}
-    e = np.where(np.isfinite(e), e, 180.0)
+    e = np.where(np.isfinite(e), e, FAILURE_ERROR_DEG)
     diff = (e[:, None] < THRESHOLDS[None, :]).mean(axis=1) - r
     idx = np.random.default_rng(seed).integers(0, e.size, (int(resamples), e.size))
     boot = diff[idx].mean(axis=1)
@@ -55,111 +78,160 @@ def gain_over_random(chosen_max_err: np.ndarray, random_maa: np.ndarray,
             "p_gain_le_0": float(np.mean(boot <= 0))}
 
 
-def _pick(cost: np.ndarray) -> int:
-    cost = np.where(np.isfinite(cost), cost, np.inf)
-    return int(np.argmin(cost))
+def _random_expectation_hook(ctx, selections, ref) -> dict[str, float] | None:
+    """Analysis hook: the pair's expected mAA@10 under a random pick (needs ground truth)."""
+    if "err_R" not in ctx.pool:
+        return None
+    return {"maa": expected_random_maa(np.asarray(ctx.pool["err_R"], np.float64),
+                                       np.asarray(ctx.pool["err_t"], np.float64))}
+
+
+def pool_refs(entries: Sequence[PoolEntry]) -> list[PoolRef]:
+    """The evaluation's pair references of validation entries (their images as resolved)."""
+    return [PoolRef(str(e.pool_file), Path(e.pool_file), images=(str(e.image0), str(e.image1)))
+            for e in entries]
+
+
+def evaluate_entries(scorer: Any, entries: Sequence[PoolEntry], methods: Sequence[str],
+                     loss: str = "soft_l1", refine: bool = False, seed: int = 0,
+                     progress: bool = False, hooks: dict[str, Any] | None = None,
+                     ) -> tuple[list[dict[str, Any]], dict[str, dict[str, str]]]:
+    """Every method on every validation pair, through `evaluation.runner.evaluate_pairs`.
+
+    Args:
+      scorer: an `fsnet_jax.scoring.FSNetScorer` (None when no FSNet method is asked for).
+      entries: validation pairs (`training.input_pipeline.list_pools`).
+      methods: names from `evaluation.methods` (METHOD_NAMES and REFERENCE_METHODS).
+      loss: the loss the weights were trained with (how FSNet's outputs rank hypotheses).
+      refine: refine selections (False: the pool's own errors of the picked hypothesis).
+      seed: seed of the `random` reference.
+      hooks: extra per-pair analysis hooks (see `runner.evaluate_pair`).
+
+    Returns:
+      (per-pair records as `evaluate.py` writes them, {pair: {'reason', 'detail'}} skipped).
+    """
+    methods = tuple(methods)
+    fsnet = None
+    if FSNET_METHODS.intersection(methods):
+        if scorer is None:
+            raise InputError(f"validation methods {methods}: FSNet methods need a scorer")
+        # A fresh pool scorer per call: its cached encodings belong to these weights only.
+        fsnet = FSNetPoolScorer(scorer)
+    config = MethodConfig(refine=bool(refine), loss=loss, seed=int(seed))
+    return evaluate_pairs(pool_refs(entries), methods, config, fsnet, hooks or {},
+                          progress=progress)
+
+
+def held_out_errors(scorer: Any, entries: Sequence[PoolEntry], methods: Sequence[str],
+                    loss: str = "soft_l1", refine: bool = False, progress: bool = False,
+                    ) -> dict[str, Any]:
+    """Per-pair held-out pose errors of each method's selection (for sweeps and ablations).
+
+    Args: as `evaluate_entries`.
+
+    Returns:
+      {"pairs": [P] pair names (pool files), "num_correspondences": [P] int,
+       "errors": {method: {"err_R": [P], "err_t": [P]}} in degrees (180 for a failed pair),
+       "skipped": {pair: {'reason', 'detail'}}}; the P pairs are the same for every method.
+    """
+    records, skipped = evaluate_entries(scorer, entries, methods, loss, refine,
+                                        progress=progress)
+    errors = {}
+    for m in methods:
+        eR, et, _ = method_errors(records, m)
+        errors[m] = {"err_R": eR, "err_t": et}
+    return {"pairs": [r["name"] for r in records],
+            "num_correspondences": np.array([r["num_correspondences"] for r in records],
+                                            np.int64),
+            "errors": errors, "skipped": skipped}
+
+
+def _float(value: float | None) -> float:
+    return float("nan") if value is None else float(value)
 
 
 def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str,
-             baselines: Sequence[str] = (), progress: bool = False) -> dict[str, Any]:
+             baselines: Sequence[str] = (), progress: bool = False,
+             methods: Sequence[str] = DEFAULT_VALIDATION_METHODS,
+             refine: bool = False) -> dict[str, Any]:
     """Selection metrics of the model (and optional baselines) on held-out pools.
 
     Args:
       scorer: an `fsnet_jax.scoring.FSNetScorer` holding the weights to validate.
       entries: validation pairs (pools with err_R / err_t).
       loss: the training loss (decides how outputs rank hypotheses).
-      baselines: any of "ransac", "magsac" to also select with them (slower; final report).
+      baselines: more methods (e.g. "ransac", "magsac"), appended to `methods`.
       progress: tqdm bar over pairs.
+      methods: the evaluator's methods (`config.evals.validation.methods`); must hold "fsnet".
+      refine: refine selections (`config.evals.validation.refine`).
 
     Returns:
-      {"val_maa", "val_maa_R", "val_maa_t", "val_median_R", "val_median_t" (FSNet, all pairs),
-       "val_maa_random", "val_maa_oracle", "val_maa_gain" (FSNet minus random, paired over
-       pairs) with its bootstrap 95 % interval "val_maa_gain_lo" / "val_maa_gain_hi" and
-       "val_p_gain_le_0", "val_pairs", "val_skipped",
-       "splits": {method: pose_metrics(...)}} with mAA in [0, 1] and medians in degrees.
+      {"val_maa", "val_maa_R", "val_maa_t", "val_auc@5", "val_auc@10", "val_auc@20",
+       "val_median_R", "val_median_t" (FSNet, all pairs; NaN without pairs),
+       "val_maa_random" (expected mAA of a random pick), "val_maa_oracle", "val_maa_gain" (FSNet
+       minus random, paired over pairs) with its bootstrap 95 % interval "val_maa_gain_lo" /
+       "val_maa_gain_hi" and "val_p_gain_le_0", "val_pairs", "val_skipped",
+       "val_skipped_reasons": {reason: count},
+       "splits": {method: evaluation.tables.summarise(...)[method]}} (mAA and AUC in [0, 1],
+      medians in degrees).
     """
-    from fsnet_jax.pools import load_pool
-    from fsnet_jax.preprocessing import read_image
-
-    scorers = {}
-    if "ransac" in baselines:
-        from fsnet_jax.selection import ransac_scorer
-
-        scorers["ransac"] = ransac_scorer(1.0)
-    if "magsac" in baselines:
-        from fsnet_jax.selection import magsac_scorer
-
-        scorers["magsac"] = magsac_scorer(3.0)
-    methods = ["fsnet", "random", "oracle", *scorers]
-    rng = np.random.default_rng(0)
-    chosen: dict[str, list[tuple[float, float]]] = {m: [] for m in methods}
-    random_maa, counts, skipped = [], [], 0
-    it = entries
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(entries, desc="validation", unit="pair", leave=False)
-    for entry in it:
-        try:
-            pool = load_pool(entry.pool_file)
-            err_R = np.asarray(pool["err_R"], np.float64)
-            err_t = np.asarray(pool["err_t"], np.float64)
-            if len(err_R) == 0:
-                raise ValueError("empty pool")
-            pred = scorer.score_images(read_image(entry.image0), read_image(entry.image1),
-                                       pool["fundamentals"])
-        except Exception:  # noqa: BLE001 - a bad pair is counted, never the end of validation
-            skipped += 1
-            continue
-        picks = {"fsnet": _pick(selection_cost(pred, loss)),
-                 "random": int(rng.integers(len(err_R))),
-                 "oracle": _pick(np.maximum(err_R, err_t))}
-        for name, fn in scorers.items():
-            picks[name] = _pick(-np.asarray(fn(pool), np.float64))
-        for name, i in picks.items():
-            chosen[name].append((err_R[i], err_t[i]))
-        random_maa.append(expected_random_maa(err_R, err_t))
-        counts.append(entry.num_correspondences)
-    splits = {}
-    for name in methods:
-        arr = np.asarray(chosen[name], np.float64).reshape(-1, 2)
-        splits[name] = pose_metrics(arr[:, 0], arr[:, 1], counts)
+    methods = tuple(dict.fromkeys([*methods, *baselines]))
+    if "fsnet" not in methods:
+        raise InputError(f"validation methods {methods}: expected 'fsnet' among them")
+    records, skipped = evaluate_entries(scorer, entries, methods, loss, refine,
+                                        progress=progress,
+                                        hooks={RANDOM_HOOK: _random_expectation_hook})
+    splits = summarise(records, methods)
     fs = splits["fsnet"]["all"]
-    oracle = np.asarray(chosen["oracle"]).reshape(-1, 2)
-    picked = np.asarray(chosen["fsnet"], np.float64).reshape(-1, 2).max(axis=1)
-    gain = gain_over_random(picked, np.asarray(random_maa))
-    return {
-        "val_maa": fs["maa"], "val_maa_R": fs["maa_R"], "val_maa_t": fs["maa_t"],
-        "val_median_R": fs["median_R"], "val_median_t": fs["median_t"],
-        "val_maa_random": float(np.mean(random_maa)) if random_maa else 0.0,
-        "val_maa_oracle": mean_average_accuracy(oracle.max(axis=1)) if len(oracle) else 0.0,
+    eR, et, _ = method_errors(records, "fsnet")
+    random_maa = [r["analyses"][RANDOM_HOOK]["maa"] for r in records
+                  if RANDOM_HOOK in r["analyses"]]
+    gain = gain_over_random(np.maximum(eR, et), np.asarray(random_maa))
+    out = {
+        "val_maa": _float(fs["mAA_max"]), "val_maa_R": _float(fs["mAA_R"]),
+        "val_maa_t": _float(fs["mAA_t"]),
+        **{f"val_{k.lower()}": _float(fs[k]) for k in AUC_KEYS},
+        "val_median_R": _float(fs["median_R"]), "val_median_t": _float(fs["median_t"]),
+        "val_maa_random": float(np.mean(random_maa)) if random_maa else math.nan,
         "val_maa_gain": gain["gain"], "val_maa_gain_lo": gain["gain_lo"],
         "val_maa_gain_hi": gain["gain_hi"], "val_p_gain_le_0": gain["p_gain_le_0"],
-        "val_pairs": len(counts), "val_skipped": skipped, "splits": splits,
+        "val_pairs": len(records), "val_skipped": len(skipped),
+        "val_skipped_reasons": dict(collections.Counter(v["reason"] for v in skipped.values())),
+        "splits": splits,
     }
+    if "oracle" in splits:
+        out["val_maa_oracle"] = _float(splits["oracle"]["all"]["mAA_max"])
+    return out
+
+
+def run_evals(scorer: Any, entries: Sequence[PoolEntry], config: ml_collections.ConfigDict,
+              final: bool = False, progress: bool = False) -> dict[str, Any]:
+    """`validate` with the evaluator listed in a training config (`config.evals.validation`;
+    `final_methods` are added at the end of training)."""
+    evals = config.get("evals") or evals_config()
+    ev = evals.validation
+    return validate(scorer, entries, config.loss,
+                    baselines=tuple(ev.final_methods) if final else (), progress=progress,
+                    methods=tuple(ev.methods), refine=bool(ev.refine))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """`python -m fsnet_jax.training.validation --workdir DIR`: selection metrics of a trained
     run's exported model on its validation pools (or others), next to random, oracle, RANSAC and
     MAGSAC++; writes DIR/validation.json and prints it."""
-    import argparse
-    import json
-    from pathlib import Path
-
-    from fsnet_jax.atomic_io import write_json
     from fsnet_jax.checkpoint.io import load_checkpoint
     from fsnet_jax.scoring import FSNetScorer
     from fsnet_jax.training.input_pipeline import list_pools
-    from fsnet_jax.training.metrics_log import jsonable
 
     p = argparse.ArgumentParser(prog="python -m fsnet_jax.training.validation",
                                 description=main.__doc__)
     p.add_argument("--workdir", required=True, help="training workdir (holds config.json)")
     p.add_argument("--weights", help="exported model folder (default WORKDIR/model_best)")
     p.add_argument("--pools", nargs="+", help="pool folders (default: the run's val_pools)")
-    p.add_argument("--baselines", nargs="*", default=["ransac", "magsac"],
+    p.add_argument("--baselines", nargs="*", default=list(DEFAULT_FINAL_METHODS),
                    choices=["ransac", "magsac"], help="also select with these")
+    p.add_argument("--refine", action="store_true",
+                   help="refine the selections (default: as the run's config, normally not)")
     p.add_argument("--chunk-size", type=int, default=100, help="hypotheses per scoring call")
     args = p.parse_args(argv)
     workdir = Path(args.workdir)
@@ -167,14 +239,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     config, variables = load_checkpoint(Path(args.weights or workdir / "model_best"))
     entries, _ = list_pools(args.pools or run["data"]["val_pools"], 1,
                             run["data"].get("image_root") or None)
+    ev = (run.get("evals") or {}).get("validation") or evals_config().validation.to_dict()
     result = validate(FSNetScorer(config, variables, chunk_size=args.chunk_size), entries,
-                      run["loss"], args.baselines, progress=True)
-    write_json(workdir / "validation.json", jsonable(result))
+                      run["loss"], args.baselines, progress=True,
+                      methods=tuple(ev["methods"]), refine=args.refine or bool(ev["refine"]))
+    write_json(workdir / "validation.json", result)
     print(json.dumps({m: v["all"] for m, v in result["splits"].items()}, indent=2))
     print(f"FSNet mAA@10 {result['val_maa']:.4f} against random {result['val_maa_random']:.4f}: "
           f"gain {result['val_maa_gain']:+.4f} (95 % bootstrap interval "
           f"[{result['val_maa_gain_lo']:+.4f}, {result['val_maa_gain_hi']:+.4f}]) on "
-          f"{result['val_pairs']} pairs")
+          f"{result['val_pairs']} pairs ({result['val_skipped']} skipped: "
+          f"{result['val_skipped_reasons']})")
     return 0
 
 
