@@ -50,6 +50,16 @@ import numpy as np
 
 from fsnet_jax.atomic_io import write_json, write_npz
 from fsnet_jax.errors import InputError
+from fsnet_jax.geometry.dense_correspondences import dense_correspondences, mean_dense_residual
+from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
+from fsnet_jax.geometry.residuals import sampson
+from fsnet_jax.geometry.two_view import (
+    essential_from_fundamental,
+    essential_from_pose,
+    fundamental_from_essential,
+    normalize_points,
+    pose_errors_of_fundamentals,
+)
 
 FORMAT_VERSION = 1
 POOL_INDEX_NAME = "pools.json"
@@ -114,15 +124,6 @@ def generate_pool(
       dict of NumPy arrays / Python scalars. Fewer finite correspondences than a sample gives an
       empty pool (H = 0) with `empty_reason` set, never an exception.
     """
-    from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
-    from fsnet_jax.geometry.two_view import (
-        essential_from_fundamental,
-        essential_from_pose,
-        fundamental_from_essential,
-        normalize_points,
-        pose_errors_of_fundamentals,
-    )
-
     if kind not in KINDS:
         raise InputError(f"kind: expected one of {KINDS}, got {kind!r}")
     if int(num) < 0:
@@ -247,20 +248,10 @@ def dense_sampson_errors(
     Returns:
       [H] float64 pixels; +inf when no dense correspondence survives or none is finite.
     """
-    from fsnet_jax.geometry.dense_correspondences import dense_correspondences
-    from fsnet_jax.geometry.residuals import sampson
-
     d0, d1 = dense_correspondences(
         depth0, K0, K1, T_0to1, depth1=depth1, step=step, rel_depth_tol=rel_depth_tol
     )
-    out = np.full(len(fundamentals), np.inf)
-    if len(d0) == 0 or len(fundamentals) == 0:
-        return out
-    r = np.asarray(sampson(np.asarray(fundamentals, np.float32), d0, d1), dtype=np.float64)
-    finite = np.isfinite(r)
-    n = finite.sum(axis=1)
-    total = np.where(finite, r, 0.0).sum(axis=1)
-    return np.where(n > 0, total / np.maximum(n, 1), np.inf)
+    return mean_dense_residual(sampson, fundamentals, d0, d1)
 
 
 def save_pool(path: str | os.PathLike, pool: dict[str, Any]) -> None:

@@ -147,7 +147,7 @@ def magsac_scorer(tau_max_px: float = 3.0, k: float = 3.64, n: int = 4) -> Score
 
 def _msac_cost(models, x0, x1, threshold):
     """Truncated squared Sampson cost per model, to accept a refinement only if it helps."""
-    from fsnet_jax.geometry.refinement import sampson_signed
+    from fsnet_jax.geometry.two_view import sampson_signed
 
     costs = []
     for M in models:
@@ -181,8 +181,7 @@ def select(
     from fsnet_jax.geometry.two_view import (
         essential_from_fundamental,
         fundamental_from_essential,
-        normalize_points,
-        pose_from_essential,
+        pose_from_essential_and_matches,
         rotation_error_deg,
         translation_error_deg,
     )
@@ -232,12 +231,7 @@ def select(
     if has_K:
         # Cheirality on all the pair's correspondences, as the pool's err_R / err_t were
         # computed, so an unrefined selection reports exactly its hypothesis' pool errors.
-        finite = np.all(np.isfinite(kpts0), axis=1) & np.all(np.isfinite(kpts1), axis=1)
-        R, t, _ = pose_from_essential(
-            E,
-            normalize_points(kpts0[finite], pool["K0"]),
-            normalize_points(kpts1[finite], pool["K1"]),
-        )
+        R, t = pose_from_essential_and_matches(E, kpts0, kpts1, pool["K0"], pool["K1"])
         if has_gt:
             T = np.asarray(pool["T_0to1"], dtype=np.float64)
             err_R = float(rotation_error_deg(R, T[:3, :3]))

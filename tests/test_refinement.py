@@ -12,12 +12,12 @@ from fsnet_jax.geometry.refinement import (
     project_to_essential,
     refine_essential,
     refine_fundamental,
-    sampson_signed,
 )
 from fsnet_jax.geometry.two_view import (
     fundamental_from_essential,
     normalize_points,
     pose_errors_of_fundamentals,
+    sampson_signed,
 )
 
 

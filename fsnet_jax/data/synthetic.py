@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from fsnet_jax.data.overlap import overlap_from_depth
+from fsnet_jax.geometry.two_view import rotation_error_deg
 
 # Rays per chunk: bounds the float64 temporaries of one render to a few tens of MB.
 _CHUNK = 65536
@@ -539,8 +540,8 @@ def look_at(position: np.ndarray, target: np.ndarray, roll_deg: float = 0.0) -> 
 
 
 def rotation_angle_deg(R: np.ndarray) -> float:
-    """Angle of a rotation matrix, degrees."""
-    return float(np.rad2deg(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+    """Angle of a rotation matrix, degrees (`two_view.rotation_error_deg` against identity)."""
+    return float(rotation_error_deg(R, np.eye(3)))
 
 
 def _is_free(scene: Scene, p: np.ndarray, margin: float = 0.3) -> bool:

@@ -29,8 +29,19 @@ from typing import Any
 
 import numpy as np
 
+from fsnet_jax.atomic_io import atomic_path
+from fsnet_jax.data.pair import load_depth
 from fsnet_jax.evaluation.methods import PairContext, top_k
 from fsnet_jax.evaluation.tables import display_name, metrics_from_errors
+from fsnet_jax.geometry.dense_correspondences import dense_correspondences, mean_dense_residual
+from fsnet_jax.geometry.residuals import epipolar, sampson, symmetric_epipolar
+from fsnet_jax.geometry.two_view import (
+    essential_from_fundamental,
+    pose_from_essential_and_matches,
+    rotation_error_deg,
+    translation_error_deg,
+)
+from fsnet_jax.metrics import mean_average_accuracy
 from fsnet_jax.selection import FAILED_ERROR_DEG
 
 ANALYSIS_NAMES = ("failure", "oracle", "correspondences", "candidate_sweep", "top5")
@@ -184,10 +195,6 @@ def dense_criteria(pool: dict[str, Any], record, step: int = 8,
       {'sed', 're1', 'epipolar': [H] pixels (+inf where undefined)}, or None without depth or
       without a single dense correspondence.
     """
-    from fsnet_jax.data.pair import load_depth
-    from fsnet_jax.geometry.dense_correspondences import dense_correspondences
-    from fsnet_jax.geometry.residuals import epipolar, sampson, symmetric_epipolar
-
     if record is None or record.depth0_path is None:
         return None
     depth0 = load_depth(record.depth0_path)
@@ -197,14 +204,8 @@ def dense_criteria(pool: dict[str, Any], record, step: int = 8,
     fs = np.asarray(pool["fundamentals"], np.float32)
     if len(d0) == 0 or len(fs) == 0:
         return None
-    out = {}
-    for name, fn in (("sed", symmetric_epipolar), ("re1", sampson), ("epipolar", epipolar)):
-        r = np.asarray(fn(fs, d0.astype(np.float32), d1.astype(np.float32)), np.float64)
-        finite = np.isfinite(r)
-        n = finite.sum(axis=1)
-        out[name] = np.where(n > 0, np.where(finite, r, 0.0).sum(axis=1) / np.maximum(n, 1),
-                             np.inf)
-    return out
+    return {name: mean_dense_residual(fn, fs, d0, d1)
+            for name, fn in (("sed", symmetric_epipolar), ("re1", sampson), ("epipolar", epipolar))}
 
 
 def oracle_hook(config: AnalysisConfig) -> Callable:
@@ -274,8 +275,6 @@ def summarise_correspondences(records: Sequence[dict], methods: Sequence[str],
                               bins: Sequence[int] = CORRESPONDENCE_BINS) -> dict[str, Any]:
     """{'bins': [label], 'pairs': [count], 'methods': {m: {mAA_R, mAA_t, mAA_max: [per bin]}}};
     empty bins are left out. Bin [a, b) holds a <= M < b; the last is open-ended."""
-    from fsnet_jax.metrics import mean_average_accuracy
-
     edges = list(bins) + [np.inf]
     labels, counts, masks = [], [], []
     m_all = np.array([r["num_correspondences"] for r in records], dtype=float)
@@ -367,8 +366,6 @@ def summarise_candidate_sweep(records: Sequence[dict], config: AnalysisConfig
                               ) -> dict[str, Any]:
     """{'k': [...], 'mAA_R', 'mAA_t', 'mAA_max': [...], 'pairs': [...]}. A pool smaller than k
     counts with its whole pool (k clipped), so every k covers the same pairs."""
-    from fsnet_jax.metrics import mean_average_accuracy
-
     rows = [r["analyses"]["candidate_sweep"] for r in records
             if "candidate_sweep" in r.get("analyses", {})]
     if not rows:
@@ -422,26 +419,13 @@ def plot_candidate_sweep(summary: dict, path: str | Path,
 def hypothesis_poses(pool: dict[str, Any], indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(R [k, 3, 3], t [k, 3]) of pool hypotheses, decomposed with the cheirality test on the
     pair's correspondences (as the pool's errors were)."""
-    from fsnet_jax.geometry.two_view import (
-        essential_from_fundamental,
-        normalize_points,
-        pose_from_essential,
-    )
-
     K0, K1 = np.asarray(pool["K0"], float), np.asarray(pool["K1"], float)
     E = essential_from_fundamental(np.asarray(pool["fundamentals"], float)[indices], K0, K1)
-    E = E / np.linalg.norm(E.reshape(len(E), 9), axis=1)[:, None, None]
-    k0 = np.asarray(pool["keypoints0"], float)
-    k1 = np.asarray(pool["keypoints1"], float)
-    finite = np.all(np.isfinite(k0), axis=1) & np.all(np.isfinite(k1), axis=1)
-    R, t, _ = pose_from_essential(E, normalize_points(k0[finite], K0),
-                                  normalize_points(k1[finite], K1))
-    return np.asarray(R), np.asarray(t)
+    return pose_from_essential_and_matches(E, pool["keypoints0"], pool["keypoints1"], K0, K1)
 
 
 def pairwise_pose_distances(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """max(rotation angle, translation angle) between every two poses, degrees, [k*(k-1)/2]."""
-    from fsnet_jax.geometry.two_view import rotation_error_deg, translation_error_deg
 
     i, j = np.triu_indices(len(R), k=1)
     return np.maximum(np.asarray(rotation_error_deg(R[i], R[j])),
@@ -525,7 +509,6 @@ def _save_plot(draw: Callable, path: str | Path, size: tuple[float, float]) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from fsnet_jax.atomic_io import atomic_path
 
     fig, ax = plt.subplots(figsize=size)
     try:

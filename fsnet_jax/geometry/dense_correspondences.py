@@ -100,3 +100,27 @@ def dense_correspondences(
     kpts0 = np.stack([us[keep], vs[keep]], axis=1).astype(np.float64)
     kpts1 = np.stack([u1[keep], v1[keep]], axis=1)
     return kpts0, kpts1
+
+
+def mean_dense_residual(residual, fundamentals: np.ndarray, dense0: np.ndarray,
+                        dense1: np.ndarray) -> np.ndarray:
+    """Mean of a residual over dense ground-truth correspondences, per hypothesis: RE1 with
+    `residuals.sampson` (the pools' `re1`), or SED / epipolar distance for the analyses.
+
+    Args:
+      residual: a `fsnet_jax.geometry.residuals` function ([H, 3, 3], [M, 2], [M, 2] -> [H, M]).
+      fundamentals: [H, 3, 3] hypotheses, pixels.
+      dense0, dense1: [M, 2] dense correspondences (`dense_correspondences`), pixels.
+
+    Returns:
+      [H] float64 pixels: the mean over the finite residuals; +inf when none is finite or there
+      is no dense correspondence.
+    """
+    out = np.full(len(fundamentals), np.inf)
+    if len(dense0) == 0 or len(fundamentals) == 0:
+        return out
+    r = np.asarray(residual(np.asarray(fundamentals, np.float32), np.asarray(dense0, np.float32),
+                            np.asarray(dense1, np.float32)), dtype=np.float64)
+    finite = np.isfinite(r)
+    n = finite.sum(axis=1)
+    return np.where(n > 0, np.where(finite, r, 0.0).sum(axis=1) / np.maximum(n, 1), np.inf)

@@ -12,29 +12,13 @@ keep the model on its manifold during LM:
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from fsnet_jax.geometry.minimal_solvers import (
     epipolar_design_matrix,
     hartley_normalization,
 )
-
-
-def sampson_signed(F: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
-    """Signed Sampson distance (x1^T F x0) / sqrt(...) per correspondence, float64 ([M]).
-
-    Args:
-      F: [3, 3]; x0, x1: [M, 2] coordinates in F's units.
-    """
-    ones = np.ones((len(x0), 1))
-    x0h = np.hstack([x0, ones])
-    x1h = np.hstack([x1, ones])
-    # Non-finite points give NaN residuals, which callers filter; no warning for them.
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        l1 = x0h @ F.T
-        l0 = x1h @ F
-        c = np.sum(l1 * x1h, axis=1)
-        den = l1[:, 0] ** 2 + l1[:, 1] ** 2 + l0[:, 0] ** 2 + l0[:, 1] ** 2
-        return c / np.sqrt(np.maximum(den, 1e-300))
+from fsnet_jax.geometry.two_view import sampson_signed
 
 
 def eight_point(x0: np.ndarray, x1: np.ndarray) -> np.ndarray | None:
@@ -75,14 +59,8 @@ def project_to_essential(E: np.ndarray) -> np.ndarray:
 
 
 def _rot(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: the rotation exp([w]_x)."""
-    theta = np.linalg.norm(w)
-    Wx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if theta < 1e-12:
-        return np.eye(3) + Wx
-    return (
-        np.eye(3) + np.sin(theta) / theta * Wx + (1.0 - np.cos(theta)) / theta**2 * (Wx @ Wx)
-    )
+    """The rotation exp([w]_x) of a rotation vector w [3]: [3, 3]."""
+    return Rotation.from_rotvec(w).as_matrix()
 
 
 def _svd_rotations(M: np.ndarray):

@@ -31,6 +31,61 @@ def _mT(a: Array) -> Array:
     return a.swapaxes(-1, -2)
 
 
+def epipolar_lines(F: Array, x0: Array, x1: Array) -> tuple[list, list, Array]:
+    """Epipolar lines F x0 in image 1, F^T x1 in image 0 and the constraint x1^T F x0 (NumPy or
+    JAX, whichever the inputs are).
+
+    F is scaled to unit Frobenius norm first (every residual built on these is scale-invariant,
+    and unit norm keeps float32 sums well scaled). Written as broadcast multiply-adds rather than
+    einsums: XLA fuses them into one pass over the [..., M] grid, where a contraction over 3
+    elements would run as a slow batched matmul.
+
+    Args:
+      F: [..., 3, 3] hypotheses; x0, x1: [M, 2] coordinates in F's units.
+
+    Returns:
+      (l1, l0, c): l1 and l0 lists of the 3 line coefficients, each [..., M]; c [..., M].
+    """
+    xp = _xp(F, x0, x1)
+    F = xp.asarray(F)
+    dtype = xp.result_type(F.dtype, xp.float32)
+    F = F.astype(dtype)
+    norm = xp.sqrt(xp.sum(F * F, axis=(-2, -1), keepdims=True))
+    F = F / xp.where(norm > 0, norm, 1.0)
+    x0 = xp.asarray(x0, dtype)
+    x1 = xp.asarray(x1, dtype)
+    u0, v0, u1, v1 = x0[:, 0], x0[:, 1], x1[:, 0], x1[:, 1]
+
+    def f(i, j):
+        return F[..., i, j][..., None]
+
+    l1 = [f(i, 0) * u0 + f(i, 1) * v0 + f(i, 2) for i in range(3)]
+    l0 = [f(0, j) * u1 + f(1, j) * v1 + f(2, j) for j in range(3)]
+    c = l1[0] * u1 + l1[1] * v1 + l1[2]
+    return l1, l0, c
+
+
+def sampson_signed(F: Array, x0: Array, x1: Array) -> Array:
+    """Signed Sampson distance (x1^T F x0) / sqrt((F x0)_1^2 + (F x0)_2^2 + (F^T x1)_1^2 +
+    (F^T x1)_2^2): the one Sampson implementation (NumPy or JAX; `residuals.sampson` is its
+    batched, jit-compiled absolute value, the refinement's least squares use it signed).
+
+    Args:
+      F: [..., 3, 3] hypotheses; x0, x1: [M, 2] coordinates in F's units.
+
+    Returns:
+      [..., M] distances in the coordinates' units; NaN where undefined (non-finite points or
+      hypotheses, zero epipolar lines).
+    """
+    xp = _xp(F, x0, x1)
+    # Non-finite points give NaN residuals, which callers filter; no warning for them.
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        l1, l0, c = epipolar_lines(F, x0, x1)
+        den = l1[0] ** 2 + l1[1] ** 2 + l0[0] ** 2 + l0[1] ** 2
+        ok = den > 0
+        return xp.where(ok, c / xp.sqrt(xp.where(ok, den, 1.0)), xp.nan)
+
+
 def essential_from_pose(R: Array, t: Array) -> Array:
     """E = [t]_x R, so that x1n^T E x0n = 0 for normalised points of a pose x1 = R x0 + t.
 
@@ -221,6 +276,32 @@ def translation_error_deg(t: Array, t_gt: Array) -> Array:
     return xp.minimum(a, 180.0 - a)
 
 
+def pose_from_essential_and_matches(
+    E: Array, kpts0: Array, kpts1: Array, K0: Array, K1: Array
+) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) of essential matrices, decomposed with the cheirality test on a pair's finite
+    correspondences: the one "finite mask -> normalise -> `pose_from_essential`" path of pool
+    errors, `selection.select` and the analyses (NumPy, float64).
+
+    Args:
+      E: [..., 3, 3] essential matrices, any (non-zero, finite) scale.
+      kpts0, kpts1: [M, 2] correspondences, pixels (non-finite rows are ignored).
+      K0, K1: [3, 3] intrinsics, pixels.
+
+    Returns:
+      (R [..., 3, 3], t [..., 3] unit), x1 = R x0 + t.
+    """
+    E = np.asarray(E, dtype=np.float64)
+    # Unit scale keeps the SVD well conditioned whatever the hypothesis' arbitrary scale.
+    E = E / np.linalg.norm(E, axis=(-2, -1), keepdims=True)
+    kpts0 = np.asarray(kpts0, dtype=np.float64).reshape(-1, 2)
+    kpts1 = np.asarray(kpts1, dtype=np.float64).reshape(-1, 2)
+    finite = np.all(np.isfinite(kpts0), axis=1) & np.all(np.isfinite(kpts1), axis=1)
+    R, t, _ = pose_from_essential(E, normalize_points(kpts0[finite], K0),
+                                  normalize_points(kpts1[finite], K1))
+    return np.asarray(R), np.asarray(t)
+
+
 def pose_errors_of_fundamentals(
     F: Array, K0: Array, K1: Array, kpts0: Array, kpts1: Array, T_0to1: Array
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -243,20 +324,13 @@ def pose_errors_of_fundamentals(
     K0 = np.asarray(K0, dtype=np.float64)
     K1 = np.asarray(K1, dtype=np.float64)
     T = np.asarray(T_0to1, dtype=np.float64)
-    kpts0 = np.asarray(kpts0, dtype=np.float64).reshape(-1, 2)
-    kpts1 = np.asarray(kpts1, dtype=np.float64).reshape(-1, 2)
     E = essential_from_fundamental(F, K0, K1)
     scale = np.linalg.norm(E.reshape(len(E), 9), axis=-1)
     valid = np.isfinite(scale) & (scale > 0)
-    # Unit scale keeps the SVD well conditioned whatever the hypothesis' arbitrary scale.
-    E = np.where(valid[:, None, None], E / np.where(valid, scale, 1.0)[:, None, None], np.eye(3))
-    finite = np.all(np.isfinite(kpts0), axis=1) & np.all(np.isfinite(kpts1), axis=1)
-    x0n = normalize_points(kpts0[finite], K0)
-    x1n = normalize_points(kpts1[finite], K1)
     err_R = np.full(len(F), 180.0)
     err_t = np.full(len(F), 180.0)
     if valid.any():
-        R, t, _ = pose_from_essential(E[valid], x0n, x1n)
+        R, t = pose_from_essential_and_matches(E[valid], kpts0, kpts1, K0, K1)
         err_R[valid] = rotation_error_deg(R, T[:3, :3])
         err_t[valid] = translation_error_deg(t, T[:3, 3])
     return err_R, err_t

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from fsnet_jax.geometry.two_view import (
     essential_from_pose,
@@ -26,13 +27,6 @@ from fsnet_jax.geometry.two_view import (
 )
 
 POOL_KEYS = ("K0", "K1", "T_0to1", "keypoints0", "keypoints1")
-
-
-def _axis_angle(axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """Rodrigues' rotation about unit `axis` [3] by `angle_rad`: [3, 3]."""
-    x, y, z = axis
-    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return np.eye(3) + np.sin(angle_rad) * k + (1.0 - np.cos(angle_rad)) * (k @ k)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -62,10 +56,11 @@ def perturbed_fundamentals(T_0to1: np.ndarray, K0: np.ndarray, K1: np.ndarray,
     out = np.empty((count, 3, 3))
     for i in range(count):
         a_R = np.radians(rng.uniform(0.0, max_rotation_deg))
-        R_h = _axis_angle(_unit(rng.normal(size=3)), a_R) @ R
+        R_h = Rotation.from_rotvec(a_R * _unit(rng.normal(size=3))).as_matrix() @ R
         perp = rng.normal(size=3)
         perp = _unit(perp - perp.dot(t_dir) * t_dir)
-        t_h = _axis_angle(perp, np.radians(rng.uniform(0.0, max_translation_deg))) @ t_dir
+        t_h = Rotation.from_rotvec(
+            np.radians(rng.uniform(0.0, max_translation_deg)) * perp).as_matrix() @ t_dir
         F = fundamental_from_essential(essential_from_pose(R_h, t_h), K0, K1)
         out[i] = F / np.linalg.norm(F)
     return out
