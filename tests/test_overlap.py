@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fsnet_jax.data.overlap import filter_by_overlap, overlap_from_depth, pair_overlap
+from fsnet_jax.data.overlap import overlap_from_depth, pair_overlap
 from fsnet_jax.data.pair import PairRecord
 
 K = np.array([[100.0, 0.0, 31.5], [0.0, 100.0, 23.5], [0.0, 0.0, 1.0]])
@@ -90,13 +90,8 @@ def _record(tmp_path, name, overlap, tx):
     )
 
 
-def test_pair_overlap_and_filtering(tmp_path):
+def test_pair_overlap(tmp_path):
     a = _record(tmp_path, "a", 0.9, -0.5)  # true overlap 39/64 ~ 0.61, index says 0.9
     b = _record(tmp_path, "b", None, -1.0)  # 50 px shift: 14/64 ~ 0.22, no index score
     assert pair_overlap(a, step=1) == pytest.approx(39 / 64)
-    kept = list(filter_by_overlap([a, b], (0.1, 0.4), step=1))
-    assert [r.name for r in kept] == ["b"]
-    assert kept[0].overlap == pytest.approx(14 / 64)
-    # The index score is trusted unless asked to recompute.
-    assert [r.name for r in filter_by_overlap([a, b], (0.8, 1.0), step=1)] == ["a"]
-    assert list(filter_by_overlap([a, b], (0.8, 1.0), step=1, recompute=True)) == []
+    assert pair_overlap(b, step=1) == pytest.approx(14 / 64)

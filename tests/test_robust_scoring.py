@@ -13,7 +13,6 @@ from fsnet_jax.geometry.robust_scoring import (
     inlier_mask,
     magsac_loss,
     magsac_scores,
-    magsac_weight,
     ransac_scores,
 )
 from fsnet_jax.geometry.two_view import normalize_points
@@ -98,9 +97,6 @@ def test_magsac_loss_shape():
     np.testing.assert_allclose(rho[~inside], rho[~inside][0], rtol=0, atol=1e-6)  # flat after
     assert rho[~inside][0] == pytest.approx(float(magsac_loss(TAU, TAU)), rel=1e-6)
     assert np.all(rho <= rho.max()) and float(magsac_loss(np.inf, TAU)) == pytest.approx(rho[-1])
-    w = np.asarray(magsac_weight(r, TAU))
-    assert np.all(w[inside][:-1] > 0) and np.all(w[~inside] == 0)
-    assert np.all(np.diff(w[inside]) <= 1e-7)  # weights fall with the residual
 
 
 def test_magsac_loss_is_the_integral_of_the_marginalised_weight():
@@ -126,9 +122,6 @@ def test_magsac_loss_is_the_integral_of_the_marginalised_weight():
     for x in (0.3, 1.0, 1.7, 2.5, 2.95):
         closed = float(magsac_loss(x, TAU)) / float(magsac_loss(TAU, TAU))
         assert closed == pytest.approx(rho(x) / rho_max, rel=1e-4, abs=1e-6)
-    # The closed-form weight is the same function up to the normalising constant.
-    ratios = [float(magsac_weight(x, TAU)) / (weight(x) - w_tau) for x in (0.5, 1.5, 2.5)]
-    np.testing.assert_allclose(ratios, ratios[0], rtol=1e-4)
 
 
 def test_magsac_quality_drops_when_inliers_get_noisier():

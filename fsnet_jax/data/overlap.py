@@ -10,9 +10,6 @@ and the ground-truth correspondences of a pair can never disagree.
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Iterable, Iterator
-
 import numpy as np
 
 from fsnet_jax.data.pair import PairRecord, load_depth
@@ -68,30 +65,3 @@ def pair_overlap(record: PairRecord, step: int = 4, rel_depth_tol: float = 0.2) 
     depth1 = load_depth(record.depth1_path)
     return overlap_from_depth(depth0, depth1, record.K0, record.K1, record.T_0to1, step=step,
                               rel_depth_tol=rel_depth_tol)
-
-
-def filter_by_overlap(
-    records: Iterable[PairRecord],
-    overlap_range: tuple[float, float],
-    step: int = 4,
-    rel_depth_tol: float = 0.2,
-    recompute: bool = False,
-) -> Iterator[PairRecord]:
-    """Yields the records whose overlap lies in [min, max].
-
-    A record's own `overlap` (its index score) is used unless it is None or `recompute` is set;
-    then the overlap is computed from depth (`pair_overlap`) and stored in the yielded record.
-    Records without either are dropped, as are records whose depth cannot be read.
-    """
-    lo, hi = overlap_range
-    for record in records:
-        value = record.overlap
-        if value is None or recompute:
-            if not record.has_depth:
-                continue
-            try:
-                value = pair_overlap(record, step=step, rel_depth_tol=rel_depth_tol)
-            except (ValueError, OSError):
-                continue
-        if lo <= value <= hi:
-            yield record if value == record.overlap else dataclasses.replace(record, overlap=value)

@@ -56,24 +56,6 @@ def _upper_gamma(a, x):
     return gammaincc(a, x) * jnp.exp(gammaln(a))
 
 
-def magsac_weight(r: jax.Array, tau_max: float, k: float = MAGSAC_K, n: int = MAGSAC_DOF):
-    """MAGSAC++ IRLS weight w(r) (module docstring), 0 from tau_max on.
-
-    Args:
-      r: [...] residuals (same units as tau_max); tau_max: the largest threshold; k, n: see module.
-
-    Returns:
-      [...] weights (units 1 / tau_max).
-    """
-    r = jnp.asarray(r, jnp.result_type(r, jnp.float32))
-    sigma = tau_max / k
-    x = jnp.minimum(r, tau_max) ** 2 / (2.0 * sigma**2)
-    w = 2.0 ** ((n + 1) / 2) / sigma * 0.5 * (
-        _upper_gamma((n - 1) / 2, x) - _upper_gamma((n - 1) / 2, k**2 / 2)
-    )
-    return jnp.where(r < tau_max, jnp.maximum(w, 0.0), 0.0)
-
-
 def magsac_loss(r: jax.Array, tau_max: float, k: float = MAGSAC_K, n: int = MAGSAC_DOF):
     """MAGSAC++ loss rho(r) (module docstring): increasing on [0, tau_max), constant after.
 

@@ -51,13 +51,12 @@ def make_train_step(model: FSNet, tx: optax.GradientTransformation, loss_fn: Los
     """
     def train_step(state: TrainState, batch: Batch):
         batch = flatten_hypotheses(batch)
-        rng, step_rng = jax.random.split(state.rng)
 
         def objective(params):
             pred, updates = model.apply(
                 {"params": params, "batch_stats": state.batch_stats},
                 batch["image_a"], batch["image_b"], batch["fundamental"], batch_geometry(batch),
-                train=True, mutable=["batch_stats"], rngs={"dropout": step_rng})
+                train=True, mutable=["batch_stats"])
             pred = pred.astype(jnp.float32)
             return loss_fn(pred, batch).mean(), (updates["batch_stats"], pred)
 
@@ -67,7 +66,7 @@ def make_train_step(model: FSNet, tx: optax.GradientTransformation, loss_fn: Los
         params = optax.apply_updates(state.params, updates)
         grad_norm = optax.tree.norm(grads)
         new_state = state.replace(step=state.step + 1, params=params, batch_stats=batch_stats,
-                                  opt_state=opt_state, rng=rng)
+                                  opt_state=opt_state)
         metrics = {"loss": loss, "grad_norm": grad_norm, "pred_t": pred[:, 0].mean(),
                    "pred_R": pred[:, 1].mean(),
                    "finite": (jnp.isfinite(loss) & jnp.isfinite(grad_norm)).astype(jnp.float32)}
