@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 
@@ -79,8 +80,6 @@ def write_npz(path: str | os.PathLike, **arrays: Any) -> None:
 
 def write_image(path: str | os.PathLike, image_bgr: np.ndarray) -> None:
     """Writes a BGR (or grayscale, or uint16) image atomically; the format follows `path`."""
-    import cv2
-
     with atomic_path(path) as tmp:
         # OpenCV picks the encoder from the extension, which must therefore be the real one.
         ok, buf = cv2.imencode(Path(path).suffix or ".png", image_bgr)

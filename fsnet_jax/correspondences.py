@@ -14,6 +14,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from fsnet_jax.errors import InputError
@@ -77,8 +78,6 @@ def sift_correspondences(
     Returns:
       (kpts0 [M, 2], kpts1 [M, 2], scores [M]): float64 pixel coordinates (x, y) and 1 - d1/d2.
     """
-    import cv2
-
     g0 = _to_gray_uint8(image0, "image0")
     g1 = _to_gray_uint8(image1, "image1")
     sift = cv2.SIFT_create(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 
@@ -38,8 +39,6 @@ def draw_epipolar_lines(image_a: np.ndarray, image_b: np.ndarray, fundamental: n
       HxWx3 uint8 BGR canvas (ready for `cv2.imwrite`). Points in A and their lines in B are drawn
       with filled circles; points in B and their lines in A with hollow ones, same colour per pair.
     """
-    import cv2
-
     fundamental = np.asarray(fundamental, np.float64)
     a = cv2.cvtColor(np.ascontiguousarray(image_a), cv2.COLOR_RGB2BGR)
     b = cv2.cvtColor(np.ascontiguousarray(image_b), cv2.COLOR_RGB2BGR)

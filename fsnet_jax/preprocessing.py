@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 
 from fsnet_jax.errors import InputError
@@ -61,8 +62,6 @@ def preprocess(image: np.ndarray, size: int = 256, name: str = "image") -> Prepr
     Returns:
       `Preprocessed`.
     """
-    import cv2
-
     rgb = to_rgb_uint8(image, name)
     h, w = rgb.shape[:2]
     s = min(h, w)
@@ -78,8 +77,6 @@ def preprocess(image: np.ndarray, size: int = 256, name: str = "image") -> Prepr
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Reads an image file as HxWx3 RGB uint8; a clear error names the file if it cannot."""
-    import cv2
-
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise InputError(f"image file {path} does not exist")

@@ -18,6 +18,23 @@ from typing import Any
 
 import numpy as np
 
+from fsnet_jax.geometry.refinement import refine_essential, refine_fundamental
+from fsnet_jax.geometry.robust_scoring import (
+    essential_threshold,
+    inlier_mask,
+    magsac_scores,
+    ransac_scores,
+)
+from fsnet_jax.geometry.two_view import (
+    essential_from_fundamental,
+    fundamental_from_essential,
+    normalize_points,
+    pose_from_essential_and_matches,
+    rotation_error_deg,
+    sampson_signed,
+    translation_error_deg,
+)
+
 Scorer = Callable[[dict[str, Any]], np.ndarray]
 # Errors reported for a pair whose pool is empty: the worst possible, so metrics count a failure.
 FAILED_ERROR_DEG = 180.0
@@ -104,9 +121,6 @@ def scoring_inputs(pool: dict[str, Any], threshold_px: float):
       (models [H, 3, 3], x0 [M, 2], x1 [M, 2], threshold): F, pixels and the pixel threshold for
       fundamental pools; E, normalised coordinates and threshold / mean focal for essential pools.
     """
-    from fsnet_jax.geometry.robust_scoring import essential_threshold
-    from fsnet_jax.geometry.two_view import normalize_points
-
     kpts0 = np.asarray(pool["keypoints0"], dtype=np.float64)
     kpts1 = np.asarray(pool["keypoints1"], dtype=np.float64)
     if str(pool["kind"]) == "essential":
@@ -122,8 +136,6 @@ def scoring_inputs(pool: dict[str, Any], threshold_px: float):
 
 def ransac_scorer(threshold_px: float = 1.0) -> Scorer:
     """RANSAC scorer: inlier counts at `threshold_px` pixels (Sampson distance)."""
-    from fsnet_jax.geometry.robust_scoring import ransac_scores
-
     def scorer(pool: dict[str, Any]) -> np.ndarray:
         models, x0, x1, thr = scoring_inputs(pool, threshold_px)
         return ransac_scores(models, x0, x1, thr)
@@ -135,8 +147,6 @@ def ransac_scorer(threshold_px: float = 1.0) -> Scorer:
 def magsac_scorer(tau_max_px: float = 3.0, k: float = 3.64, n: int = 4) -> Scorer:
     """MAGSAC++ scorer: quality with the largest threshold `tau_max_px` pixels (k, n: see
     `geometry.robust_scoring`)."""
-    from fsnet_jax.geometry.robust_scoring import magsac_scores
-
     def scorer(pool: dict[str, Any]) -> np.ndarray:
         models, x0, x1, tau = scoring_inputs(pool, tau_max_px)
         return magsac_scores(models, x0, x1, tau_max=tau, k=k, n=n)
@@ -147,8 +157,6 @@ def magsac_scorer(tau_max_px: float = 3.0, k: float = 3.64, n: int = 4) -> Score
 
 def _msac_cost(models, x0, x1, threshold):
     """Truncated squared Sampson cost per model, to accept a refinement only if it helps."""
-    from fsnet_jax.geometry.two_view import sampson_signed
-
     costs = []
     for M in models:
         r = sampson_signed(M, x0, x1)
@@ -176,16 +184,6 @@ def select(
       A `Selection`. An empty pool gives index -1, no model and, with ground truth,
       errors of 180 degrees.
     """
-    from fsnet_jax.geometry.refinement import refine_essential, refine_fundamental
-    from fsnet_jax.geometry.robust_scoring import inlier_mask
-    from fsnet_jax.geometry.two_view import (
-        essential_from_fundamental,
-        fundamental_from_essential,
-        pose_from_essential_and_matches,
-        rotation_error_deg,
-        translation_error_deg,
-    )
-
     kind = str(pool["kind"])
     kpts0 = np.asarray(pool["keypoints0"], dtype=np.float64)
     kpts1 = np.asarray(pool["keypoints1"], dtype=np.float64)

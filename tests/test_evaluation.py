@@ -10,7 +10,7 @@ from fsnet_jax.atomic_io import write_image
 from fsnet_jax.errors import InputError
 from fsnet_jax.evaluation import analyses, tables
 from fsnet_jax.evaluation.methods import (
-    FSNetPoolScorer,
+    FSNetPoolPredictor,
     MethodConfig,
     PairContext,
     check_methods,
@@ -25,7 +25,7 @@ from fsnet_jax.selection import best_index
 NUM = 40
 
 
-class GroundTruthFSNet(FSNetPoolScorer):
+class GroundTruthFSNet(FSNetPoolPredictor):
     """Predicts each hypothesis' true (e_t, e_R) plus `offset`; counts what it is asked."""
 
     def __init__(self, offset: float = 0.0, read_images: bool = False):

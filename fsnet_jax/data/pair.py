@@ -17,6 +17,7 @@ import dataclasses
 import os
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from fsnet_jax.errors import InputError
@@ -99,8 +100,6 @@ def relative_pose(T_a: np.ndarray, T_b: np.ndarray, convention: str) -> np.ndarr
 
 def load_image(path: str | os.PathLike) -> np.ndarray:
     """Reads an image file as uint8 RGB [H, W, 3]; raises InputError naming the file otherwise."""
-    import cv2
-
     path = Path(path)
     try:
         buf = np.fromfile(path, dtype=np.uint8)
@@ -124,8 +123,6 @@ def load_depth(path: str | os.PathLike) -> np.ndarray:
     if not path.is_file():
         raise InputError(f"{path}: depth file not found")
     if suffix == ".png":
-        import cv2
-
         raw = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
         if raw is None:
             raise InputError(f"{path}: not a decodable depth PNG")

@@ -26,6 +26,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from fsnet_jax.data.overlap import overlap_from_depth
@@ -169,8 +170,6 @@ def scene_rng(seed: int, scene_index: int) -> np.random.Generator:
 
 
 def _pyramid(image: np.ndarray) -> tuple[np.ndarray, ...]:
-    import cv2
-
     levels = [np.ascontiguousarray(image, dtype=np.float32)]
     while min(levels[-1].shape[:2]) >= 8:
         levels.append(cv2.pyrDown(levels[-1]))
@@ -180,7 +179,6 @@ def _pyramid(image: np.ndarray) -> tuple[np.ndarray, ...]:
 @functools.cache
 def photo_textures() -> tuple[tuple[np.ndarray, ...], ...]:
     """Mip pyramids of the photographs bundled with scikit-image (RGB float32 in [0, 1])."""
-    import cv2
     import skimage
 
     folder = Path(skimage.__file__).parent / "data"
@@ -198,8 +196,6 @@ def photo_textures() -> tuple[tuple[np.ndarray, ...], ...]:
 
 def _noise_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
     """Band-limited multi-scale noise between two random colours (marble / plaster look)."""
-    import cv2
-
     field = np.zeros((size, size), np.float32)
     for sigma, weight in ((1.0, 0.3), (3.0, 0.5), (9.0, 0.8), (27.0, 1.0)):
         layer = cv2.GaussianBlur(

@@ -27,6 +27,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from fsnet_jax.atomic_io import atomic_path
@@ -105,8 +106,6 @@ def is_degenerate(kpts0: np.ndarray, kpts1: np.ndarray, inliers: np.ndarray,
       kpts0, kpts1: [M, 2] correspondences, pixels; inliers: [M] bool of the model's inliers.
       threshold_px: homography RANSAC threshold, pixels; ratio: fraction of inliers it must keep.
     """
-    import cv2
-
     idx = np.flatnonzero(inliers)
     if len(idx) < 5:
         return True

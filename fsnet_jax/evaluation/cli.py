@@ -217,12 +217,12 @@ def _source(args: argparse.Namespace, cache: Path):
 def _fsnet(weights: str, chunk_size: int):
     from fsnet_jax import load_checkpoint
     from fsnet_jax.config import config_to_dict
-    from fsnet_jax.evaluation.methods import FSNetPoolScorer
+    from fsnet_jax.evaluation.methods import FSNetPoolPredictor
     from fsnet_jax.scoring import FSNetScorer
 
     config, variables = load_checkpoint(weights)
     scorer = FSNetScorer(config, variables, chunk_size=chunk_size)
-    return FSNetPoolScorer(scorer), config_to_dict(config)
+    return FSNetPoolPredictor(scorer), config_to_dict(config)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -30,10 +30,13 @@ import time
 import zlib
 from typing import Any
 
+import jax
 import numpy as np
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
+from fsnet_jax.models.fsnet import Geometry
+from fsnet_jax.preprocessing import preprocess, read_image
 from fsnet_jax.selection import (
     Selection,
     best_index,
@@ -94,8 +97,10 @@ def check_methods(methods: list[str] | tuple[str, ...]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(methods))
 
 
-class FSNetPoolScorer:
-    """FSNet for pools: loads and encodes a pair's images once, scores any subset of hypotheses.
+class FSNetPoolPredictor:
+    """FSNet for pools: loads and encodes a pair's images once, predicts the errors (e_t, e_R),
+    degrees, lower is better, of any subset of hypotheses (`PairContext.fsnet_scores` turns
+    them into scores, higher is better).
 
     Args:
       scorer: an `fsnet_jax.scoring.FSNetScorer`.
@@ -110,8 +115,6 @@ class FSNetPoolScorer:
     def warmup(self) -> None:
         """Compiles the encoder and one scoring chunk on a blank pair, so that per-pair timings
         measure running, not JIT compilation."""
-        from fsnet_jax.models.fsnet import Geometry
-
         s = self.scorer.image_size
         blank = np.zeros((1, s, s, 3), np.float32)
         features = self.scorer.encode(blank, blank)
@@ -135,11 +138,6 @@ class FSNetPoolScorer:
         Raises:
           InputError naming the image file when it is missing or unreadable.
         """
-        import jax
-
-        from fsnet_jax.models.fsnet import Geometry
-        from fsnet_jax.preprocessing import preprocess, read_image
-
         key = self.image_paths(pool)
         if key not in self._encodings:
             size = self.scorer.image_size
@@ -165,6 +163,10 @@ class FSNetPoolScorer:
         return self.scorer.score_encoded(features, fs, geometry)
 
 
+# The name this class had before (it returns errors, not scores); for code written against it.
+FSNetPoolScorer = FSNetPoolPredictor
+
+
 def top_k(scores: np.ndarray, k: int) -> np.ndarray:
     """Indices of the k highest scores, best first (ties by index, so runs are reproducible)."""
     scores = np.asarray(scores, dtype=np.float64)
@@ -183,7 +185,7 @@ class PairContext:
     """
 
     def __init__(self, name: str, pool: dict[str, Any], config: MethodConfig,
-                 fsnet: FSNetPoolScorer | None = None):
+                 fsnet: FSNetPoolPredictor | None = None):
         self.name = name
         self.pool = pool
         self.config = config

@@ -13,20 +13,23 @@ import logging
 import time
 import zipfile
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.evaluation.analyses import NEEDS_FSNET
 from fsnet_jax.evaluation.methods import (
     FSNET_METHODS,
     TIMING_KEYS,
-    FSNetPoolScorer,
+    FSNetPoolPredictor,
     MethodConfig,
     PairContext,
 )
 from fsnet_jax.evaluation.sources import PoolRef
+from fsnet_jax.pools import load_pool
 
 log = logging.getLogger(__name__)
 GOOD_POSE_DEG = 10.0
@@ -63,7 +66,7 @@ def _selection_record(selection) -> dict[str, Any]:
 
 
 def evaluate_pair(ref: PoolRef, methods: Sequence[str], config: MethodConfig,
-                  fsnet: FSNetPoolScorer | None, hooks: dict[str, Any]) -> dict[str, Any]:
+                  fsnet: FSNetPoolPredictor | None, hooks: dict[str, Any]) -> dict[str, Any]:
     """Runs every method (and every analysis hook) on one pair.
 
     Args:
@@ -79,10 +82,6 @@ def evaluate_pair(ref: PoolRef, methods: Sequence[str], config: MethodConfig,
     Raises:
       PairSkipped for a pair that cannot be evaluated (the caller reports and skips it).
     """
-    from pathlib import Path
-
-    from fsnet_jax.pools import load_pool
-
     try:
         pool = load_pool(ref.path)
     except InputError as err:
@@ -134,15 +133,13 @@ def evaluate_pair(ref: PoolRef, methods: Sequence[str], config: MethodConfig,
 
 
 def evaluate_pairs(pairs: Sequence[PoolRef], methods: Sequence[str], config: MethodConfig,
-                   fsnet: FSNetPoolScorer | None = None, hooks: dict[str, Any] | None = None,
+                   fsnet: FSNetPoolPredictor | None = None, hooks: dict[str, Any] | None = None,
                    progress: bool = True) -> tuple[list[dict[str, Any]], dict[str, dict[str, str]]]:
     """Evaluates every pair (see `evaluate_pair`) with a progress bar.
 
     Returns:
       (records of the evaluated pairs, {pair name: {'reason', 'detail'}} of the skipped ones).
     """
-    from tqdm import tqdm
-
     hooks = hooks or {}
     records: list[dict[str, Any]] = []
     skipped: dict[str, dict[str, str]] = {}

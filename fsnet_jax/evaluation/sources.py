@@ -22,7 +22,12 @@ import os
 from pathlib import Path
 from typing import Any
 
+from fsnet_jax.data import readers
+from fsnet_jax.data.build_pools import SKIPPED_NAME, BuildConfig, build_pools, pool_path
+from fsnet_jax.data.layouts import write_synthetic
+from fsnet_jax.data.synthetic import SynthConfig
 from fsnet_jax.errors import InputError
+from fsnet_jax.pools import POOL_INDEX_NAME, read_pool_index
 
 # Bump when the embedded benchmark's settings change, so an old cache is not reused.
 BENCHMARK_VERSION = 1
@@ -70,8 +75,6 @@ def _digest(obj: Any) -> str:
 
 
 def _read_skipped(folder: Path) -> dict[str, dict[str, str]]:
-    from fsnet_jax.data.build_pools import SKIPPED_NAME
-
     path = folder / SKIPPED_NAME
     if not path.is_file():
         return {}
@@ -95,8 +98,6 @@ def from_records(records: list, out: str | os.PathLike, kind: str, num: int, see
       workers: pool-building processes.
       description: extra metadata for the run record.
     """
-    from fsnet_jax.data.build_pools import BuildConfig, build_pools, pool_path
-
     if not records:
         raise InputError("no pairs to evaluate: the dataset (after --limit) is empty")
     config = BuildConfig(kinds=(kind,), num=num, seed=seed, matches_dir=matches_dir)
@@ -121,10 +122,6 @@ def synthetic_benchmark(cache: str | os.PathLike, kind: str = "fundamental",
     `cache/synthetic_benchmark/v<version>_s<seed>_<scenes>x<pairs>/`; `synth_config.json`, which
     `write_synthetic` writes last, marks a complete generation.
     """
-    from fsnet_jax.data import readers
-    from fsnet_jax.data.layouts import write_synthetic
-    from fsnet_jax.data.synthetic import SynthConfig
-
     root = (Path(cache) / "synthetic_benchmark"
             / f"v{BENCHMARK_VERSION}_s{seed}_{scenes}x{pairs_per_scene}")
     data = root / "data"
@@ -157,8 +154,6 @@ def from_pools_dir(folder: str | os.PathLike, kind: str | None) -> Source:
       InputError naming the folder when neither index exists, or when a one-kind folder holds
       another kind than `kind`.
     """
-    from fsnet_jax.pools import POOL_INDEX_NAME, read_pool_index
-
     folder = Path(folder)
     if kind is None:
         present = [k for k in ("fundamental", "essential")

@@ -9,6 +9,7 @@ Convention: x1^T F x0 = 0 (and x1n^T E x0n = 0).
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 # Relative smallest singular value below which a sample's constraint matrix counts as rank
@@ -117,8 +118,6 @@ def five_point(x0n: np.ndarray, x1n: np.ndarray) -> np.ndarray:
     Returns:
       [k, 3, 3] essential matrices, k in 0..10 (0: degenerate sample).
     """
-    import cv2
-
     x0n = _as_sample(x0n, 5)
     x1n = _as_sample(x1n, 5)
     if x0n is None or x1n is None:

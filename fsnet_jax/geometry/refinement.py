@@ -12,13 +12,14 @@ keep the model on its manifold during LM:
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from fsnet_jax.geometry.minimal_solvers import (
     epipolar_design_matrix,
     hartley_normalization,
 )
-from fsnet_jax.geometry.two_view import sampson_signed
+from fsnet_jax.geometry.two_view import normalize_points, sampson_signed
 
 
 def eight_point(x0: np.ndarray, x1: np.ndarray) -> np.ndarray | None:
@@ -74,8 +75,6 @@ def _svd_rotations(M: np.ndarray):
 
 
 def _levenberg_marquardt(residual_fn, p0: np.ndarray, max_iter: int) -> np.ndarray:
-    from scipy.optimize import least_squares
-
     try:
         result = least_squares(residual_fn, p0, method="lm", max_nfev=max_iter * (len(p0) + 1))
     except (ValueError, np.linalg.LinAlgError):
@@ -213,8 +212,6 @@ def refine_essential(
     Returns:
       [3, 3] refined E on the essential manifold, unit Frobenius norm.
     """
-    from fsnet_jax.geometry.two_view import normalize_points
-
     x0 = np.asarray(kpts0, dtype=np.float64).reshape(-1, 2)
     x1 = np.asarray(kpts1, dtype=np.float64).reshape(-1, 2)
     ok = np.all(np.isfinite(x0), axis=1) & np.all(np.isfinite(x1), axis=1)

@@ -30,7 +30,7 @@ import numpy as np
 
 from fsnet_jax.atomic_io import write_json
 from fsnet_jax.errors import InputError
-from fsnet_jax.evaluation.methods import FSNET_METHODS, FSNetPoolScorer, MethodConfig
+from fsnet_jax.evaluation.methods import FSNET_METHODS, FSNetPoolPredictor, MethodConfig
 from fsnet_jax.evaluation.runner import evaluate_pairs
 from fsnet_jax.evaluation.sources import PoolRef
 from fsnet_jax.evaluation.tables import AUC_KEYS, method_errors, summarise
@@ -116,7 +116,7 @@ def evaluate_entries(scorer: Any, entries: Sequence[PoolEntry], methods: Sequenc
         if scorer is None:
             raise InputError(f"validation methods {methods}: FSNet methods need a scorer")
         # A fresh pool scorer per call: its cached encodings belong to these weights only.
-        fsnet = FSNetPoolScorer(scorer)
+        fsnet = FSNetPoolPredictor(scorer)
     config = MethodConfig(refine=bool(refine), loss=loss, seed=int(seed))
     return evaluate_pairs(pool_refs(entries), methods, config, fsnet, hooks or {},
                           progress=progress)
