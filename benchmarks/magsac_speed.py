@@ -90,7 +90,7 @@ def main() -> None:
     import jax.numpy as jnp
 
     from fsnet_jax.geometry.robust_scoring import _magsac_kernel, _padded, magsac_scores
-    from fsnet_jax.pools import generate_pool
+    from fsnet_jax.hypotheses import generate_pool
 
     k0, k1 = synthetic_matches(args.matches)
     t0 = time.perf_counter()

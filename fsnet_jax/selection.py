@@ -174,7 +174,7 @@ def select(
     """Scores a pool, picks the best hypothesis, refines it and measures it.
 
     Args:
-      pool: a hypothesis pool (`pools.generate_pool` / `pools.load_pool`).
+      pool: a hypothesis pool (`hypotheses.generate_pool` / `hypotheses.load_pool`).
       scorer: callable(pool) -> [H] scores, higher is better (NaN counts as worst).
       refine: refine the selected hypothesis on its inliers.
       inlier_threshold_px: Sampson threshold (pixels) defining the inliers used by the

@@ -20,7 +20,7 @@ from fsnet_jax.data.build_pools import (
 from fsnet_jax.data.pair import load_depth
 from fsnet_jax.data.synthetic import SynthConfig
 from fsnet_jax.geometry.dense_correspondences import dense_correspondences
-from fsnet_jax.pools import load_pool, read_pool_index
+from fsnet_jax.hypotheses import load_pool, read_pool_index
 
 CONFIG = SynthConfig(image_size=(96, 72), noise=0.0)
 NUM = 40

@@ -75,7 +75,7 @@ def test_score_essentials_equals_fundamentals(pair_files, weights, tmp_path):
 
 
 def test_score_reads_a_pool(pair_files, weights, tmp_path):
-    from fsnet_jax.pools import generate_pool, save_pool
+    from fsnet_jax.hypotheses import generate_pool, save_pool
 
     rng = np.random.default_rng(5)
     pts = rng.uniform([-1, -1, 4], [1, 1, 8], (60, 3))

@@ -18,8 +18,8 @@ from fsnet_jax.evaluation.methods import (
 )
 from fsnet_jax.evaluation.runner import evaluate_pairs
 from fsnet_jax.evaluation.sources import PoolRef, from_pools_dir
+from fsnet_jax.hypotheses import generate_pool, pool_index_entry, save_pool, write_pool_index
 from fsnet_jax.metrics import mean_average_accuracy, split_masks
-from fsnet_jax.pools import generate_pool, pool_index_entry, save_pool, write_pool_index
 from fsnet_jax.selection import best_index
 
 NUM = 40

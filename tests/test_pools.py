@@ -7,7 +7,7 @@ import pytest
 from geometry_synthetic import make_scene, model_distance
 
 from fsnet_jax.errors import InputError
-from fsnet_jax.pools import (
+from fsnet_jax.hypotheses import (
     POOL_INDEX_NAME,
     add_to_pool_index,
     generate_pool,
@@ -162,3 +162,17 @@ def test_truncated_pool_is_an_input_error(tmp_path):
     cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     with pytest.raises(InputError, match="cut.npz"):
         load_pool(cut)
+
+
+def test_the_lazy_reader_reads_only_the_asked_keys(tmp_path):
+    from fsnet_jax.hypotheses import read_pool_arrays
+
+    s = make_scene(0, n=40)
+    pool = generate_pool(s.kpts0, s.kpts1, num=10, seed=0, K0=s.K0, K1=s.K1, T_0to1=s.T)
+    save_pool(tmp_path / "p.npz", pool)
+    got = read_pool_arrays(tmp_path / "p.npz", ("kind", "fundamentals", "re1", "gt_index"))
+    assert set(got) == {"kind", "fundamentals", "re1", "gt_index"}
+    assert got["kind"] == "fundamental" and isinstance(got["kind"], str)
+    assert got["gt_index"] == -1 and isinstance(got["gt_index"], int)
+    assert got["re1"] is None  # no depth, no RE1
+    np.testing.assert_array_equal(got["fundamentals"], pool["fundamentals"])

@@ -16,7 +16,7 @@ from fsnet_jax.geometry.robust_scoring import (
     ransac_scores,
 )
 from fsnet_jax.geometry.two_view import normalize_points
-from fsnet_jax.pools import generate_pool
+from fsnet_jax.hypotheses import generate_pool
 
 TAU = 3.0
 

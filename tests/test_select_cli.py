@@ -12,7 +12,7 @@ from geometry_synthetic import make_scene
 from fsnet_jax.commands import hypotheses as hypotheses_cmd
 from fsnet_jax.commands import select as select_cmd
 from fsnet_jax.errors import InputError
-from fsnet_jax.pools import generate_pool, load_pool, read_pool_index
+from fsnet_jax.hypotheses import generate_pool, load_pool, read_pool_index
 from fsnet_jax.selection import Selection, magsac_scorer, ransac_scorer, select
 
 

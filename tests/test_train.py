@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fsnet_jax.pools import pool_index_entry, save_pool, write_pool_index
+from fsnet_jax.hypotheses import pool_index_entry, save_pool, write_pool_index
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))

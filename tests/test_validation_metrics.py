@@ -56,7 +56,7 @@ def val_entries(tmp_path_factory):
     from geometry_synthetic import make_scene
 
     from fsnet_jax.atomic_io import write_image
-    from fsnet_jax.pools import generate_pool, save_pool
+    from fsnet_jax.hypotheses import generate_pool, save_pool
     from fsnet_jax.training.input_pipeline import PoolEntry
 
     root = tmp_path_factory.mktemp("val")
@@ -73,8 +73,8 @@ def val_entries(tmp_path_factory):
 
 
 def test_validation_skips_documented_failures_with_reasons_and_lets_bugs_raise(val_entries):
+    from fsnet_jax.hypotheses import load_pool
     from fsnet_jax.metrics import mean_average_accuracy
-    from fsnet_jax.pools import load_pool
     from fsnet_jax.training.validation import validate
 
     val = validate(_ConstantScorer(), val_entries, "soft_l1")

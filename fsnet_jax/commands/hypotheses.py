@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     from fsnet_jax.correspondences import SiftConfig, load_matches, sift_correspondences_rgb
     from fsnet_jax.data.build_pools import pair_seed
     from fsnet_jax.data.pair import load_image
-    from fsnet_jax.pools import add_to_pool_index, generate_pool, pool_index_entry, save_pool
+    from fsnet_jax.hypotheses import add_to_pool_index, generate_pool, pool_index_entry, save_pool
 
     if args.num < 0:
         raise InputError(f"--num: expected a non-negative count, got {args.num}")

@@ -44,7 +44,7 @@ def _load_matrices(path: str, key: str) -> tuple[np.ndarray, dict]:
     if not p.is_file():
         raise InputError(f"{path}: no such file")
     if p.suffix == ".npz":
-        from fsnet_jax.pools import load_pool
+        from fsnet_jax.hypotheses import load_pool
 
         pool = load_pool(p)
         if key not in pool:

@@ -29,7 +29,7 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from fsnet_jax.atomic_io import write_json
     from fsnet_jax.errors import InputError
-    from fsnet_jax.pools import load_pool
+    from fsnet_jax.hypotheses import load_pool
     from fsnet_jax.selection import magsac_scorer, ransac_scorer, select
 
     for name in ("threshold", "tau_max", "inlier_threshold"):

@@ -1,7 +1,7 @@
 """From pair records (any reader) to hypothesis pools on disk, in parallel and resumable.
 
 For each pair: correspondences (SIFT, or external matches from `<matches_dir>/<pair name>.npz`),
-then one pool per kind with `fsnet_jax.pools.generate_pool` (ground-truth pose errors from the
+then one pool per kind with `fsnet_jax.hypotheses.generate_pool` (ground-truth pose errors from the
 record's K and T_0to1 and, when the record has depth, RE1 over the dense ground truth), saved with
 `save_pool` as `<out>/<kind>/<pair name>.npz`. Each kind folder gets a `pools.json` index, and
 `<out>/build_summary.json` and `<out>/skipped.json` say what happened.
@@ -22,6 +22,7 @@ import multiprocessing
 import os
 import sys
 import time
+import zipfile
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -31,6 +32,7 @@ import numpy as np
 
 from fsnet_jax.data.pair import PairRecord, load_depth, load_image
 from fsnet_jax.errors import InputError
+from fsnet_jax.hypotheses import pool_index_entry, read_pool_arrays
 from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
 
 log = logging.getLogger(__name__)
@@ -137,7 +139,7 @@ def build_pair(record: PairRecord, out: str, config: BuildConfig) -> dict[str, A
       {'name', 'status': 'done' | 'skipped', 'category', 'detail', 'num_correspondences',
       'entries': {kind: pools.json record}, 'seconds'}. Never raises for a bad pair.
     """
-    from fsnet_jax.pools import generate_pool, pool_index_entry, save_pool
+    from fsnet_jax.hypotheses import generate_pool, pool_index_entry, save_pool
 
     start = time.perf_counter()
     try:
@@ -189,19 +191,14 @@ def _existing_entries(out: str, kinds: Sequence[str], name: str) -> dict[str, An
         if not path.is_file():
             return None
         try:
-            with np.load(path, allow_pickle=False) as data:
-                entries[kind] = {
-                    "file": f"{name}.npz",
-                    "image0": str(data["image0"]) if "image0" in data.files else None,
-                    "image1": str(data["image1"]) if "image1" in data.files else None,
-                    "kind": str(data["kind"]),
-                    "num_hypotheses": int(data["fundamentals"].shape[0]),
-                    "num_correspondences": int(data["keypoints0"].shape[0]),
-                    "empty_reason": str(data["empty_reason"]) if "empty_reason" in data.files
-                    else "",
-                }
-        except (OSError, ValueError, KeyError):
+            pool = read_pool_arrays(path, ("image0", "image1", "kind", "fundamentals",
+                                           "keypoints0", "empty_reason"))
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
             return None
+        if pool["kind"] is None or pool["fundamentals"] is None or pool["keypoints0"] is None:
+            return None
+        entries[kind] = pool_index_entry(dict(pool, empty_reason=pool["empty_reason"] or ""),
+                                         f"{name}.npz")
     return entries
 
 
@@ -249,7 +246,7 @@ def build_pools(
     from tqdm import tqdm
 
     from fsnet_jax.atomic_io import write_json
-    from fsnet_jax.pools import KINDS, write_pool_index
+    from fsnet_jax.hypotheses import KINDS, write_pool_index
 
     bad = [k for k in config.kinds if k not in KINDS]
     if bad or not config.kinds:

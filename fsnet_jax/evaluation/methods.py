@@ -179,7 +179,7 @@ class PairContext:
 
     Args:
       name: the pair's name.
-      pool: its hypothesis pool (`fsnet_jax.pools.load_pool`).
+      pool: its hypothesis pool (`fsnet_jax.hypotheses.load_pool`).
       config: method settings.
       fsnet: FSNet for pools, or None when no FSNet method is evaluated.
     """

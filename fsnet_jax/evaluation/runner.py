@@ -29,7 +29,7 @@ from fsnet_jax.evaluation.methods import (
     PairContext,
 )
 from fsnet_jax.evaluation.sources import PoolRef
-from fsnet_jax.pools import load_pool
+from fsnet_jax.hypotheses import load_pool
 
 log = logging.getLogger(__name__)
 GOOD_POSE_DEG = 10.0

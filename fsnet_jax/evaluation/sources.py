@@ -27,7 +27,7 @@ from fsnet_jax.data.build_pools import SKIPPED_NAME, BuildConfig, build_pools, p
 from fsnet_jax.data.layouts import write_synthetic
 from fsnet_jax.data.synthetic import SynthConfig
 from fsnet_jax.errors import InputError
-from fsnet_jax.pools import POOL_INDEX_NAME, read_pool_index
+from fsnet_jax.hypotheses import POOL_INDEX_NAME, read_pool_index
 
 # Bump when the embedded benchmark's settings change, so an old cache is not reused.
 BENCHMARK_VERSION = 1

@@ -71,7 +71,7 @@ def list_pools(folders: Sequence[str], min_hypotheses: int = 1,
       (entries, number of pairs left out for too few hypotheses). InputError naming the folder
       when a folder has no readable index.
     """
-    from fsnet_jax.pools import read_pool_index
+    from fsnet_jax.hypotheses import read_pool_index
 
     entries, left_out = [], 0
     for folder in folders:
