@@ -196,31 +196,30 @@ class PairContext:
         self.timings = dict.fromkeys(TIMING_KEYS, 0.0)
         self.hypotheses_scored = 0
         self.refinements = 0
-        self._ransac: np.ndarray | None = None
-        self._magsac: np.ndarray | None = None
+        self._cached_scores: dict[str, np.ndarray] = {}
         self._fsnet = np.full((self.num_hypotheses, 2), np.nan)
         self._fsnet_done = np.zeros(self.num_hypotheses, dtype=bool)
         self._selections: dict[int, Selection] = {}
 
     # Shared scores ------------------------------------------------------------------------------
 
+    def _correspondence_scores(self, name: str, scorer) -> np.ndarray:
+        """[H] scores of a correspondence-based scorer, computed once per pair and timed."""
+        if name not in self._cached_scores:
+            start = time.perf_counter()
+            self._cached_scores[name] = np.asarray(scorer(self.pool), dtype=np.float64)
+            self.timings[name] += time.perf_counter() - start
+        return self._cached_scores[name]
+
     def ransac_scores(self) -> np.ndarray:
         """[H] RANSAC inlier counts."""
-        if self._ransac is None:
-            start = time.perf_counter()
-            self._ransac = np.asarray(ransac_scorer(self.config.ransac_threshold_px)(self.pool),
-                                      dtype=np.float64)
-            self.timings["ransac"] += time.perf_counter() - start
-        return self._ransac
+        return self._correspondence_scores(
+            "ransac", ransac_scorer(self.config.ransac_threshold_px))
 
     def magsac_scores(self) -> np.ndarray:
         """[H] MAGSAC++ qualities."""
-        if self._magsac is None:
-            start = time.perf_counter()
-            self._magsac = np.asarray(magsac_scorer(self.config.magsac_tau_max_px)(self.pool),
-                                      dtype=np.float64)
-            self.timings["magsac"] += time.perf_counter() - start
-        return self._magsac
+        return self._correspondence_scores(
+            "magsac", magsac_scorer(self.config.magsac_tau_max_px))
 
     def fsnet_predictions(self, indices: np.ndarray | None = None) -> np.ndarray:
         """[H, 2] FSNet (e_t, e_R) predictions, degrees; rows outside `indices` may be NaN.
