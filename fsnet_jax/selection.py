@@ -18,6 +18,23 @@ from typing import Any
 
 import numpy as np
 
+from fsnet_jax.geometry.refinement import refine_essential, refine_fundamental
+from fsnet_jax.geometry.robust_scoring import (
+    essential_threshold,
+    inlier_mask,
+    magsac_scores,
+    ransac_scores,
+)
+from fsnet_jax.geometry.two_view import (
+    essential_from_fundamental,
+    fundamental_from_essential,
+    normalize_points,
+    pose_from_essential_and_matches,
+    rotation_error_deg,
+    sampson_signed,
+    translation_error_deg,
+)
+
 Scorer = Callable[[dict[str, Any]], np.ndarray]
 # Errors reported for a pair whose pool is empty: the worst possible, so metrics count a failure.
 FAILED_ERROR_DEG = 180.0
@@ -71,6 +88,25 @@ class Selection:
         return out
 
 
+def best_index(scores: Any) -> int:
+    """The row with the highest score, NaN counting as worst: the one argmax rule of every
+    method (`select`, the evaluation's methods, validation, `FSNetScorer.best`).
+
+    Args:
+      scores: [H] scores, higher is better (H >= 1).
+    """
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    return int(np.argmax(np.where(np.isfinite(scores), scores, -np.inf)))
+
+
+def predicted_max_error(predictions: Any) -> np.ndarray:
+    """[N] max(e_t, e_R) of FSNet's [N, 2] (translation, rotation) predictions, degrees: the
+    error FSNet ranks hypotheses by (lower is better; NaN stays NaN). Its negation is FSNet's
+    score, so "the smallest predicted max(e_t, e_R) wins" is `best_index(-predicted_max_error)`.
+    """
+    return np.max(np.asarray(predictions, dtype=np.float64), axis=-1)
+
+
 def _has_intrinsics(pool: dict[str, Any]) -> bool:
     return pool.get("K0") is not None and pool.get("K1") is not None
 
@@ -85,9 +121,6 @@ def scoring_inputs(pool: dict[str, Any], threshold_px: float):
       (models [H, 3, 3], x0 [M, 2], x1 [M, 2], threshold): F, pixels and the pixel threshold for
       fundamental pools; E, normalised coordinates and threshold / mean focal for essential pools.
     """
-    from fsnet_jax.geometry.robust_scoring import essential_threshold
-    from fsnet_jax.geometry.two_view import normalize_points
-
     kpts0 = np.asarray(pool["keypoints0"], dtype=np.float64)
     kpts1 = np.asarray(pool["keypoints1"], dtype=np.float64)
     if str(pool["kind"]) == "essential":
@@ -103,8 +136,6 @@ def scoring_inputs(pool: dict[str, Any], threshold_px: float):
 
 def ransac_scorer(threshold_px: float = 1.0) -> Scorer:
     """RANSAC scorer: inlier counts at `threshold_px` pixels (Sampson distance)."""
-    from fsnet_jax.geometry.robust_scoring import ransac_scores
-
     def scorer(pool: dict[str, Any]) -> np.ndarray:
         models, x0, x1, thr = scoring_inputs(pool, threshold_px)
         return ransac_scores(models, x0, x1, thr)
@@ -116,8 +147,6 @@ def ransac_scorer(threshold_px: float = 1.0) -> Scorer:
 def magsac_scorer(tau_max_px: float = 3.0, k: float = 3.64, n: int = 4) -> Scorer:
     """MAGSAC++ scorer: quality with the largest threshold `tau_max_px` pixels (k, n: see
     `geometry.robust_scoring`)."""
-    from fsnet_jax.geometry.robust_scoring import magsac_scores
-
     def scorer(pool: dict[str, Any]) -> np.ndarray:
         models, x0, x1, tau = scoring_inputs(pool, tau_max_px)
         return magsac_scores(models, x0, x1, tau_max=tau, k=k, n=n)
@@ -128,8 +157,6 @@ def magsac_scorer(tau_max_px: float = 3.0, k: float = 3.64, n: int = 4) -> Score
 
 def _msac_cost(models, x0, x1, threshold):
     """Truncated squared Sampson cost per model, to accept a refinement only if it helps."""
-    from fsnet_jax.geometry.refinement import sampson_signed
-
     costs = []
     for M in models:
         r = sampson_signed(M, x0, x1)
@@ -147,7 +174,7 @@ def select(
     """Scores a pool, picks the best hypothesis, refines it and measures it.
 
     Args:
-      pool: a hypothesis pool (`pools.generate_pool` / `pools.load_pool`).
+      pool: a hypothesis pool (`hypotheses.generate_pool` / `hypotheses.load_pool`).
       scorer: callable(pool) -> [H] scores, higher is better (NaN counts as worst).
       refine: refine the selected hypothesis on its inliers.
       inlier_threshold_px: Sampson threshold (pixels) defining the inliers used by the
@@ -157,17 +184,6 @@ def select(
       A `Selection`. An empty pool gives index -1, no model and, with ground truth,
       errors of 180 degrees.
     """
-    from fsnet_jax.geometry.refinement import refine_essential, refine_fundamental
-    from fsnet_jax.geometry.robust_scoring import inlier_mask
-    from fsnet_jax.geometry.two_view import (
-        essential_from_fundamental,
-        fundamental_from_essential,
-        normalize_points,
-        pose_from_essential,
-        rotation_error_deg,
-        translation_error_deg,
-    )
-
     kind = str(pool["kind"])
     kpts0 = np.asarray(pool["keypoints0"], dtype=np.float64)
     kpts1 = np.asarray(pool["keypoints1"], dtype=np.float64)
@@ -182,7 +198,7 @@ def select(
     scores = np.asarray(scorer(pool), dtype=np.float64).reshape(-1)
     if scores.shape != (h,):
         raise ValueError(f"scorer returned {scores.shape} scores for a pool of {h} hypotheses")
-    index = int(np.argmax(np.where(np.isfinite(scores), scores, -np.inf)))
+    index = best_index(scores)
 
     models, x0, x1, thr = scoring_inputs(pool, inlier_threshold_px)
     model = models[index] / np.linalg.norm(models[index])
@@ -213,12 +229,7 @@ def select(
     if has_K:
         # Cheirality on all the pair's correspondences, as the pool's err_R / err_t were
         # computed, so an unrefined selection reports exactly its hypothesis' pool errors.
-        finite = np.all(np.isfinite(kpts0), axis=1) & np.all(np.isfinite(kpts1), axis=1)
-        R, t, _ = pose_from_essential(
-            E,
-            normalize_points(kpts0[finite], pool["K0"]),
-            normalize_points(kpts1[finite], pool["K1"]),
-        )
+        R, t = pose_from_essential_and_matches(E, kpts0, kpts1, pool["K0"], pool["K1"])
         if has_gt:
             T = np.asarray(pool["T_0to1"], dtype=np.float64)
             err_R = float(rotation_error_deg(R, T[:3, :3]))

@@ -7,29 +7,47 @@ refinement and the error computation:
 - `ransac`: inlier counts at `ransac_threshold_px`.
 - `magsac`: MAGSAC++ quality with `magsac_tau_max_px`.
 - `fsnet`: -max(e_t, e_R) of FSNet's predicted errors.
-- `fsnet_corresp_filter`: FSNet when the pair has fewer than `corresp_threshold` correspondences,
-  MAGSAC++ otherwise.
+- `fsnet_corresp_filter`: FSNet when the pair has at most `corresp_threshold` correspondences
+  (the paper's "0-100" split, `metrics.LOW_CORRESPONDENCE_MAX`), MAGSAC++ otherwise.
 - `fsnet_candidate_filter`: MAGSAC++ keeps its top k hypotheses (k = 10 for F, 20 for E unless
   `candidate_k` says otherwise), FSNet picks among them.
 
+Two references need no model (validation reports them beside FSNet): `random`, a uniformly
+random hypothesis (seeded by `MethodConfig.seed` and the pair's name), and `oracle`, the
+hypothesis with the smallest true max(e_R, e_t) (pools with ground truth only).
+
 `PairContext` holds one pair's pool and caches what the methods share: the RANSAC and MAGSAC++
 scores, FSNet's pair encoding and per-hypothesis predictions (each hypothesis is scored at most once
-per pair, whichever methods ask) and one `Selection` per selected hypothesis index (the refinement
-of a hypothesis does not depend on which method picked it). It also times each component.
+per pair, whichever methods ask) and one refined model per selected hypothesis index (the
+refinement of a hypothesis does not depend on which method picked it; each method's `Selection`
+still carries its own scores). It also times each component.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+import zlib
 from typing import Any
 
+import jax
 import numpy as np
 
 from fsnet_jax.errors import InputError
-from fsnet_jax.selection import Scorer, Selection, magsac_scorer, ransac_scorer, select
+from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
+from fsnet_jax.models.fsnet import Geometry
+from fsnet_jax.preprocessing import preprocess, read_image
+from fsnet_jax.selection import (
+    Selection,
+    best_index,
+    magsac_scorer,
+    ransac_scorer,
+    select,
+)
+from fsnet_jax.training.losses import selection_cost
 
 METHOD_NAMES = ("ransac", "magsac", "fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter")
+REFERENCE_METHODS = ("random", "oracle")
 FSNET_METHODS = frozenset({"fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter"})
 # The paper's candidate-filter k, from its validation search.
 DEFAULT_CANDIDATE_K = {"fundamental": 10, "essential": 20}
@@ -46,16 +64,23 @@ class MethodConfig:
       magsac_tau_max_px: MAGSAC++ largest threshold tau_max, pixels.
       inlier_threshold_px: threshold of the inliers the refinement uses, pixels (all methods).
       refine: refine selected hypotheses (least squares + Levenberg-Marquardt).
-      corresp_threshold: the correspondence filter uses FSNet below this many correspondences.
+      corresp_threshold: the correspondence filter uses FSNet for pairs with at most this many
+        correspondences (default: the paper's 0-100 split).
       candidate_k: MAGSAC++ candidates FSNet chooses from; None = 10 for F pools, 20 for E.
+      loss: the loss the FSNet weights were trained with; it decides how FSNet's outputs rank
+        hypotheses (`training.losses.selection_cost`; for the paper's losses the smallest
+        predicted max(e_t, e_R) wins).
+      seed: base seed of the `random` reference.
     """
 
     ransac_threshold_px: float = 1.0
     magsac_tau_max_px: float = 3.0
     inlier_threshold_px: float = 1.0
     refine: bool = True
-    corresp_threshold: int = 100
+    corresp_threshold: int = LOW_CORRESPONDENCE_MAX
     candidate_k: int | None = None
+    loss: str = "soft_l1"
+    seed: int = 0
 
     def k_for(self, kind: str) -> int:
         """The candidate-filter k for a pool of `kind`."""
@@ -64,15 +89,18 @@ class MethodConfig:
 
 def check_methods(methods: list[str] | tuple[str, ...]) -> tuple[str, ...]:
     """Validates method names (InputError naming `--methods` otherwise); keeps the given order."""
-    bad = [m for m in methods if m not in METHOD_NAMES]
+    known = METHOD_NAMES + REFERENCE_METHODS
+    bad = [m for m in methods if m not in known]
     if bad or not methods:
-        raise InputError(f"--methods: expected names from {', '.join(METHOD_NAMES)}, got "
+        raise InputError(f"--methods: expected names from {', '.join(known)}, got "
                          f"{', '.join(methods) or 'none'}")
     return tuple(dict.fromkeys(methods))
 
 
-class FSNetPoolScorer:
-    """FSNet for pools: loads and encodes a pair's images once, scores any subset of hypotheses.
+class FSNetPoolPredictor:
+    """FSNet for pools: loads and encodes a pair's images once, predicts the errors (e_t, e_R),
+    degrees, lower is better, of any subset of hypotheses (`PairContext.fsnet_scores` turns
+    them into scores, higher is better).
 
     Args:
       scorer: an `fsnet_jax.scoring.FSNetScorer`.
@@ -87,8 +115,6 @@ class FSNetPoolScorer:
     def warmup(self) -> None:
         """Compiles the encoder and one scoring chunk on a blank pair, so that per-pair timings
         measure running, not JIT compilation."""
-        from fsnet_jax.models.fsnet import Geometry
-
         s = self.scorer.image_size
         blank = np.zeros((1, s, s, 3), np.float32)
         features = self.scorer.encode(blank, blank)
@@ -112,11 +138,6 @@ class FSNetPoolScorer:
         Raises:
           InputError naming the image file when it is missing or unreadable.
         """
-        import jax
-
-        from fsnet_jax.models.fsnet import Geometry
-        from fsnet_jax.preprocessing import preprocess, read_image
-
         key = self.image_paths(pool)
         if key not in self._encodings:
             size = self.scorer.image_size
@@ -142,20 +163,8 @@ class FSNetPoolScorer:
         return self.scorer.score_encoded(features, fs, geometry)
 
 
-def fsnet_scorer(fsnet: FSNetPoolScorer) -> Scorer:
-    """A `select` scorer from FSNet: -max(e_t, e_R) of its predictions (NaN stays NaN)."""
-
-    def scorer(pool: dict[str, Any]) -> np.ndarray:
-        return -np.max(fsnet.predict(pool).astype(np.float64), axis=1)
-
-    scorer.__name__ = "fsnet"
-    return scorer
-
-
-def best_index(scores: np.ndarray) -> int:
-    """The row `select` picks for these scores (NaN counts as worst)."""
-    scores = np.asarray(scores, dtype=np.float64)
-    return int(np.argmax(np.where(np.isfinite(scores), scores, -np.inf)))
+# The name this class had before (it returns errors, not scores); for code written against it.
+FSNetPoolScorer = FSNetPoolPredictor
 
 
 def top_k(scores: np.ndarray, k: int) -> np.ndarray:
@@ -170,13 +179,13 @@ class PairContext:
 
     Args:
       name: the pair's name.
-      pool: its hypothesis pool (`fsnet_jax.pools.load_pool`).
+      pool: its hypothesis pool (`fsnet_jax.hypotheses.load_pool`).
       config: method settings.
       fsnet: FSNet for pools, or None when no FSNet method is evaluated.
     """
 
     def __init__(self, name: str, pool: dict[str, Any], config: MethodConfig,
-                 fsnet: FSNetPoolScorer | None = None):
+                 fsnet: FSNetPoolPredictor | None = None):
         self.name = name
         self.pool = pool
         self.config = config
@@ -187,31 +196,30 @@ class PairContext:
         self.timings = dict.fromkeys(TIMING_KEYS, 0.0)
         self.hypotheses_scored = 0
         self.refinements = 0
-        self._ransac: np.ndarray | None = None
-        self._magsac: np.ndarray | None = None
+        self._cached_scores: dict[str, np.ndarray] = {}
         self._fsnet = np.full((self.num_hypotheses, 2), np.nan)
         self._fsnet_done = np.zeros(self.num_hypotheses, dtype=bool)
         self._selections: dict[int, Selection] = {}
 
     # Shared scores ------------------------------------------------------------------------------
 
+    def _correspondence_scores(self, name: str, scorer) -> np.ndarray:
+        """[H] scores of a correspondence-based scorer, computed once per pair and timed."""
+        if name not in self._cached_scores:
+            start = time.perf_counter()
+            self._cached_scores[name] = np.asarray(scorer(self.pool), dtype=np.float64)
+            self.timings[name] += time.perf_counter() - start
+        return self._cached_scores[name]
+
     def ransac_scores(self) -> np.ndarray:
         """[H] RANSAC inlier counts."""
-        if self._ransac is None:
-            start = time.perf_counter()
-            self._ransac = np.asarray(ransac_scorer(self.config.ransac_threshold_px)(self.pool),
-                                      dtype=np.float64)
-            self.timings["ransac"] += time.perf_counter() - start
-        return self._ransac
+        return self._correspondence_scores(
+            "ransac", ransac_scorer(self.config.ransac_threshold_px))
 
     def magsac_scores(self) -> np.ndarray:
         """[H] MAGSAC++ qualities."""
-        if self._magsac is None:
-            start = time.perf_counter()
-            self._magsac = np.asarray(magsac_scorer(self.config.magsac_tau_max_px)(self.pool),
-                                      dtype=np.float64)
-            self.timings["magsac"] += time.perf_counter() - start
-        return self._magsac
+        return self._correspondence_scores(
+            "magsac", magsac_scorer(self.config.magsac_tau_max_px))
 
     def fsnet_predictions(self, indices: np.ndarray | None = None) -> np.ndarray:
         """[H, 2] FSNet (e_t, e_R) predictions, degrees; rows outside `indices` may be NaN.
@@ -234,12 +242,26 @@ class PairContext:
         return self._fsnet
 
     def fsnet_scores(self, indices: np.ndarray | None = None) -> np.ndarray:
-        """[H] -max(e_t, e_R) of FSNet's predictions; -inf outside `indices`."""
+        """[H] FSNet's scores, -selection_cost of its predictions (-max(e_t, e_R) for the
+        paper's losses); -inf outside `indices`."""
         pred = self.fsnet_predictions(indices)
         scores = np.full(self.num_hypotheses, -np.inf)
         rows = np.arange(self.num_hypotheses) if indices is None else np.asarray(indices)
-        scores[rows] = -np.max(pred[rows], axis=1)
+        scores[rows] = -np.asarray(selection_cost(pred[rows], self.config.loss), np.float64)
         return scores
+
+    def random_scores(self) -> np.ndarray:
+        """[H] uniform random scores (their argmax is a uniformly random hypothesis), seeded by
+        the config's seed and the pair's name, so a pair's pick does not depend on pair order."""
+        rng = np.random.default_rng([int(self.config.seed), zlib.crc32(self.name.encode())])
+        return rng.uniform(size=self.num_hypotheses)
+
+    def oracle_scores(self) -> np.ndarray:
+        """[H] -max(e_R, e_t) of the pool's ground truth (InputError without it)."""
+        if "err_R" not in self.pool or "err_t" not in self.pool:
+            raise InputError(f"{self.name}: the oracle needs pools with ground-truth errors")
+        return -np.maximum(np.asarray(self.pool["err_R"], np.float64),
+                           np.asarray(self.pool["err_t"], np.float64))
 
     # Methods -----------------------------------------------------------------------------------
 
@@ -254,6 +276,11 @@ class PairContext:
             return self.magsac_scores()
         return scores
 
+    def corresp_filter_uses_fsnet(self) -> bool:
+        """Whether the correspondence filter hands this pair to FSNet (at most
+        `corresp_threshold` correspondences, inclusive like the paper's 0-100 split)."""
+        return self.num_correspondences <= self.config.corresp_threshold
+
     def method_scores(self, method: str) -> np.ndarray:
         """[H] scores of one method (see the module docstring), higher is better."""
         if method == "ransac":
@@ -263,15 +290,18 @@ class PairContext:
         if method == "fsnet":
             return self.fsnet_scores()
         if method == "fsnet_corresp_filter":
-            if self.num_correspondences < self.config.corresp_threshold:
-                return self.fsnet_scores()
-            return self.magsac_scores()
+            return self.fsnet_scores() if self.corresp_filter_uses_fsnet() else self.magsac_scores()
         if method == "fsnet_candidate_filter":
             return self.candidate_scores(self.config.k_for(self.kind))
+        if method == "random":
+            return self.random_scores()
+        if method == "oracle":
+            return self.oracle_scores()
         raise InputError(f"--methods: unknown method {method!r}; expected one of {METHOD_NAMES}")
 
     def select_scores(self, scores: np.ndarray) -> Selection:
-        """`select` with precomputed scores, cached by the hypothesis they pick."""
+        """`select` with precomputed scores; the refined model is cached by the hypothesis the
+        scores pick, the returned `Selection` carries these scores."""
         if self.num_hypotheses == 0:
             return select(self.pool, lambda _: scores, refine=self.config.refine,
                           inlier_threshold_px=self.config.inlier_threshold_px)
@@ -284,7 +314,8 @@ class PairContext:
             )
             self.timings["refinement"] += time.perf_counter() - start
             self.refinements += 1
-        return self._selections[index]
+        return dataclasses.replace(self._selections[index],
+                                   scores=np.asarray(scores, np.float64).astype(np.float32))
 
     def run(self, method: str) -> Selection:
         """The selection of one method on this pair."""
@@ -306,12 +337,14 @@ class PairContext:
 
         if method == "ransac":
             return t["ransac"] + refine
+        if method in REFERENCE_METHODS:
+            return refine
         if method == "magsac":
             return t["magsac"] + refine
         if method == "fsnet":
             return fsnet_cost(self.num_hypotheses) + refine
         if method == "fsnet_corresp_filter":
-            if self.num_correspondences < self.config.corresp_threshold:
+            if self.corresp_filter_uses_fsnet():
                 return fsnet_cost(self.num_hypotheses) + refine
             return t["magsac"] + refine
         k = min(self.config.k_for(self.kind), self.num_hypotheses)

@@ -1,8 +1,10 @@
 """The loop over pairs: every method on every pool, per-pair records, timings, skipped pairs.
 
-A pair whose pool file is corrupt, whose images FSNet cannot read, or that fails in any other way
-is reported (`skipped`, with its reason) and left out of every method's metrics, so all methods
-are always compared on the same pairs; it never ends the run.
+`evaluate.py` and training validation both run through `evaluate_pairs`. A pair with one of the
+documented per-pair input failures (a corrupt or unreadable pool file, no image paths, a missing
+or undecodable image: `PairSkipped`) is reported (`skipped`, with its reason) and left out of
+every method's metrics, so all methods are always compared on the same pairs; it never ends the
+run. Anything else is a bug and raises, so that it cannot pass for a pair that "failed".
 """
 
 from __future__ import annotations
@@ -11,20 +13,23 @@ import logging
 import time
 import zipfile
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.evaluation.analyses import NEEDS_FSNET
 from fsnet_jax.evaluation.methods import (
     FSNET_METHODS,
     TIMING_KEYS,
-    FSNetPoolScorer,
+    FSNetPoolPredictor,
     MethodConfig,
     PairContext,
 )
 from fsnet_jax.evaluation.sources import PoolRef
+from fsnet_jax.hypotheses import load_pool
 
 log = logging.getLogger(__name__)
 GOOD_POSE_DEG = 10.0
@@ -61,7 +66,7 @@ def _selection_record(selection) -> dict[str, Any]:
 
 
 def evaluate_pair(ref: PoolRef, methods: Sequence[str], config: MethodConfig,
-                  fsnet: FSNetPoolScorer | None, hooks: dict[str, Any]) -> dict[str, Any]:
+                  fsnet: FSNetPoolPredictor | None, hooks: dict[str, Any]) -> dict[str, Any]:
     """Runs every method (and every analysis hook) on one pair.
 
     Args:
@@ -77,10 +82,6 @@ def evaluate_pair(ref: PoolRef, methods: Sequence[str], config: MethodConfig,
     Raises:
       PairSkipped for a pair that cannot be evaluated (the caller reports and skips it).
     """
-    from pathlib import Path
-
-    from fsnet_jax.pools import load_pool
-
     try:
         pool = load_pool(ref.path)
     except InputError as err:
@@ -89,6 +90,8 @@ def evaluate_pair(ref: PoolRef, methods: Sequence[str], config: MethodConfig,
         # A truncated or foreign .npz can fail inside NumPy before load_pool can name it.
         raise PairSkipped("unreadable pool", f"{ref.path}: not a readable pool "
                                              f"({type(err).__name__}: {err})") from err
+    if ref.images is not None:
+        pool = dict(pool, image0=ref.images[0], image1=ref.images[1])
     ctx = PairContext(ref.name, pool, config, fsnet)
     if fsnet is not None and ctx.num_hypotheses and (
             FSNET_METHODS.intersection(methods) or NEEDS_FSNET.intersection(hooks)):
@@ -130,15 +133,13 @@ def evaluate_pair(ref: PoolRef, methods: Sequence[str], config: MethodConfig,
 
 
 def evaluate_pairs(pairs: Sequence[PoolRef], methods: Sequence[str], config: MethodConfig,
-                   fsnet: FSNetPoolScorer | None = None, hooks: dict[str, Any] | None = None,
+                   fsnet: FSNetPoolPredictor | None = None, hooks: dict[str, Any] | None = None,
                    progress: bool = True) -> tuple[list[dict[str, Any]], dict[str, dict[str, str]]]:
     """Evaluates every pair (see `evaluate_pair`) with a progress bar.
 
     Returns:
       (records of the evaluated pairs, {pair name: {'reason', 'detail'}} of the skipped ones).
     """
-    from tqdm import tqdm
-
     hooks = hooks or {}
     records: list[dict[str, Any]] = []
     skipped: dict[str, dict[str, str]] = {}
@@ -148,9 +149,6 @@ def evaluate_pairs(pairs: Sequence[PoolRef], methods: Sequence[str], config: Met
             records.append(evaluate_pair(ref, methods, config, fsnet, hooks))
         except PairSkipped as skip:
             skipped[ref.name] = {"reason": skip.reason, "detail": skip.detail}
-        except Exception as err:  # noqa: BLE001 - one bad pair must not end a long job
-            skipped[ref.name] = {"reason": f"error: {type(err).__name__}",
-                                 "detail": f"{type(err).__name__}: {err}"}
         if ref.name in skipped:
             log.warning("skipped pair %s: %s", ref.name, skipped[ref.name]["detail"])
         bar.set_postfix(skipped=len(skipped), refresh=False)

@@ -12,29 +12,14 @@ keep the model on its manifold during LM:
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from fsnet_jax.geometry.minimal_solvers import (
     epipolar_design_matrix,
     hartley_normalization,
 )
-
-
-def sampson_signed(F: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
-    """Signed Sampson distance (x1^T F x0) / sqrt(...) per correspondence, float64 ([M]).
-
-    Args:
-      F: [3, 3]; x0, x1: [M, 2] coordinates in F's units.
-    """
-    ones = np.ones((len(x0), 1))
-    x0h = np.hstack([x0, ones])
-    x1h = np.hstack([x1, ones])
-    # Non-finite points give NaN residuals, which callers filter; no warning for them.
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        l1 = x0h @ F.T
-        l0 = x1h @ F
-        c = np.sum(l1 * x1h, axis=1)
-        den = l1[:, 0] ** 2 + l1[:, 1] ** 2 + l0[:, 0] ** 2 + l0[:, 1] ** 2
-        return c / np.sqrt(np.maximum(den, 1e-300))
+from fsnet_jax.geometry.two_view import normalize_points, sampson_signed
 
 
 def eight_point(x0: np.ndarray, x1: np.ndarray) -> np.ndarray | None:
@@ -75,14 +60,8 @@ def project_to_essential(E: np.ndarray) -> np.ndarray:
 
 
 def _rot(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: the rotation exp([w]_x)."""
-    theta = np.linalg.norm(w)
-    Wx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-    if theta < 1e-12:
-        return np.eye(3) + Wx
-    return (
-        np.eye(3) + np.sin(theta) / theta * Wx + (1.0 - np.cos(theta)) / theta**2 * (Wx @ Wx)
-    )
+    """The rotation exp([w]_x) of a rotation vector w [3]: [3, 3]."""
+    return Rotation.from_rotvec(w).as_matrix()
 
 
 def _svd_rotations(M: np.ndarray):
@@ -96,8 +75,6 @@ def _svd_rotations(M: np.ndarray):
 
 
 def _levenberg_marquardt(residual_fn, p0: np.ndarray, max_iter: int) -> np.ndarray:
-    from scipy.optimize import least_squares
-
     try:
         result = least_squares(residual_fn, p0, method="lm", max_nfev=max_iter * (len(p0) + 1))
     except (ValueError, np.linalg.LinAlgError):
@@ -115,14 +92,20 @@ def lm_fundamental(
       max_iter: LM iteration budget.
 
     Returns:
-      [3, 3] refined F, unit Frobenius norm (the start when the problem is underdetermined).
+      [3, 3] refined F, unit Frobenius norm (the normalised start when the problem is
+      underdetermined).
+
+    Raises:
+      ValueError for a start that is zero or not finite (it has no unit-norm version).
     """
     F = np.asarray(F, dtype=np.float64)
+    norm = np.linalg.norm(F)
+    if not np.isfinite(norm) or norm == 0.0:
+        raise ValueError(f"lm_fundamental: the start F must be finite and non-zero, got {F}")
+    F = F / norm
     if len(x0) < 7:
-        return F / np.linalg.norm(F)
-    U, d, V = _svd_rotations(F)
-    if d[0] <= 0:
         return F
+    U, d, V = _svd_rotations(F)
     s0 = d[1] / d[0]
 
     def model(p):
@@ -229,8 +212,6 @@ def refine_essential(
     Returns:
       [3, 3] refined E on the essential manifold, unit Frobenius norm.
     """
-    from fsnet_jax.geometry.two_view import normalize_points
-
     x0 = np.asarray(kpts0, dtype=np.float64).reshape(-1, 2)
     x1 = np.asarray(kpts1, dtype=np.float64).reshape(-1, 2)
     ok = np.all(np.isfinite(x0), axis=1) & np.all(np.isfinite(x1), axis=1)
