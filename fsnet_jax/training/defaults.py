@@ -21,7 +21,11 @@ def base_config() -> ml_collections.ConfigDict:
     c.grad_clip_norm = 0.0  # 0 = no clipping (the paper does not mention any)
     c.adam_b1, c.adam_b2, c.adam_eps = 0.9, 0.999, 1e-8
 
-    c.loss = "soft_l1"  # 'soft_l1' (paper), 'l1', 'ce', 're1'
+    # 'soft_l1' (paper), 'l1', 'ce', 're1', or a user loss 'module.path:function'
+    # (fsnet_jax/training/losses.py says what it receives).
+    c.loss = "soft_l1"
+    c.loss_selection = ""  # '' = the loss's own; else a built-in name or 'module.path:function'
+    c.loss_params = ml_collections.ConfigDict()  # keyword arguments of a user loss
     c.soft_l1_scale = 25.0  # t_s, degrees
     c.ce_threshold = 10.0  # label: max(e_R, e_t) < this, degrees
     c.ce_weight_power = 2.0  # w in (1 + f)^w

@@ -11,17 +11,38 @@ the step averages them. The output channels keep the model's meaning, (translati
   pixels) with the paper's soft clamp at `re1_scale` pixels; channel 1 is not supervised.
 
 `selection_cost` says, per loss, which hypothesis the model prefers (smallest cost).
+
+The registry (`resolve_loss`) holds these four and any user loss named by import path,
+`--config.loss=my_pkg.my_losses:pose_l2`: a function `fn(pred [B, 2], batch, **params) -> [B]`
+where `batch` holds at least `err_t`, `err_R` (degrees) and `re1` (pixels) as [B] arrays and
+`params` is `config.loss_params` (empty by default; a config file adds the keys its loss takes,
+e.g. `c.loss_params = ml_collections.ConfigDict({"alpha": 2.0})`, then
+`--config.loss_params.alpha=3` overrides them). Its selection cost, `--config.loss_selection=
+my_pkg.my_losses:pose_cost` (`fn(pred [N, 2]) -> [N]`, NumPy in, smallest = preferred), defaults
+to the smallest max of the two outputs. Both are imported and called on a dummy batch when the
+loss is resolved, so a bad path or a failing function is an `InputError` naming it before any
+data is generated or read. Built-in losses read their hyper-parameters from the top-level keys
+listed in `BUILTIN_PARAMS`.
 """
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from fsnet_jax.errors import InputError
 
 LOSSES = ("soft_l1", "l1", "ce", "re1")
+# The top-level config keys each built-in loss reads (all in `defaults.base_config`).
+BUILTIN_PARAMS = {"soft_l1": ("soft_l1_scale",), "l1": (), "ce": ("ce_threshold",
+                                                                  "ce_weight_power"),
+                  "re1": ("re1_scale",)}
 
 
 def soft_l1(pred: jnp.ndarray, err_t: jnp.ndarray, err_R: jnp.ndarray,
@@ -82,18 +103,42 @@ def re1(pred: jnp.ndarray, re1_gt: jnp.ndarray, scale: float = 10.0) -> jnp.ndar
     return jnp.abs(jnp.tanh(re1_gt / scale) - jnp.tanh(pred[:, 0] / scale))
 
 
-def make_loss(config: Mapping[str, Any]) -> Callable[[jnp.ndarray, Mapping[str, Any]],
-                                                     jnp.ndarray]:
-    """The per-example loss the config names.
+@dataclass(frozen=True)
+class LossSpec:
+    """A resolved training loss.
 
-    Args:
-      config: the training config (`loss`, `soft_l1_scale`, `ce_threshold`, `ce_weight_power`,
-        `re1_scale`).
-
-    Returns:
-      fn(pred [B, 2], batch with 'err_t', 'err_R', 're1' [B]) -> [B] float32.
+    Attributes:
+      name: the config's `loss` (a built-in name or `module.path:function`).
+      fn: fn(pred [B, 2], batch with 'err_t', 'err_R' (degrees), 're1' (pixels) [B]) -> [B],
+        its hyper-parameters bound.
+      selection: fn(pred [N, 2]) -> [N] cost, smallest = the hypothesis the model prefers.
+      selection_name: the built-in loss name or the import path `selection` came from.
     """
-    name = config["loss"]
+
+    name: str
+    fn: Callable[[jnp.ndarray, Mapping[str, Any]], jnp.ndarray]
+    selection: Callable[[Any], Any]
+    selection_name: str
+
+
+def max_error_cost(pred: Any) -> Any:
+    """[N, 2] predicted (e_t, e_R) -> [N] max of the two (degrees): the default selection cost."""
+    return pred.max(axis=1)
+
+
+def _ce_cost(pred: Any) -> Any:
+    return -pred[:, 0]
+
+
+def _first_output_cost(pred: Any) -> Any:
+    return pred[:, 0]
+
+
+_BUILTIN_SELECTION = {"soft_l1": max_error_cost, "l1": max_error_cost, "ce": _ce_cost,
+                      "re1": _first_output_cost}
+
+
+def _builtin_loss(name: str, config: Mapping[str, Any]) -> Callable:
     if name == "soft_l1":
         t_s = float(config["soft_l1_scale"])
         return lambda p, b: soft_l1(p, b["err_t"], b["err_R"], t_s)
@@ -102,26 +147,133 @@ def make_loss(config: Mapping[str, Any]) -> Callable[[jnp.ndarray, Mapping[str, 
     if name == "ce":
         thr, w = float(config["ce_threshold"]), float(config["ce_weight_power"])
         return lambda p, b: ce(p, b["err_t"], b["err_R"], thr, w)
-    if name == "re1":
-        scale = float(config["re1_scale"])
-        return lambda p, b: re1(p, b["re1"], scale)
-    raise ValueError(f"config.loss: expected one of {LOSSES}, got {name!r}")
+    scale = float(config["re1_scale"])
+    return lambda p, b: re1(p, b["re1"], scale)
 
 
-def selection_cost(pred: Any, loss: str) -> Any:
+def import_function(path: str, key: str) -> Callable:
+    """The function at `module.path:function` (or `module.path.function`).
+
+    Raises:
+      InputError: naming `key` and `path` when the module does not import, lacks the attribute,
+        or the attribute is not callable.
+    """
+    module_name, sep, attr = path.partition(":")
+    if not sep:
+        module_name, _, attr = path.rpartition(".")
+    if not module_name or not attr:
+        raise InputError(f"{key}: {path!r} is neither a built-in loss {LOSSES} nor an import "
+                         "path 'module.path:function'")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as err:  # noqa: BLE001 - any import failure is the user's path
+        raise InputError(f"{key}: cannot import module {module_name!r} of {path!r} "
+                         f"({type(err).__name__}: {err})") from err
+    fn = getattr(module, attr, None)
+    if fn is None:
+        raise InputError(f"{key}: module {module_name!r} has no attribute {attr!r} ({path!r})")
+    if not callable(fn):
+        raise InputError(f"{key}: {path!r} is a {type(fn).__name__}, not a function")
+    return fn
+
+
+def dummy_batch(size: int = 3) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
+    """A ([B, 2] prediction, batch) pair with plausible values, to check a loss at start-up."""
+    pred = jnp.array([[1.0, 2.0], [30.0, 5.0], [90.0, 120.0]], jnp.float32)[:size]
+    batch = {"err_t": jnp.array([0.5, 20.0, 80.0], jnp.float32)[:size],
+             "err_R": jnp.array([1.0, 4.0, 150.0], jnp.float32)[:size],
+             "re1": jnp.array([0.3, 8.0, 40.0], jnp.float32)[:size]}
+    return pred, batch
+
+
+def _check(fn: Callable, args: tuple, expected: int, key: str, path: str, jit: bool) -> None:
+    try:
+        out = jax.jit(fn)(*args) if jit else fn(*args)
+        out = np.asarray(out)
+    except Exception as err:  # noqa: BLE001 - the user's function failed; say which one
+        raise InputError(f"{key}: {path!r} fails on a dummy batch of {expected} examples "
+                         f"({type(err).__name__}: {err})") from err
+    if out.shape != (expected,):
+        raise InputError(f"{key}: {path!r} returns shape {out.shape} on a dummy batch of "
+                         f"{expected} examples; expected [{expected}] (one value per example)")
+    if not np.isfinite(out).all():
+        raise InputError(f"{key}: {path!r} returns non-finite values on a dummy batch: {out}")
+
+
+def resolve_loss(config: Mapping[str, Any]) -> LossSpec:
+    """The loss and selection cost the config names, checked on a dummy batch.
+
+    Args:
+      config: the training config: `loss`, optional `loss_selection` ('' = the loss's own) and
+        `loss_params` (keyword arguments of a user loss), and the built-in losses' keys
+        (`BUILTIN_PARAMS`).
+
+    Returns:
+      The `LossSpec`; its `fn` is jit-compatible (checked under `jax.jit`).
+
+    Raises:
+      InputError: an unknown name, a path that does not import, or a function that fails, has
+        the wrong output shape or non-finite output on the dummy batch; the message names the
+        config key and the path.
+    """
+    name = str(config["loss"])
+    params = dict(config.get("loss_params") or {})
+    if name in LOSSES:
+        if params:
+            raise InputError(f"config.loss_params: {sorted(params)} given, but the built-in loss "
+                             f"{name!r} reads {BUILTIN_PARAMS[name] or 'no parameters'} "
+                             "(top-level config keys)")
+        fn = _builtin_loss(name, config)
+    else:
+        user = import_function(name, "config.loss")
+
+        def fn(p, b, _user=user, _params=params):
+            return _user(p, b, **_params)
+
+    pred, batch = dummy_batch()
+    _check(fn, (pred, batch), pred.shape[0], "config.loss", name, jit=True)
+    selection_name = str(config.get("loss_selection") or "")
+    if selection_name in LOSSES:
+        selection = _BUILTIN_SELECTION[selection_name]
+    elif selection_name:
+        selection = import_function(selection_name, "config.loss_selection")
+    else:
+        selection = _BUILTIN_SELECTION.get(name, max_error_cost)
+        selection_name = name if name in LOSSES else "max_error_cost"
+    _check(selection, (np.asarray(pred),), pred.shape[0], "config.loss_selection",
+           selection_name, jit=False)
+    return LossSpec(name, fn, selection, selection_name)
+
+
+def make_loss(config: Mapping[str, Any]) -> Callable[[jnp.ndarray, Mapping[str, Any]],
+                                                     jnp.ndarray]:
+    """The per-example loss the config names (`resolve_loss(config).fn`).
+
+    Args:
+      config: the training config (`loss`, `loss_params` and the built-ins' keys).
+
+    Returns:
+      fn(pred [B, 2], batch with 'err_t', 'err_R', 're1' [B]) -> [B] float32.
+    """
+    return resolve_loss(config).fn
+
+
+def selection_cost(pred: Any, loss: str | LossSpec | Callable[[Any], Any]) -> Any:
     """Per-hypothesis cost whose minimum is the hypothesis the model prefers.
 
     Args:
       pred: [N, 2] model outputs (NumPy or JAX).
-      loss: the loss the model was trained with.
+      loss: the built-in loss the model was trained with, a resolved `LossSpec`, or a selection
+        function fn(pred [N, 2]) -> [N].
 
     Returns:
-      [N]: max(e_t, e_R) for `soft_l1` / `l1` (degrees), -logit for `ce`, predicted RE1 for `re1`.
+      [N]: max(e_t, e_R) for `soft_l1` / `l1` (degrees), -logit for `ce`, predicted RE1 for
+      `re1`, else what the spec's / the given selection function returns.
     """
-    if loss in ("soft_l1", "l1"):
-        return pred.max(axis=1)
-    if loss == "ce":
-        return -pred[:, 0]
-    if loss == "re1":
-        return pred[:, 0]
-    raise ValueError(f"loss: expected one of {LOSSES}, got {loss!r}")
+    if isinstance(loss, LossSpec):
+        return loss.selection(pred)
+    if callable(loss):
+        return loss(pred)
+    if loss in _BUILTIN_SELECTION:
+        return _BUILTIN_SELECTION[loss](pred)
+    raise ValueError(f"loss: expected one of {LOSSES}, a LossSpec or a function, got {loss!r}")

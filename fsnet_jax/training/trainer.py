@@ -178,7 +178,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
     from fsnet_jax.scoring import FSNetScorer
     from fsnet_jax.training.checkpointing import Checkpointer
     from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
-    from fsnet_jax.training.losses import make_loss
+    from fsnet_jax.training.losses import resolve_loss
     from fsnet_jax.training.metrics_log import MetricsWriter, plot_curves
     from fsnet_jax.training.steps import make_eval_step, make_train_step
     from fsnet_jax.training.train_state import create_train_state, make_optimizer
@@ -189,6 +189,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
     workdir.mkdir(parents=True, exist_ok=True)
     chief = jax.process_index() == 0
     config = ml_collections.ConfigDict(config.to_dict())  # a private, unlocked copy
+    loss = resolve_loss(config)  # a bad loss path fails here, before any data is made or read
     if config.data.synthetic.get("enabled", False):
         ensure_synthetic_data(config, workdir)
     if chief:
@@ -217,7 +218,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
     # --- model, state
     model = FSNet.from_config(config.model, score_maps=False)
     tx = make_optimizer(config)
-    loss_fn = make_loss(config)
+    loss_fn = loss.fn
     ckpt = Checkpointer(workdir, int(config.keep_checkpoints))
     resume_step = ckpt.latest_step()
     init_vars = None
@@ -279,7 +280,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
         if scorer is not None:
             scorer.variables = _host_variables(state)
             baselines = tuple(config.final_baselines) if final else ()
-            out.update(validate(scorer, val_entries, config.loss, baselines,
+            out.update(validate(scorer, val_entries, loss, baselines,
                                 progress=bool(config.progress) and chief))
         return out
 

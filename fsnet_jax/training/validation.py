@@ -18,7 +18,7 @@ import numpy as np
 
 from fsnet_jax.metrics import accuracies, mean_average_accuracy, pose_metrics
 from fsnet_jax.training.input_pipeline import PoolEntry
-from fsnet_jax.training.losses import selection_cost
+from fsnet_jax.training.losses import resolve_loss, selection_cost
 
 THRESHOLDS = np.arange(1, 11)
 
@@ -168,7 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     entries, _ = list_pools(args.pools or run["data"]["val_pools"], 1,
                             run["data"].get("image_root") or None)
     result = validate(FSNetScorer(config, variables, chunk_size=args.chunk_size), entries,
-                      run["loss"], args.baselines, progress=True)
+                      resolve_loss(run), args.baselines, progress=True)
     write_json(workdir / "validation.json", jsonable(result))
     print(json.dumps({m: v["all"] for m, v in result["splits"].items()}, indent=2))
     print(f"FSNet mAA@10 {result['val_maa']:.4f} against random {result['val_maa_random']:.4f}: "
