@@ -11,6 +11,13 @@ bootstrap interval. Measured result: BENCHMARKS.md ("Learning evidence").
 
 A smoke run of the same pipeline (about 3 minutes): add `--config.total_steps=200
 --config.data.synthetic.train_scenes=20 --config.data.synthetic.val_scenes=4`.
+
+`configs/synthetic_cpu.py:ablation` is the variant the loss ablation sweep runs (BENCHMARKS.md,
+"Loss ablation"): fewer scenes and steps, so that 4 losses x 2 seeds fit in well under an hour
+on a shared 2-core machine:
+
+    python -m fsnet_jax.training.sweep --config configs/synthetic_cpu.py:ablation \
+        --workdir runs/loss_ablation --sweep loss=soft_l1,l1,ce,re1 --seeds 0,1
 """
 
 import ml_collections
@@ -18,7 +25,11 @@ import ml_collections
 from fsnet_jax.training.defaults import base_config
 
 
-def get_config() -> ml_collections.ConfigDict:
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+    """`arg`: None (the full run) or 'ablation' (the loss ablation's smaller variant)."""
+    if arg not in (None, "", "ablation"):
+        raise ValueError(f"configs/synthetic_cpu.py: unknown variant {arg!r} (expected "
+                         "'ablation' or none)")
     c = base_config()
     c.total_steps = 5000
     c.batch_size = 16
@@ -65,4 +76,21 @@ def get_config() -> ml_collections.ConfigDict:
     s.kinds = ("essential",)  # 5-point pools hold far more good hypotheses than 7-point F
     s.num_hypotheses = 128
     s.workers = 2
+    if arg == "ablation":
+        # Sized for a 2-core machine shared with other jobs (BENCHMARKS.md, "Loss ablation"):
+        # a short run at a higher constant rate, validation on 40 pairs for the curves (the
+        # sweep's report scores every held-out pair).
+        c.total_steps = 100
+        c.learning_rate = 1e-3
+        c.lr_schedule = "constant"
+        c.warmup_steps = 10
+        c.log_every = 25
+        c.checkpoint_every = 50
+        c.eval_every = 50
+        c.final_baselines = ()  # RANSAC / MAGSAC++ do not depend on the loss
+        d.max_val_pairs = 40
+        d.val_loss_batches = 1
+        s.train_scenes = 30
+        s.val_scenes = 16
+        s.num_hypotheses = 64
     return c

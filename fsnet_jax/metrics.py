@@ -54,6 +54,37 @@ def mean_average_accuracy(errors_deg: Any, max_threshold: int = 10) -> float:
     return float(accuracies(errors_deg, np.arange(1, max_threshold + 1)).mean())
 
 
+def pose_auc(errors_deg: Any, thresholds_deg: Sequence[float] = (5.0, 10.0, 20.0)) -> np.ndarray:
+    """AUC of the accuracy (recall) vs error curve up to each threshold, over the threshold
+    (the LoFTR / SuperGlue convention, applied to max(e_R, e_t)).
+
+    The curve starts at (0, 0) and rises by 1/P at each sorted per-pair error; the area uses
+    the trapezoidal rule, with the curve held flat from the last error below tau up to tau.
+
+    Args:
+      errors_deg: [P] per-pair errors, degrees (NaN/inf = failure = 180 deg).
+      thresholds_deg: [T] thresholds, degrees (> 0).
+
+    Returns:
+      [T] AUCs in [0, 1]; NaN when P = 0.
+    """
+    t = np.asarray(thresholds_deg, dtype=np.float64).reshape(-1)
+    if np.any(t <= 0):
+        raise ValueError(f"thresholds_deg must be positive, got {t.tolist()}")
+    e = np.sort(_clean(errors_deg))
+    if e.size == 0:
+        return np.full(t.shape, np.nan)
+    x_all = np.concatenate([[0.0], e])
+    y_all = np.arange(x_all.size) / e.size
+    out = np.empty(t.shape)
+    for i, thr in enumerate(t):
+        n = int(np.searchsorted(x_all, thr))  # points strictly below thr (x_all[0] = 0 < thr)
+        x = np.concatenate([x_all[:n], [thr]])
+        y = np.concatenate([y_all[:n], [y_all[n - 1]]])
+        out[i] = np.trapezoid(y, x) / thr
+    return out
+
+
 def median_error(errors_deg: Any) -> float:
     """Median of per-pair errors in degrees (failures as 180 deg); NaN for an empty input."""
     e = _clean(errors_deg)

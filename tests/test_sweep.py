@@ -1,0 +1,159 @@
+"""The sweep runner end to end on a tiny config: a 2 (losses) x 2 (seeds) sweep finishes, resumes
+an interrupted run, skips finished ones, and its report's paired differences match a hand
+computation on the runs' per-pair held-out errors. Plus the statistics on made-up errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fsnet_jax.errors import InputError
+from fsnet_jax.training import sweep
+
+TESTS = Path(__file__).resolve().parent
+sys.path.insert(0, str(TESTS))
+from test_train import make_pools  # noqa: E402
+
+
+def _maa_by_hand(max_err):
+    return np.mean([np.mean([e < t for e in max_err]) for t in range(1, 11)])
+
+
+def _auc10_by_hand(max_err):
+    # LoFTR: recall curve through (0, 0) and (e_(i), i / P), trapezoids, flat to 10 degrees.
+    e = sorted(float(x) for x in max_err)
+    xs, ys = [0.0], [0.0]
+    for i, x in enumerate(e, 1):
+        if x >= 10.0:
+            break
+        xs.append(x)
+        ys.append(i / len(e))
+    xs.append(10.0)
+    ys.append(ys[-1])
+    area = sum((xs[j + 1] - xs[j]) * (ys[j + 1] + ys[j]) / 2 for j in range(len(xs) - 1))
+    return area / 10.0
+
+
+def test_parse_sweep_and_seeds():
+    assert sweep.parse_sweep(["loss=soft_l1,l1", "config.data.bin_edges=(0,5),(0,10,20)"]) == [
+        ("loss", ["soft_l1", "l1"]), ("data.bin_edges", ["(0,5)", "(0,10,20)"])]
+    assert sweep.parse_seeds("0, 1,2") == [0, 1, 2]
+    for bad in (["loss"], ["loss=a,a"], ["loss=a", "loss=b"], ["seed=1,2"]):
+        with pytest.raises(InputError, match="--sweep"):
+            sweep.parse_sweep(bad)
+    with pytest.raises(InputError, match="--seeds"):
+        sweep.parse_seeds("0,x")
+
+
+def test_paired_difference_on_known_errors():
+    rng = np.random.default_rng(3)
+    base = rng.uniform(0, 20, (3, 50))
+    cell = base - 2.0  # every pair 2 degrees better: a sure gain
+    for metric, by_hand in (("maa@10", _maa_by_hand), ("auc@10", _auc10_by_hand)):
+        d = sweep.paired_difference(cell, base, metric, resamples=300)
+        expected = np.mean([by_hand(cell[s]) - by_hand(base[s]) for s in range(3)])
+        assert d["diff"] == pytest.approx(expected, abs=1e-12)
+        assert 0 < d["lo"] <= d["diff"] <= d["hi"] and d["p_le_0"] == 0.0
+    same = sweep.paired_difference(base, base, "maa@10", resamples=100)
+    assert same["diff"] == same["lo"] == same["hi"] == 0.0
+
+
+def test_bad_loss_in_a_sweep_fails_before_any_run(tmp_path):
+    config = tmp_path / "cfg.py"
+    config.write_text("from fsnet_jax.training.defaults import base_config\n"
+                      "def get_config():\n    c = base_config()\n"
+                      "    c.data.synthetic.enabled = True\n    return c\n")
+    code = sweep.main(["--config", str(config), "--workdir", str(tmp_path / "sw"),
+                       "--sweep", "loss=soft_l1,nowhere_xyz:fn"])
+    assert code == 2
+    assert not (tmp_path / "sw" / "data").exists() and not (tmp_path / "sw" / "runs").exists()
+
+
+def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsys):
+    train_pools = make_pools(tmp_path / "train", num_pairs=4, hypotheses=6, seed=0)
+    val_pools = make_pools(tmp_path / "val", num_pairs=6, hypotheses=6, seed=1,
+                           exact_first=False)
+    config = tmp_path / "tiny.py"
+    config.write_text(textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(TESTS)!r})
+        from test_train import train_config
+
+        def get_config():
+            return train_config({str(train_pools)!r}, total_steps=4, checkpoint_every=2,
+                                eval_every=2, **{{"data.val_pools": ({str(val_pools)!r},)}})
+    """))
+    root = tmp_path / "sweep"
+    argv = ["--config", str(config), "--workdir", str(root), "--sweep", "loss=soft_l1,l1",
+            "--seeds", "0,1", "--resamples", "200", "--config.learning_rate=0.003"]
+    runs, _ = sweep.plan_sweep(str(config), root, ["loss=soft_l1,l1"], [0, 1],
+                               ["--config.learning_rate=0.003"])
+    assert [(r.cell, r.seed) for r in runs] == [("loss=soft_l1", 0), ("loss=soft_l1", 1),
+                                                 ("loss=l1", 0), ("loss=l1", 1)]
+    # An interrupted run: the sweep's own train.py command, killed right after step 3 (its
+    # newest checkpoint is step 2).
+    killed = runs[2]
+    cmd = sweep.train_command(str(config), killed, ["--config.learning_rate=0.003"])
+    proc = subprocess.run([*cmd, "--config.debug_kill_at_step=3"], capture_output=True,
+                          text=True, timeout=900)
+    assert proc.returncode == -9, proc.stderr[-3000:]
+    assert not (killed.workdir / "train_summary.json").exists()
+
+    assert sweep.main(argv) == 0
+    for run in runs:
+        summary = json.loads((run.workdir / "train_summary.json").read_text())
+        assert summary["step"] == 4
+        assert (run.workdir / "command.txt").is_file()
+    log_text = {r.name: (r.workdir / "train.log").read_text() for r in runs}
+    assert "from step 2" in log_text[killed.name]
+    assert all("from step 0" in t for n, t in log_text.items() if n != killed.name)
+    report = json.loads((root / "report.json").read_text())
+    for name in ("report.md", "report.png"):
+        assert (root / name).stat().st_size > 0
+
+    # Rerun: every run is finished and skipped; the report is written again.
+    sizes = {r.name: (r.workdir / "train.log").stat().st_size for r in runs}
+    (root / "report.json").unlink()
+    assert sweep.main(argv) == 0
+    assert sizes == {r.name: (r.workdir / "train.log").stat().st_size for r in runs}
+    assert json.loads((root / "report.json").read_text()) == report
+    assert sweep.main(["--workdir", str(root), "--report", "--resamples", "200"]) == 0
+
+    # The report against a hand computation on the cached per-pair errors.
+    assert report["baseline"] == "loss=soft_l1" and list(report["paired"]) == ["loss=l1"]
+    errs = {}
+    for run in runs:
+        with np.load(run.workdir / sweep.HELDOUT_NAME) as z:
+            assert len(z["err_R"]) == 6
+            errs[(run.cell, run.seed)] = np.maximum(z["err_R"], z["err_t"])
+    for split in ("0-100", "all"):  # the tiny pools have 10 correspondences: 100-inf is empty
+        for metric, by_hand in (("maa@10", _maa_by_hand), ("auc@10", _auc10_by_hand)):
+            per_seed = {c: [by_hand(errs[(c, s)]) for s in (0, 1)]
+                        for c in ("loss=soft_l1", "loss=l1")}
+            cell = report["cells"]["loss=l1"]["metrics"][split][metric]
+            assert cell["per_seed"] == pytest.approx(per_seed["loss=l1"], abs=1e-12)
+            assert cell["mean"] == pytest.approx(np.mean(per_seed["loss=l1"]), abs=1e-12)
+            assert cell["std"] == pytest.approx(np.std(per_seed["loss=l1"], ddof=1), abs=1e-12)
+            d = report["paired"]["loss=l1"][split][metric]
+            diff = np.mean(np.subtract(per_seed["loss=l1"], per_seed["loss=soft_l1"]))
+            assert d["diff"] == pytest.approx(diff, abs=1e-12)
+            assert d["lo"] <= d["hi"] and d["num_pairs"] == 6 and d["num_seeds"] == 2
+    # The bootstrap: seeds and pairs drawn together for both sides, by hand.
+    rng = np.random.default_rng(0)
+    a = np.stack([errs[("loss=l1", s)] for s in (0, 1)])
+    b = np.stack([errs[("loss=soft_l1", s)] for s in (0, 1)])
+    boot = []
+    for _ in range(200):
+        si, pi = rng.integers(0, 2, 2), rng.integers(0, 6, 6)
+        boot.append(np.mean([_maa_by_hand(a[i][pi]) - _maa_by_hand(b[i][pi]) for i in si]))
+    d = report["paired"]["loss=l1"]["all"]["maa@10"]
+    assert d["lo"] == pytest.approx(np.percentile(boot, 2.5), abs=1e-12)
+    assert d["hi"] == pytest.approx(np.percentile(boot, 97.5), abs=1e-12)
+    assert report["paired"]["loss=l1"]["100-inf"]["maa@10"]["num_pairs"] == 0
+    assert "loss=l1" in capsys.readouterr().out
