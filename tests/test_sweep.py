@@ -5,6 +5,7 @@ computation on the runs' per-pair held-out errors. Plus the statistics on made-u
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -100,8 +101,11 @@ def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsy
     # newest checkpoint is step 2).
     killed = runs[2]
     cmd = sweep.train_command(str(config), killed, ["--config.learning_rate=0.003"])
+    # The sweep's XLA cache, so that its runs reuse what this one compiles.
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "xla_cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
     proc = subprocess.run([*cmd, "--config.debug_kill_at_step=3"], capture_output=True,
-                          text=True, timeout=900)
+                          text=True, timeout=900, env=env)
     assert proc.returncode == -9, proc.stderr[-3000:]
     assert not (killed.workdir / "train_summary.json").exists()
 

@@ -34,6 +34,7 @@ import logging
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -286,10 +287,24 @@ def run_all(runs: Sequence[Run], commands: dict[str, list[str]], parallel: int,
     env0.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(runs[0].workdir).parents[1]
                                                      / "xla_cache") if runs else "")
     env0.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+    first: tuple[Run, int] | None = None  # the first run, its metrics.jsonl size at start
+
+    def metrics_size(run: Run) -> int:
+        path = run.workdir / "metrics.jsonl"
+        return path.stat().st_size if path.is_file() else -1
+
     try:
         while pending or active:
-            while pending and free:
+            # The first run starts alone until it has logged a trained step (or ended): the
+            # others then find its compiled programs in the shared XLA cache instead of
+            # compiling the same ones side by side.
+            warming = (first is not None and first[0].name in active
+                       and metrics_size(first[0]) == first[1])
+            while pending and free and not warming:
                 run, slot = pending.pop(0), free.pop(0)
+                if first is None:
+                    first = (run, metrics_size(run))
+                    warming = parallel > 1
                 run.workdir.mkdir(parents=True, exist_ok=True)
                 (run.workdir / "command.txt").write_text(
                     " ".join(_quote(a) for a in commands[run.name]) + "\n")
@@ -571,7 +586,10 @@ def _fmt(stats: dict[str, Any], scale: float = 100.0, digits: int = 1) -> str:
 def report_markdown(report: dict[str, Any]) -> str:
     """report.md: one table of cells (mean ± sd over seeds, in %), one of paired differences."""
     head = ["cell", "seeds"] + [f"{m} {s}" for s in SPLITS for m in METRICS] + ["rank corr"]
+    unfinished = report.get("unfinished_runs")
     lines = ["# Sweep report", "",
+             *([f"Partial: not finished (left out): {', '.join(unfinished)}.", ""]
+               if unfinished else []),
              f"Held-out mAA@10 / AUC@10 (LoFTR) of max(e_R, e_t), in %, mean ± sample sd over "
              f"seeds; baseline `{report['baseline']}`. Rank corr: mean over pairs of the "
              "Spearman correlation of the selection cost with the true error.", "",
@@ -635,15 +653,17 @@ def plot_report(runs: Sequence[Run], out: Path) -> None:
 
 
 def write_report(root: Path, runs: Sequence[Run], resamples: int = 2000,
-                 chunk_size: int = 100) -> dict[str, Any]:
+                 chunk_size: int = 100, unfinished: Sequence[str] = ()) -> dict[str, Any]:
     """Scores every run's held-out pairs and writes DIR/report.{json,md,png}; returns the
-    report."""
+    report (with "unfinished_runs" when some runs of the sweep were left out)."""
     from fsnet_jax.atomic_io import atomic_path
     from fsnet_jax.training.metrics_log import jsonable
 
     scorers: dict = {}
     errors = {r.name: heldout_errors(r.workdir, chunk_size, scorers) for r in runs}
     report = build_report(runs, errors, resamples)
+    if unfinished:
+        report["unfinished_runs"] = list(unfinished)
     write_json(root / "report.json", jsonable(report))
     with atomic_path(root / "report.md") as tmp:
         Path(tmp).write_text(report_markdown(report))
@@ -697,6 +717,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     absl_logging.set_verbosity(absl_logging.WARNING)
     args, parser = _parse_args(sys.argv[1:] if argv is None else argv)
+    if argv is None:  # the command line: SIGTERM unwinds like Ctrl-C, so no run is orphaned
+        signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     root = Path(args.workdir)
     try:
         spec_file = root / SPEC_NAME
@@ -724,10 +746,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             if code:
                 return code
         missing = [r.name for r in runs if not is_finished(r, configs[r.name])]
+        done = [r for r in runs if r.name not in missing]
+        if missing and (not args.report or not done or done[0].cell != runs[0].cell):
+            raise InputError(f"runs not finished: {', '.join(missing)} (rerun the sweep command "
+                             "without --report to finish them; --report alone reports the "
+                             "finished runs once the baseline cell has one)")
         if missing:
-            raise InputError(f"--report: runs not finished: {', '.join(missing)} (rerun the "
-                             "sweep command without --report to finish them)")
-        report = write_report(root, runs, args.resamples, args.chunk_size)
+            log.warning("reporting %d finished runs; not finished: %s", len(done),
+                        ", ".join(missing))
+        report = write_report(root, done, args.resamples, args.chunk_size, missing)
     except InputError as err:
         print(f"sweep: error: {err}", file=sys.stderr)
         return 2
