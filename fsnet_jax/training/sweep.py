@@ -720,6 +720,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv is None:  # the command line: SIGTERM unwinds like Ctrl-C, so no run is orphaned
         signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     root = Path(args.workdir)
+    import jax
+
+    xla_before = _use_xla_cache(root / "xla_cache")
     try:
         spec_file = root / SPEC_NAME
         if args.report and not args.config and not args.sweep:
@@ -758,9 +761,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as err:
         print(f"sweep: error: {err}", file=sys.stderr)
         return 2
+    finally:
+        for name, value in xla_before.items():
+            jax.config.update(name, value)
     print(report_markdown(report))
     print(f"wrote {root / 'report.json'}, {root / 'report.md'}, {root / 'report.png'}")
     return 0
+
+
+def _use_xla_cache(folder: Path) -> dict[str, Any]:
+    """The report scores with the programs the runs' validation compiled: reuse them. Returns
+    the settings to restore."""
+    import jax
+
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    before = {n: getattr(jax.config, n) for n in names}
+    if not before["jax_compilation_cache_dir"]:
+        jax.config.update(names[0], str(folder))
+        jax.config.update(names[1], 1.0)
+    return before
 
 
 def _run(root: Path, runs: list[Run], configs: dict, spec: dict, args) -> int:
