@@ -41,6 +41,7 @@ from fsnet_jax.training.defaults import (
     evals_config,
 )
 from fsnet_jax.training.input_pipeline import PoolEntry
+from fsnet_jax.training.losses import LossSpec, resolve_loss
 
 THRESHOLDS = np.arange(1, 11)
 RANDOM_HOOK = "random_expectation"
@@ -93,7 +94,7 @@ def pool_refs(entries: Sequence[PoolEntry]) -> list[PoolRef]:
 
 
 def evaluate_entries(scorer: Any, entries: Sequence[PoolEntry], methods: Sequence[str],
-                     loss: str = "soft_l1", refine: bool = False, seed: int = 0,
+                     loss: str | LossSpec = "soft_l1", refine: bool = False, seed: int = 0,
                      progress: bool = False, hooks: dict[str, Any] | None = None,
                      ) -> tuple[list[dict[str, Any]], dict[str, dict[str, str]]]:
     """Every method on every validation pair, through `evaluation.runner.evaluate_pairs`.
@@ -123,7 +124,7 @@ def evaluate_entries(scorer: Any, entries: Sequence[PoolEntry], methods: Sequenc
 
 
 def held_out_errors(scorer: Any, entries: Sequence[PoolEntry], methods: Sequence[str],
-                    loss: str = "soft_l1", refine: bool = False, progress: bool = False,
+                    loss: str | LossSpec = "soft_l1", refine: bool = False, progress: bool = False,
                     ) -> dict[str, Any]:
     """Per-pair held-out pose errors of each method's selection (for sweeps and ablations).
 
@@ -150,7 +151,7 @@ def _float(value: float | None) -> float:
     return float("nan") if value is None else float(value)
 
 
-def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str,
+def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str | LossSpec,
              baselines: Sequence[str] = (), progress: bool = False,
              methods: Sequence[str] = DEFAULT_VALIDATION_METHODS,
              refine: bool = False) -> dict[str, Any]:
@@ -205,12 +206,14 @@ def validate(scorer: Any, entries: Sequence[PoolEntry], loss: str,
 
 
 def run_evals(scorer: Any, entries: Sequence[PoolEntry], config: ml_collections.ConfigDict,
-              final: bool = False, progress: bool = False) -> dict[str, Any]:
+              final: bool = False, progress: bool = False,
+              loss: str | LossSpec | None = None) -> dict[str, Any]:
     """`validate` with the evaluator listed in a training config (`config.evals.validation`;
-    `final_methods` are added at the end of training)."""
+    `final_methods` are added at the end of training). `loss`: the resolved training loss
+    (default `config.loss`, a built-in name)."""
     evals = config.get("evals") or evals_config()
     ev = evals.validation
-    return validate(scorer, entries, config.loss,
+    return validate(scorer, entries, config.loss if loss is None else loss,
                     baselines=tuple(ev.final_methods) if final else (), progress=progress,
                     methods=tuple(ev.methods), refine=bool(ev.refine))
 
@@ -241,7 +244,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             run["data"].get("image_root") or None)
     ev = (run.get("evals") or {}).get("validation") or evals_config().validation.to_dict()
     result = validate(FSNetScorer(config, variables, chunk_size=args.chunk_size), entries,
-                      run["loss"], args.baselines, progress=True,
+                      resolve_loss(run), args.baselines, progress=True,
                       methods=tuple(ev["methods"]), refine=args.refine or bool(ev["refine"]))
     write_json(workdir / "validation.json", result)
     print(json.dumps({m: v["all"] for m, v in result["splits"].items()}, indent=2))
