@@ -4,6 +4,7 @@
     scorer = fsnet_jax.FSNetScorer(config, variables)
     errors = scorer.score_images(image_a, image_b, fundamentals)  # [N, 2] (e_t, e_R) degrees
     best = scorer.best(errors)
+    pose = fsnet_jax.estimate_relative_pose(kpts0, kpts1, K0, K1)  # a TwoViewEstimate
 
 The public names are imported lazily, so that importing a submodule (a data worker, the CLI's
 `--help`) does not pay for JAX.
@@ -21,6 +22,9 @@ _EXPORTS = {
     "FSNetScorer": "fsnet_jax.scoring",
     "load_checkpoint": "fsnet_jax.checkpoint.io",
     "save_checkpoint": "fsnet_jax.checkpoint.io",
+    "TwoViewEstimate": "fsnet_jax.estimation",
+    "estimate_fundamental": "fsnet_jax.estimation",
+    "estimate_relative_pose": "fsnet_jax.estimation",
     "official_model_config": "fsnet_jax.config",
 }
 __all__ = sorted(_EXPORTS)

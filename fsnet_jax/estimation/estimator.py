@@ -1,0 +1,523 @@
+"""Two-view estimation from matches: `estimate_relative_pose` (E) and `estimate_fundamental` (F).
+
+The loop (one pair per call, NumPy + the jitted MAGSAC++ kernel):
+1. Minimal samples are drawn in vectorised batches (uniform, or PROSAC order when match scores
+   are given) and solved by the batched 5-point / 7-point solvers (`estimation.solvers`).
+2. Every solution is scored with MAGSAC++ (`estimation.scoring`, the jitted kernel) on the pixel
+   Sampson distance; each time a batch holds a model better than the best so far, local
+   optimisation (a few MAGSAC++-weighted IRLS / Levenberg-Marquardt steps over all
+   correspondences, sigma-consensus++ style; `estimation.refinement`) polishes it.
+3. Sampling stops when the standard confidence criterion is met,
+   1 - (1 - w^s)^k >= confidence, with w the share of correspondences within tau_max of the best
+   model (as MAGSAC++ does) and k the minimal samples drawn, within [min_iterations,
+   max_iterations]. With PROSAC, w may also be the share among the top-scored points that the
+   draws come from (at least 20 s of them).
+4. The best model gets a final robust Levenberg-Marquardt over all correspondences; the
+   reported inliers are those within `threshold_px` (Sampson, pixels), and for E the pose is the
+   decomposition whose triangulated *inliers* lie in front of both cameras.
+
+FSNet in the loop (`method`): "fsnet_candidates" rescores the k best distinct models after
+MAGSAC++ and local optimisation with FSNet; "fsnet_corresp_filter" does so only for pairs with at
+most 100 correspondences (the paper's 0-100 bin) and uses MAGSAC++ otherwise; "fsnet" scores the
+sampled hypotheses themselves (at most `fsnet_max_hypotheses`). The pair is encoded once per call.
+
+Conventions: keypoints in pixels of the original images, x1^T F x0 = 0, x1 = R x0 + t, unit t.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from fsnet_jax.errors import InputError
+from fsnet_jax.estimation.refinement import (
+    homogeneous,
+    magsac_loss_np,
+    robust_lm,
+    sampson_signed_batch,
+)
+from fsnet_jax.estimation.scoring import BatchScorer
+from fsnet_jax.estimation.solvers import (
+    five_point_batch,
+    prosac_samples,
+    prosac_schedule,
+    seven_point_batch,
+    uniform_samples,
+)
+from fsnet_jax.geometry.two_view import normalize_points, pose_from_essential
+
+METHODS = ("magsac", "fsnet_candidates", "fsnet_corresp_filter", "fsnet")
+# The paper's candidate filter keeps the 10 (F) / 20 (E) best MAGSAC++ models for FSNet.
+DEFAULT_CANDIDATES = {"F": 10, "E": 20}
+# The paper's correspondence filter hands pairs with 0-100 correspondences to FSNet.
+CORRESP_FILTER_MAX = 100
+
+
+@dataclasses.dataclass
+class TwoViewEstimate:
+    """The result of `estimate_relative_pose` / `estimate_fundamental` (always returned).
+
+    Field names follow poselib's info dict where one exists. Matrices are NumPy float64;
+    `E`, `R`, `t` are None for `estimate_fundamental` and on failure.
+    """
+
+    success: bool
+    failure_reason: str | None
+    kind: str  # "E" (calibrated) or "F"
+    method: str
+    E: np.ndarray | None  # [3, 3] essential matrix, x1n^T E x0n = 0, unit Frobenius norm
+    F: np.ndarray | None  # [3, 3] fundamental matrix in pixels, x1^T F x0 = 0, unit norm
+    R: np.ndarray | None  # [3, 3] rotation, x1 = R x0 + t
+    t: np.ndarray | None  # [3] unit translation
+    inlier_mask: np.ndarray  # [M] bool, Sampson distance < threshold_px
+    num_inliers: int
+    inlier_ratio: float
+    iterations: int  # minimal samples drawn
+    model_score: float  # MAGSAC++ quality of the final model (higher is better)
+    refinements: int  # local optimisations run in the loop
+    threshold_px: float
+    seed: int
+    timings: dict[str, float]  # seconds per stage and "total"
+    fsnet_error_t: float | None = None  # FSNet's predicted errors (degrees) of the chosen model
+    fsnet_error_R: float | None = None
+    fsnet_used: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: arrays as nested lists, the inlier mask as a list of bools."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray):
+                v = v.tolist()
+            out[f.name] = v
+        return out
+
+    def to_json(self, indent: int | None = 2) -> str:
+        """The result as a JSON string (`to_dict`)."""
+        return json.dumps(self.to_dict(), indent=indent)
+
+
+# ------------------------------------------------------------------------------------------------
+# Input checks
+
+
+def _points(x: Any, name: str) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{name}: expected an [M, 2] array of pixel coordinates ({err})") from None
+    if a.ndim != 2 or a.shape[1] != 2:
+        raise InputError(f"{name}: expected an [M, 2] array of pixel coordinates, got shape "
+                         f"{a.shape}")
+    bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
+    if len(bad):
+        raise InputError(f"{name}: {len(bad)} rows are not finite (first: row {bad[0]}); drop "
+                         "them before estimation")
+    return a
+
+
+def _intrinsics(K: Any, name: str) -> np.ndarray:
+    try:
+        a = np.asarray(K, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{name}: expected a [3, 3] intrinsics matrix ({err})") from None
+    if a.shape != (3, 3):
+        raise InputError(f"{name}: expected a [3, 3] intrinsics matrix, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"{name}: intrinsics must be finite, got {a.tolist()}")
+    if a[0, 0] <= 0 or a[1, 1] <= 0 or abs(np.linalg.det(a)) < 1e-12:
+        raise InputError(f"{name}: expected positive focal lengths and an invertible matrix, got "
+                         f"{a.tolist()}")
+    return a
+
+
+def _check_options(method, threshold_px, confidence, min_iterations, max_iterations,
+                   match_scores, m, tau_factor, batch_size):
+    if method not in METHODS:
+        raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    if not (np.isfinite(threshold_px) and threshold_px > 0):
+        raise InputError(f"threshold_px: expected a positive number of pixels, got {threshold_px}")
+    if not 0.0 < confidence < 1.0:
+        raise InputError(f"confidence: expected a probability in (0, 1), got {confidence}")
+    if int(max_iterations) < 1 or int(min_iterations) < 0 or min_iterations > max_iterations:
+        raise InputError(f"min_iterations / max_iterations: expected 0 <= min <= max, max >= 1, "
+                         f"got {min_iterations} / {max_iterations}")
+    if not (np.isfinite(tau_factor) and tau_factor >= 1.0):
+        raise InputError(f"tau_factor: expected a number >= 1, got {tau_factor}")
+    if int(batch_size) < 1:
+        raise InputError(f"batch_size: expected >= 1, got {batch_size}")
+    if match_scores is None:
+        return None
+    s = np.asarray(match_scores, dtype=np.float64)
+    if s.shape != (m,) or not np.all(np.isfinite(s)):
+        raise InputError(f"match_scores: expected [{m}] finite scores (higher is better), got "
+                         f"shape {s.shape}")
+    return s
+
+
+def _degeneracy(x: np.ndarray) -> str | None:
+    """Why the points of one image cannot support a model, or None."""
+    c = x - x.mean(axis=0)
+    ev = np.linalg.eigvalsh(c.T @ c / len(x))
+    scale = max(1.0, float(np.abs(x).max()))
+    if ev[1] <= (1e-9 * scale) ** 2:
+        return "all points identical"
+    if ev[0] <= 1e-12 * ev[1]:
+        return "all points collinear"
+    return None
+
+
+# ------------------------------------------------------------------------------------------------
+# The loop
+
+
+@dataclasses.dataclass
+class _Problem:
+    kind: str
+    x0: np.ndarray  # [M, 2] pixels
+    x1: np.ndarray
+    x0h: np.ndarray  # [M, 3] homogeneous pixels
+    x1h: np.ndarray
+    K0: np.ndarray | None
+    K1: np.ndarray | None
+    x0n: np.ndarray | None  # normalised (E)
+    x1n: np.ndarray | None
+    tau_px: float
+    threshold_px: float
+    scorer: BatchScorer
+
+    @property
+    def sample_size(self) -> int:
+        return 5 if self.kind == "E" else 7
+
+    def pixel(self, models: np.ndarray) -> np.ndarray:
+        """[..., 3, 3] models -> fundamental matrices in pixels."""
+        if self.kind == "E":
+            return np.linalg.inv(self.K1).T @ models @ np.linalg.inv(self.K0)
+        return models
+
+    def solve(self, idx: np.ndarray) -> np.ndarray:
+        """[B, s] sample indices -> [H, 3, 3] models (all real solutions)."""
+        if self.kind == "E":
+            models, valid = five_point_batch(self.x0n[idx], self.x1n[idx])
+        else:
+            models, valid = seven_point_batch(self.x0[idx], self.x1[idx])
+        return models[valid]
+
+    def quality(self, model: np.ndarray) -> tuple[float, int]:
+        """MAGSAC++ quality (float64, pixels) and the count within tau_max of one model."""
+        r = np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
+        return (float(np.sum(1.0 - magsac_loss_np(r, self.tau_px))),
+                int(np.sum(r < self.tau_px)))
+
+    def residuals(self, model: np.ndarray) -> np.ndarray:
+        return np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
+
+
+def schedule_size(schedule: np.ndarray, drawn: int, s: int) -> int:
+    """PROSAC's subset size after `drawn` draws."""
+    return s + int(np.searchsorted(schedule, drawn, side="left"))
+
+
+def _required_samples(inlier_ratio: float, s: int, confidence: float) -> float:
+    if inlier_ratio >= 1.0:
+        return 0.0
+    p = inlier_ratio**s
+    if p <= 0.0:
+        return math.inf
+    return math.log(1.0 - confidence) / math.log1p(-p)
+
+
+@dataclasses.dataclass
+class _LoopResult:
+    best: np.ndarray | None
+    best_quality: float
+    iterations: int
+    refinements: int
+    candidates: list  # [(quality, model)] best of each batch, for the FSNet candidate filter
+    sampled: list  # [H, 3, 3] arrays of the first sampled hypotheses (method "fsnet")
+    timings: dict
+
+
+def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarray | None,
+                      confidence: float, min_iterations: int, max_iterations: int,
+                      batch_size: int, lo_iterations: int, keep_candidates: int,
+                      keep_sampled: int) -> _LoopResult:
+    m = len(prob.x0)
+    s = prob.sample_size
+    schedule = prosac_schedule(m, s) if order is not None else None
+    timings = {"sampling": 0.0, "solving": 0.0, "scoring": 0.0, "local_optimization": 0.0}
+    best, best_q, best_support = None, -np.inf, 0
+    drawn, refinements = 0, 0
+    candidates: list = []
+    sampled: list = []
+    n_sampled = 0
+    needed = float(max(min_iterations, 1))
+    while drawn < max_iterations and (drawn < min_iterations or drawn < needed):
+        batch = int(min(max_iterations - drawn,
+                        max(batch_size // 4, min(batch_size, needed - drawn))))
+        batch = max(batch, 1)
+        t0 = time.perf_counter()
+        if order is None:
+            idx = uniform_samples(rng, m, s, batch)
+        else:
+            idx = order[prosac_samples(rng, schedule, drawn, s, batch)]
+        t1 = time.perf_counter()
+        models = prob.solve(idx)
+        t2 = time.perf_counter()
+        drawn += batch
+        timings["sampling"] += t1 - t0
+        timings["solving"] += t2 - t1
+        if len(models) == 0:
+            continue
+        if n_sampled < keep_sampled:
+            sampled.append(models[: keep_sampled - n_sampled])
+            n_sampled += len(sampled[-1])
+        scores = prob.scorer(prob.pixel(models))
+        top = np.argsort(-scores, kind="stable")[: max(1, keep_candidates)]
+        t3 = time.perf_counter()
+        timings["scoring"] += t3 - t2
+        for i in top[1:]:
+            candidates.append((float(scores[i]), models[i]))
+        q, support = prob.quality(models[top[0]])
+        candidates.append((float(scores[top[0]]), models[top[0]]))
+        if q > best_q:
+            best, best_q, best_support = models[top[0]], q, support
+            if lo_iterations > 0:
+                refined, _ = robust_lm(best, prob.x0h, prob.x1h, prob.kind, prob.tau_px,
+                                       prob.K0, prob.K1, iterations=lo_iterations)
+                refinements += 1
+                q_lo, support_lo = prob.quality(refined)
+                if q_lo > best_q:
+                    best, best_q, best_support = refined, q_lo, support_lo
+            needed = _required_samples(best_support / m, s, confidence)
+            if order is not None:
+                # PROSAC draws from the top of the score order: an all-inlier sample is as
+                # likely as the best model's inlier share there (over at least 20 s points, so
+                # that a model never vouches for its own sample).
+                top = order[: min(m, max(20 * s, int(schedule_size(schedule, drawn, s))))]
+                r_top = prob.residuals(best)[top]
+                needed = min(needed, _required_samples(float(np.mean(r_top < prob.tau_px)), s,
+                                                       confidence))
+        timings["local_optimization"] += time.perf_counter() - t3
+    return _LoopResult(best, best_q, drawn, refinements, candidates, sampled, timings)
+
+
+def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations: int
+                         ) -> list[np.ndarray]:
+    """The k best distinct models after local optimisation (distinct: different inlier sets)."""
+    out: list[np.ndarray] = []
+    masks: list[np.ndarray] = []
+    for _, model in sorted(candidates, key=lambda c: -c[0]):
+        if len(out) >= k:
+            break
+        mask = prob.residuals(model) < prob.threshold_px
+        # Models explaining (almost) the same inliers are one model to FSNet; polishing them
+        # would converge to the same local optimum.
+        if any(np.sum(mask & m0) >= 0.9 * max(np.sum(mask | m0), 1) for m0 in masks):
+            continue
+        refined, _ = robust_lm(model, prob.x0h, prob.x1h, prob.kind, prob.tau_px, prob.K0,
+                               prob.K1, iterations=lo_iterations)
+        out.append(refined)
+        masks.append(mask)
+    return out
+
+
+def _fsnet_choose(prob: _Problem, models: list[np.ndarray] | np.ndarray, scorer, image0, image1
+                  ) -> tuple[int, float, float]:
+    """FSNet's preferred model (one encoding of the pair): index, predicted e_t and e_R."""
+    F = prob.pixel(np.asarray(models, np.float64))
+    F = F / np.linalg.norm(F.reshape(len(F), 9), axis=1)[:, None, None]
+    pred = np.asarray(scorer.score_images(image0, image1, F), np.float64).reshape(len(F), 2)
+    err = np.where(np.all(np.isfinite(pred), axis=1), pred.max(axis=1), np.inf)
+    i = int(np.argmin(err))
+    return i, float(pred[i, 0]), float(pred[i, 1])
+
+
+def _failure(kind, method, m, reason, iterations, threshold_px, seed, timings, refinements=0):
+    return TwoViewEstimate(
+        success=False, failure_reason=reason, kind=kind, method=method, E=None, F=None, R=None,
+        t=None, inlier_mask=np.zeros(m, bool), num_inliers=0, inlier_ratio=0.0,
+        iterations=iterations, model_score=0.0, refinements=refinements,
+        threshold_px=float(threshold_px), seed=int(seed), timings=timings)
+
+
+def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method, match_scores,
+              threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
+              batch_size, lo_iterations, final_iterations, num_candidates,
+              fsnet_max_hypotheses) -> TwoViewEstimate:
+    t_start = time.perf_counter()
+    x0 = _points(kpts0, "kpts0")
+    x1 = _points(kpts1, "kpts1")
+    if len(x0) != len(x1):
+        raise InputError(f"kpts0 and kpts1: expected the same number of correspondences, got "
+                         f"{len(x0)} and {len(x1)}")
+    m = len(x0)
+    scores = _check_options(method, threshold_px, confidence, min_iterations, max_iterations,
+                            match_scores, m, tau_factor, batch_size)
+    if kind == "E":
+        K0 = _intrinsics(K0, "K0")
+        K1 = _intrinsics(K1, "K1")
+    if method != "magsac":
+        if scorer is None:
+            raise InputError(f"scorer: method {method!r} needs an FSNetScorer (and image0, "
+                             "image1)")
+        for name, img in (("image0", image0), ("image1", image1)):
+            if img is None or np.ndim(img) not in (2, 3):
+                raise InputError(f"{name}: method {method!r} needs the pair's images (HxW or "
+                                 f"HxWxC arrays), got {None if img is None else np.shape(img)}")
+    use_fsnet = method in ("fsnet_candidates", "fsnet") or (
+        method == "fsnet_corresp_filter" and m <= CORRESP_FILTER_MAX)
+
+    s = 5 if kind == "E" else 7
+    timings: dict[str, float] = {}
+    if m < s:
+        timings["total"] = time.perf_counter() - t_start
+        return _failure(kind, method, m, f"fewer than {s} correspondences ({m})", 0,
+                        threshold_px, seed, timings)
+    for x in (x0, x1):
+        reason = _degeneracy(x)
+        if reason is not None:
+            timings["total"] = time.perf_counter() - t_start
+            return _failure(kind, method, m, reason, 0, threshold_px, seed, timings)
+
+    prob = _Problem(
+        kind=kind, x0=x0, x1=x1, x0h=homogeneous(x0), x1h=homogeneous(x1), K0=K0, K1=K1,
+        x0n=normalize_points(x0, K0) if kind == "E" else None,
+        x1n=normalize_points(x1, K1) if kind == "E" else None,
+        tau_px=float(tau_factor * threshold_px), threshold_px=float(threshold_px),
+        scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px)))
+    rng = np.random.default_rng(seed)
+    order = None if scores is None else np.argsort(-scores, kind="stable")
+    k_candidates = int(num_candidates or DEFAULT_CANDIDATES[kind])
+    loop = _sample_and_score(
+        prob, rng, order, confidence, int(min_iterations), int(max_iterations), int(batch_size),
+        int(lo_iterations), keep_candidates=k_candidates if use_fsnet else 1,
+        keep_sampled=int(fsnet_max_hypotheses) if (use_fsnet and method == "fsnet") else 0)
+    timings.update(loop.timings)
+    if loop.best is None:
+        timings["total"] = time.perf_counter() - t_start
+        return _failure(kind, method, m, "no minimal sample gave a model (degenerate points)",
+                        loop.iterations, threshold_px, seed, timings, loop.refinements)
+
+    start = loop.best
+    fsnet_t = fsnet_r = None
+    if use_fsnet:
+        t0 = time.perf_counter()
+        if method == "fsnet":
+            pool = np.concatenate(loop.sampled)[: int(fsnet_max_hypotheses)]
+        else:
+            pool = _distinct_candidates(prob, loop.candidates, k_candidates, int(lo_iterations))
+        i, fsnet_t, fsnet_r = _fsnet_choose(prob, pool, scorer, image0, image1)
+        start = pool[i]
+        timings["fsnet"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    model, _ = robust_lm(start, prob.x0h, prob.x1h, kind, prob.tau_px, K0, K1,
+                         iterations=int(final_iterations))
+    # The final LM only moves downhill from its start; keep the start if it scores better.
+    q_model, _ = prob.quality(model)
+    q_start, _ = prob.quality(start)
+    if q_start > q_model:
+        model, q_model = start, q_start
+    r = prob.residuals(model)
+    inliers = r < threshold_px
+    n_in = int(inliers.sum())
+    timings["final_refinement"] = time.perf_counter() - t0
+    if n_in < s + 1:
+        timings["total"] = time.perf_counter() - t_start
+        return _failure(kind, method, m,
+                        f"no model with enough inliers (best: {n_in} within {threshold_px} px, "
+                        f"need {s + 1})", loop.iterations, threshold_px, seed, timings,
+                        loop.refinements)
+    F = prob.pixel(model)
+    F = F / np.linalg.norm(F)
+    E = R = t = None
+    if kind == "E":
+        E = model / np.linalg.norm(model)
+        R, t, _ = pose_from_essential(E, prob.x0n[inliers], prob.x1n[inliers])
+        R, t = np.asarray(R, np.float64), np.asarray(t, np.float64)
+    timings["total"] = time.perf_counter() - t_start
+    return TwoViewEstimate(
+        success=True, failure_reason=None, kind=kind, method=method, E=E, F=F, R=R, t=t,
+        inlier_mask=inliers, num_inliers=n_in, inlier_ratio=n_in / m,
+        iterations=loop.iterations, model_score=float(q_model), refinements=loop.refinements,
+        threshold_px=float(threshold_px), seed=int(seed), timings=timings,
+        fsnet_error_t=fsnet_t, fsnet_error_R=fsnet_r, fsnet_used=use_fsnet)
+
+
+_DOC_ARGS = """
+    Args:
+      kpts0, kpts1: [M, 2] matched keypoints, pixels of the original images (finite).
+      image0, image1: the pair's images (uint8 HxW or HxWxC), needed by the FSNet methods.
+      scorer: an `FSNetScorer` (anything with `score_images(image0, image1, F) -> [N, 2]`
+        predicted (e_t, e_R) degrees, lower is better); needed by the FSNet methods.
+      method: "magsac", "fsnet_candidates", "fsnet_corresp_filter" or "fsnet" (module doc).
+      match_scores: [M] match qualities, higher is better: PROSAC sampling order.
+      threshold_px: inlier threshold on the Sampson distance, pixels (the reported inliers).
+      confidence: stop once an all-inlier sample was drawn with this probability.
+      min_iterations, max_iterations: bounds on the number of minimal samples.
+      seed: the random generator's seed; the same seed gives the same result.
+      tau_factor: MAGSAC++ tau_max = tau_factor * threshold_px (also the support threshold of
+        the stopping criterion).
+      batch_size: minimal samples solved per vectorised batch.
+      lo_iterations: LM steps of each local optimisation (0: none).
+      final_iterations: LM steps of the final refinement over all correspondences.
+      num_candidates: models FSNet rescores ("fsnet_candidates"; default 20 for E, 10 for F).
+      fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
+
+    Returns:
+      A `TwoViewEstimate`; degenerate input gives success=False and a failure_reason.
+
+    Raises:
+      InputError: naming the argument, for wrong shapes, non-finite keypoints or intrinsics,
+        mismatched lengths, unknown methods or missing FSNet inputs.
+"""
+
+
+def estimate_relative_pose(
+    kpts0: Any, kpts1: Any, K0: Any, K1: Any, *, image0: Any = None, image1: Any = None,
+    scorer: Any = None, method: str = "magsac", match_scores: Any = None,
+    threshold_px: float = 1.0, confidence: float = 0.9999, min_iterations: int = 50,
+    max_iterations: int = 10000, seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
+    lo_iterations: int = 5, final_iterations: int = 30, num_candidates: int | None = None,
+    fsnet_max_hypotheses: int = 500,
+) -> TwoViewEstimate:
+    """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
+
+    K0, K1: [3, 3] intrinsics of the two images (finite, positive focal lengths).
+    """
+    return _estimate(
+        "E", kpts0, kpts1, K0, K1, image0=image0, image1=image1, scorer=scorer, method=method,
+        match_scores=match_scores, threshold_px=threshold_px, confidence=confidence,
+        min_iterations=min_iterations, max_iterations=max_iterations, seed=seed,
+        tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
+        final_iterations=final_iterations, num_candidates=num_candidates,
+        fsnet_max_hypotheses=fsnet_max_hypotheses)
+
+
+def estimate_fundamental(
+    kpts0: Any, kpts1: Any, *, image0: Any = None, image1: Any = None, scorer: Any = None,
+    method: str = "magsac", match_scores: Any = None, threshold_px: float = 1.0,
+    confidence: float = 0.9999, min_iterations: int = 50, max_iterations: int = 10000,
+    seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
+    final_iterations: int = 30, num_candidates: int | None = None,
+    fsnet_max_hypotheses: int = 500,
+) -> TwoViewEstimate:
+    """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
+    return _estimate(
+        "F", kpts0, kpts1, None, None, image0=image0, image1=image1, scorer=scorer,
+        method=method, match_scores=match_scores, threshold_px=threshold_px,
+        confidence=confidence, min_iterations=min_iterations, max_iterations=max_iterations,
+        seed=seed, tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
+        final_iterations=final_iterations, num_candidates=num_candidates,
+        fsnet_max_hypotheses=fsnet_max_hypotheses)
+
+
+estimate_relative_pose.__doc__ += _DOC_ARGS
+estimate_fundamental.__doc__ += _DOC_ARGS

@@ -1,0 +1,177 @@
+"""Robust refinement over all correspondences: MAGSAC++-weighted Levenberg-Marquardt (NumPy).
+
+Both the local optimisation of the loop (sigma-consensus++ style: a few IRLS steps with
+MAGSAC++ weights) and the final refinement minimise the MAGSAC++ loss of the pixel Sampson
+distances of *all* correspondences, so the inlier set is re-estimated at every step rather than
+fixed by one threshold. Each Levenberg-Marquardt step solves the normal equations of the
+weighted residuals sqrt(w(r)) r with w the MAGSAC++ IRLS weight (`geometry.robust_scoring`), and
+is kept only when the MAGSAC++ loss decreases.
+
+Parametrisations (as `geometry.refinement`, on the manifold):
+- E = U Rot(a) diag(1, 1, 0) (V Rot(b1, b2, 0))^T: 5 parameters; residuals through
+  K1^-T E K0^-1 in pixels.
+- F = U Rot(a) diag(1, s, 0) (V Rot(b))^T: 7 parameters.
+
+The MAGSAC++ loss and weight are tabulated once on r / tau_max in [0, 1] from the JAX
+implementations in `geometry.robust_scoring` (`estimation.scoring.quality_tables`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fsnet_jax.estimation.scoring import TABLE_SIZE, quality_tables
+
+_GRID = np.linspace(0.0, 1.0, TABLE_SIZE)
+
+
+def magsac_loss_np(r: np.ndarray, tau_max: float) -> np.ndarray:
+    """MAGSAC++ loss rho(r) / rho_max in [0, 1] (1 from tau_max on, and for non-finite r)."""
+    u = np.abs(r) / tau_max
+    u = np.where(np.isfinite(u), np.minimum(u, 1.0), 1.0)
+    return 1.0 - np.interp(u, _GRID, quality_tables()[0])
+
+
+def magsac_weight_np(r: np.ndarray, tau_max: float) -> np.ndarray:
+    """MAGSAC++ IRLS weight (times tau_max; 0 from tau_max on and for non-finite r)."""
+    u = np.abs(r) / tau_max
+    u = np.where(np.isfinite(u), np.minimum(u, 1.0), 1.0)
+    return np.interp(u, _GRID, quality_tables()[1])
+
+
+def homogeneous(x: np.ndarray) -> np.ndarray:
+    """[M, 2] -> [M, 3] with a column of ones."""
+    return np.concatenate([x, np.ones((len(x), 1))], axis=1)
+
+
+def sampson_signed_batch(F: np.ndarray, x0h: np.ndarray, x1h: np.ndarray) -> np.ndarray:
+    """Signed Sampson distances of [P, 3, 3] models to [M, 3] homogeneous points: [P, M]."""
+    l1 = np.einsum("pij,mj->pmi", F, x0h)
+    l0 = np.einsum("pji,mj->pmi", F, x1h)
+    c = np.sum(l1 * x1h[None], axis=-1)
+    den = l1[..., 0] ** 2 + l1[..., 1] ** 2 + l0[..., 0] ** 2 + l0[..., 1] ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return c / np.sqrt(np.maximum(den, 1e-300))
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """Rotations exp([w]_x) for [P, 3] vectors: [P, 3, 3]."""
+    theta = np.linalg.norm(w, axis=-1)
+    W = np.zeros(w.shape[:-1] + (3, 3))
+    W[..., 0, 1], W[..., 0, 2], W[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    W = W - np.swapaxes(W, -1, -2)
+    small = theta < 1e-12
+    th = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0, np.sin(th) / th)[..., None, None]
+    b = np.where(small, 0.5, (1.0 - np.cos(th)) / th**2)[..., None, None]
+    return np.eye(3) + a * W + b * (W @ W)
+
+
+def _proper_svd(M: np.ndarray):
+    U, d, Vt = np.linalg.svd(M)
+    if np.linalg.det(U) < 0:
+        U[:, 2] *= -1
+    if np.linalg.det(Vt) < 0:
+        Vt[2] *= -1
+    return U, d, Vt.T
+
+
+class _Manifold:
+    """A chart around a start model: parameters p -> [P, 3, 3] pixel-space fundamental matrices."""
+
+    def __init__(self, model: np.ndarray, kind: str, K0: np.ndarray | None, K1: np.ndarray | None):
+        self.kind = kind
+        U, d, V = _proper_svd(model)
+        self.U, self.V = U, V
+        if kind == "E":
+            self.dim = 5
+            self.p0 = np.zeros(5)
+            self.A1 = np.linalg.inv(K1).T
+            self.A0 = np.linalg.inv(K0)
+        else:
+            self.dim = 7
+            self.p0 = np.r_[np.zeros(6), d[1] / d[0] if d[0] > 0 else 1.0]
+
+    def model(self, p: np.ndarray) -> np.ndarray:
+        """[P, dim] -> [P, 3, 3] models (E normalised or F), unit Frobenius norm."""
+        P = len(p)
+        D = np.zeros((P, 3, 3))
+        D[:, 0, 0] = 1.0
+        if self.kind == "E":
+            D[:, 1, 1] = 1.0
+            b = np.concatenate([p[:, 3:5], np.zeros((P, 1))], axis=1)
+        else:
+            D[:, 1, 1] = p[:, 6]
+            b = p[:, 3:6]
+        M = self.U @ _rodrigues(p[:, :3]) @ D @ np.swapaxes(self.V @ _rodrigues(b), 1, 2)
+        return M / np.linalg.norm(M.reshape(P, 9), axis=1)[:, None, None]
+
+    def pixel(self, M: np.ndarray) -> np.ndarray:
+        return self.A1 @ M @ self.A0 if self.kind == "E" else M
+
+
+def robust_lm(
+    model: np.ndarray,
+    x0h: np.ndarray,
+    x1h: np.ndarray,
+    kind: str,
+    tau_px: float,
+    K0: np.ndarray | None = None,
+    K1: np.ndarray | None = None,
+    iterations: int = 20,
+) -> tuple[np.ndarray, int]:
+    """MAGSAC++-weighted Levenberg-Marquardt (IRLS) over every correspondence.
+
+    Args:
+      model: [3, 3] start: E (normalised, kind "E") or F in pixels (kind "F").
+      x0h, x1h: [M, 3] homogeneous pixel coordinates of all correspondences.
+      kind: "E" or "F"; tau_px: MAGSAC++ tau_max in pixels.
+      K0, K1: [3, 3] intrinsics (kind "E").
+      iterations: the most LM steps.
+
+    Returns:
+      The refined model ([3, 3], same kind, unit Frobenius norm) and the number of accepted steps.
+    """
+    chart = _Manifold(np.asarray(model, np.float64), kind, K0, K1)
+    p = chart.p0.copy()
+    h = 1e-6
+    steps = np.eye(chart.dim) * h
+
+    def residuals(params: np.ndarray) -> np.ndarray:
+        return sampson_signed_batch(chart.pixel(chart.model(params)), x0h, x1h)
+
+    r = residuals(p[None])[0]
+    cost = float(np.sum(magsac_loss_np(r, tau_px)))
+    lam = 1e-3
+    accepted = 0
+    for _ in range(iterations):
+        w = magsac_weight_np(r, tau_px)
+        active = w > 0
+        if active.sum() < chart.dim:
+            break
+        rp = residuals(p[None] + steps)[:, active]  # forward differences, [dim, A]
+        J = ((rp - r[active][None]) / h).T  # [A, dim]
+        wa = w[active]
+        JtJ = J.T @ (J * wa[:, None])
+        g = J.T @ (wa * r[active])
+        improved = False
+        for _ in range(6):
+            try:
+                delta = -np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), g)
+            except np.linalg.LinAlgError:
+                break
+            r_new = residuals((p + delta)[None])[0]
+            cost_new = float(np.sum(magsac_loss_np(r_new, tau_px)))
+            if cost_new < cost:
+                p, r, improved = p + delta, r_new, True
+                small = cost - cost_new < 1e-9 * max(cost, 1e-12)
+                cost = cost_new
+                lam = max(lam / 10.0, 1e-9)
+                break
+            lam *= 10.0
+        if not improved:
+            break
+        accepted += 1
+        if small:
+            break
+    return chart.model(p[None])[0], accepted

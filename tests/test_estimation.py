@@ -1,0 +1,175 @@
+"""The two-view estimator: exactness, outlier regimes, determinism, degenerate and hostile input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fsnet_jax.errors import InputError
+from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+from fsnet_jax.estimation.solvers import (
+    five_point_batch,
+    prosac_samples,
+    prosac_schedule,
+    seven_point_batch,
+)
+from fsnet_jax.estimation.synthetic_matches import synthetic_pair
+from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
+from fsnet_jax.geometry.two_view import (
+    normalize_points,
+    rotation_error_deg,
+    translation_error_deg,
+)
+
+
+def _pose_error(result, pair) -> float:
+    return max(float(rotation_error_deg(result.R, pair["R"])),
+               float(translation_error_deg(result.t, pair["t"])))
+
+
+def _same_up_to_sign(A, B) -> float:
+    A = A / np.linalg.norm(A)
+    B = B / np.linalg.norm(B)
+    return min(np.abs(A - B).max(), np.abs(A + B).max())
+
+
+def test_batched_solvers_match_per_sample_solvers():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        pair = synthetic_pair(rng, 12, 0.0, noise_px=0.5)
+        x0n = normalize_points(pair["kpts0"], pair["K0"])
+        x1n = normalize_points(pair["kpts1"], pair["K1"])
+        E, valid = five_point_batch(x0n[None, :5], x1n[None, :5])
+        ref = five_point(x0n[:5], x1n[:5])
+        assert valid[0].sum() == len(ref)
+        for e in ref:
+            assert min(_same_up_to_sign(e, b) for b in E[0][valid[0]]) < 1e-6
+        F, valid = seven_point_batch(pair["kpts0"][None, :7], pair["kpts1"][None, :7])
+        ref = seven_point(pair["kpts0"][:7], pair["kpts1"][:7])
+        assert valid[0].sum() == len(ref)
+        for f in ref:
+            assert min(_same_up_to_sign(f, b) for b in F[0][valid[0]]) < 1e-6
+
+
+def test_batched_solvers_mark_degenerate_samples():
+    x = np.zeros((2, 5, 2))
+    x[1] = np.random.default_rng(0).normal(size=(5, 2))
+    y = x.copy()
+    y[1, 0, 0] = np.nan
+    _, valid = five_point_batch(x, y)
+    assert not valid.any()
+    _, valid = seven_point_batch(np.zeros((1, 7, 2)), np.zeros((1, 7, 2)))
+    assert not valid.any()
+
+
+def test_prosac_draws_from_the_best_points_first():
+    schedule = prosac_schedule(100, 5)
+    idx = prosac_samples(np.random.default_rng(0), schedule, 0, 5, 20)
+    assert idx.shape == (20, 5)
+    assert idx.max() < 30  # the first draws use a small top subset
+    assert all(len(set(row)) == 5 for row in idx)
+    assert idx[0].max() == 4  # the first draw is the top 5
+
+
+def test_noise_free_correspondences_give_the_exact_pose():
+    pair = synthetic_pair(np.random.default_rng(3), 100, 0.0, noise_px=0.0)
+    res = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    assert res.success and res.num_inliers == 100
+    assert _pose_error(res, pair) < 1e-4
+    res = estimate_fundamental(pair["kpts0"], pair["kpts1"])
+    assert res.success and res.E is None and res.R is None
+    assert _same_up_to_sign(res.F, pair["F"]) < 1e-6
+
+
+@pytest.mark.parametrize("num,outliers,max_error", [(25, 0.2, 8.0), (60, 0.5, 5.0),
+                                                      (200, 0.5, 2.0), (200, 0.75, 3.0)])
+def test_outlier_regimes_recover_the_pose(num, outliers, max_error):
+    pair = synthetic_pair(np.random.default_rng(12), num, outliers)
+    res = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
+                                 max_iterations=3000)
+    assert res.success, res.failure_reason
+    assert _pose_error(res, pair) < max_error
+    # Most reported inliers are true inliers.
+    assert np.mean(pair["is_inlier"][res.inlier_mask]) > 0.9
+
+
+def test_fundamental_with_outliers():
+    pair = synthetic_pair(np.random.default_rng(5), 200, 0.5, calibrated=False)
+    res = estimate_fundamental(pair["kpts0"], pair["kpts1"])
+    assert res.success
+    assert np.mean(pair["is_inlier"][res.inlier_mask]) > 0.9
+    assert res.num_inliers > 0.5 * pair["is_inlier"].sum()
+
+
+def test_prosac_with_informative_scores_needs_fewer_samples():
+    pair = synthetic_pair(np.random.default_rng(7), 200, 0.6)
+    scores = pair["is_inlier"] + np.random.default_rng(0).uniform(0, 0.5, 200)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    plain = estimate_relative_pose(*args)
+    prosac = estimate_relative_pose(*args, match_scores=scores)
+    assert prosac.success and _pose_error(prosac, pair) < 2.0
+    assert prosac.iterations < plain.iterations
+
+
+def test_same_seed_same_result_and_json():
+    pair = synthetic_pair(np.random.default_rng(2), 80, 0.4)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    a = estimate_relative_pose(*args, seed=4)
+    b = estimate_relative_pose(*args, seed=4)
+    assert np.array_equal(a.E, b.E) and np.array_equal(a.inlier_mask, b.inlier_mask)
+    assert a.iterations == b.iterations
+    d = json.loads(a.to_json())
+    assert d["success"] and d["seed"] == 4 and len(d["inlier_mask"]) == 80
+    assert np.allclose(d["R"], a.R) and d["num_inliers"] == a.num_inliers
+
+
+def test_degenerate_inputs_fail_with_a_reason():
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 640, (4, 2))
+    res = estimate_relative_pose(x, x + 1, K, K)
+    assert not res.success and "fewer than 5" in res.failure_reason
+    assert res.inlier_mask.shape == (4,) and res.num_inliers == 0
+    res = estimate_fundamental(rng.uniform(0, 640, (6, 2)), rng.uniform(0, 640, (6, 2)))
+    assert not res.success and "fewer than 7" in res.failure_reason
+    same = np.tile([[100.0, 200.0]], (30, 1))
+    res = estimate_relative_pose(same, rng.uniform(0, 640, (30, 2)), K, K)
+    assert not res.success and "identical" in res.failure_reason
+    line = np.c_[np.linspace(0, 600, 30), np.linspace(0, 400, 30)]
+    res = estimate_fundamental(line, rng.uniform(0, 640, (30, 2)))
+    assert not res.success and "collinear" in res.failure_reason
+    # Random matches: no model explains more than its own sample at a tiny threshold.
+    res = estimate_relative_pose(rng.uniform(0, 640, (12, 2)), rng.uniform(0, 640, (12, 2)), K, K,
+                                 threshold_px=1e-6, tau_factor=1.0)
+    assert not res.success and "enough inliers" in res.failure_reason
+    assert json.loads(res.to_json())["failure_reason"] == res.failure_reason
+
+
+def test_hostile_input_names_the_argument():
+    K = np.eye(3) * 500
+    K[2, 2] = 1
+    x = np.random.default_rng(0).uniform(0, 640, (20, 2))
+    bad = x.copy()
+    bad[3] = np.nan
+    with pytest.raises(InputError, match="kpts0.*row 3"):
+        estimate_relative_pose(bad, x, K, K)
+    with pytest.raises(InputError, match="kpts1.*shape"):
+        estimate_relative_pose(x, x[:, :1], K, K)
+    with pytest.raises(InputError, match="same number"):
+        estimate_fundamental(x, x[:10])
+    Kn = K.copy()
+    Kn[0, 0] = np.nan
+    with pytest.raises(InputError, match="K1.*finite"):
+        estimate_relative_pose(x, x, K, Kn)
+    with pytest.raises(InputError, match="K0"):
+        estimate_relative_pose(x, x, np.eye(2), K)
+    with pytest.raises(InputError, match="method"):
+        estimate_fundamental(x, x, method="nope")
+    with pytest.raises(InputError, match="scorer"):
+        estimate_fundamental(x, x, method="fsnet_candidates")
+    with pytest.raises(InputError, match="match_scores"):
+        estimate_fundamental(x, x, match_scores=np.ones(3))
+    with pytest.raises(InputError, match="threshold_px"):
+        estimate_fundamental(x, x, threshold_px=-1)
