@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "fsnet_jax.commands.select",
     "fsnet_jax.commands.synth",
     "fsnet_jax.commands.build_pools",
+    "fsnet_jax.commands.estimate",
 )
 
 

@@ -173,3 +173,21 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, match_scores=np.ones(3))
     with pytest.raises(InputError, match="threshold_px"):
         estimate_fundamental(x, x, threshold_px=-1)
+
+
+def test_magsac_tables_match_the_jax_kernel():
+    from fsnet_jax.estimation.scoring import BatchScorer, quality_tables
+    from fsnet_jax.geometry.robust_scoring import magsac_loss, magsac_scores, magsac_weight
+
+    q, w = quality_tables()
+    u = np.linspace(0.0, 1.0, len(q))[::97]
+    loss = np.asarray(magsac_loss(u.astype(np.float32), 1.0), np.float64)
+    np.testing.assert_allclose(q[::97], 1.0 - loss / float(magsac_loss(np.float32(1.0), 1.0)),
+                               atol=1e-5)
+    np.testing.assert_allclose(w[::97][:-1], np.asarray(magsac_weight(u[:-1].astype(np.float32),
+                                                                      1.0)), rtol=1e-4, atol=1e-4)
+    pair = synthetic_pair(np.random.default_rng(0), 100, 0.3, calibrated=False)
+    F = np.stack([pair["F"], pair["F"] + 1e-4])
+    ours = BatchScorer(pair["kpts0"], pair["kpts1"], 3.0)(F)
+    np.testing.assert_allclose(ours, magsac_scores(F, pair["kpts0"], pair["kpts1"], 3.0),
+                               rtol=1e-4)

@@ -46,10 +46,15 @@ def homogeneous(x: np.ndarray) -> np.ndarray:
 
 def sampson_signed_batch(F: np.ndarray, x0h: np.ndarray, x1h: np.ndarray) -> np.ndarray:
     """Signed Sampson distances of [P, 3, 3] models to [M, 3] homogeneous points: [P, M]."""
-    l1 = np.einsum("pij,mj->pmi", F, x0h)
-    l0 = np.einsum("pji,mj->pmi", F, x1h)
-    c = np.sum(l1 * x1h[None], axis=-1)
-    den = l1[..., 0] ** 2 + l1[..., 1] ** 2 + l0[..., 0] ** 2 + l0[..., 1] ** 2
+    # Broadcast multiply-adds over [P, M]: several times faster than einsum for 3-element sums.
+    f = F.reshape(len(F), 9)[:, :, None]
+    u0, v0 = x0h[None, :, 0], x0h[None, :, 1]
+    u1, v1 = x1h[None, :, 0], x1h[None, :, 1]
+    l1 = [f[:, 3 * i] * u0 + f[:, 3 * i + 1] * v0 + f[:, 3 * i + 2] for i in range(3)]
+    a0 = f[:, 0] * u1 + f[:, 3] * v1 + f[:, 6]
+    b0 = f[:, 1] * u1 + f[:, 4] * v1 + f[:, 7]
+    c = l1[0] * u1 + l1[1] * v1 + l1[2]
+    den = l1[0] ** 2 + l1[1] ** 2 + a0**2 + b0**2
     with np.errstate(invalid="ignore", divide="ignore"):
         return c / np.sqrt(np.maximum(den, 1e-300))
 
@@ -164,7 +169,7 @@ def robust_lm(
             cost_new = float(np.sum(magsac_loss_np(r_new, tau_px)))
             if cost_new < cost:
                 p, r, improved = p + delta, r_new, True
-                small = cost - cost_new < 1e-9 * max(cost, 1e-12)
+                small = cost - cost_new < 1e-5 * max(cost, 1e-12)
                 cost = cost_new
                 lam = max(lam / 10.0, 1e-9)
                 break

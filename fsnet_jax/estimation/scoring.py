@@ -1,11 +1,12 @@
 """MAGSAC++ quality of hypothesis batches for the estimator's loop (jitted JAX, float32).
 
 The same quantity as `geometry.robust_scoring.magsac_scores` (sum over correspondences of
-1 - rho(r) / rho_max, pixel Sampson r, interpolated in a table of r / tau_max), with the table
-built by one jitted call of `robust_scoring.magsac_loss` instead of eagerly: the eager build
-compiles every incomplete-gamma op separately (18 s on this CPU at the first call, measured),
-which a one-pair command line would pay each time. Shapes are padded to powers of two so that
-a pair compiles few programs.
+1 - rho(r) / rho_max, pixel Sampson r, interpolated in a table of r / tau_max). The table here is
+computed with SciPy's incomplete gamma functions from the closed form documented in
+`geometry.robust_scoring` (a test pins it to `robust_scoring.magsac_loss` / `magsac_weight`):
+building it with the JAX functions costs 9 s of compilation (jitted) or 18 s (eager) on this CPU,
+measured, which a one-pair command line would pay at every run. Shapes are padded to powers of
+two so that a pair compiles few programs.
 """
 
 from __future__ import annotations
@@ -15,27 +16,33 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.special import gamma, gammainc, gammaincc
 
 from fsnet_jax.geometry.residuals import sampson
-from fsnet_jax.geometry.robust_scoring import MAGSAC_DOF, MAGSAC_K, magsac_loss, magsac_weight
+from fsnet_jax.geometry.robust_scoring import MAGSAC_DOF, MAGSAC_K
 
 TABLE_SIZE = 4096
 
 
 @functools.lru_cache(maxsize=2)
-def quality_tables() -> tuple[np.ndarray, np.ndarray]:
-    """(q, w) on u = r / tau_max in [0, 1]: q = 1 - rho / rho_max, w = IRLS weight * tau_max."""
-    u = jnp.linspace(0.0, 1.0, TABLE_SIZE, dtype=jnp.float32)
+def quality_tables(k: float = MAGSAC_K, n: int = MAGSAC_DOF) -> tuple[np.ndarray, np.ndarray]:
+    """(q, w) on u = r / tau_max in [0, 1] (float64, [TABLE_SIZE] each).
 
-    @jax.jit
-    def tables(u):
-        q = 1.0 - magsac_loss(u, 1.0, MAGSAC_K, MAGSAC_DOF) / magsac_loss(
-            jnp.float32(1.0), 1.0, MAGSAC_K, MAGSAC_DOF)
-        return q.at[0].set(1.0), magsac_weight(u, 1.0, MAGSAC_K, MAGSAC_DOF)
-
-    q, w = tables(u)
-    q = np.asarray(q, np.float64)
-    w = np.asarray(w, np.float64)
+    q = 1 - rho / rho_max (the MAGSAC++ quality per correspondence), w = the IRLS weight times
+    tau_max; both 0 at u = 1 and beyond. Formulas: `geometry.robust_scoring`'s module docstring
+    with tau_max = 1, sigma = 1 / k.
+    """
+    u = np.linspace(0.0, 1.0, TABLE_SIZE)
+    sigma = 1.0 / k
+    x = u**2 / (2.0 * sigma**2)
+    a_lo, a_up = (n + 1) / 2, (n - 1) / 2
+    upper_k = gammaincc(a_up, k**2 / 2) * gamma(a_up)
+    upper = gammaincc(a_up, x) * gamma(a_up)
+    lower = gammainc(a_lo, x) * gamma(a_lo)
+    c = 2.0 ** ((n + 1) / 2) / sigma
+    rho = c * (sigma**2 / 2 * lower + u**2 / 4 * (upper - upper_k))
+    q = 1.0 - rho / rho[-1]
+    w = np.maximum(c * 0.5 * (upper - upper_k), 0.0)
     q[-1] = w[-1] = 0.0
     return q, w
 

@@ -1,0 +1,115 @@
+"""`fsnet-jax estimate`: the relative pose (E, R, t) or fundamental matrix of one image pair."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from fsnet_jax.errors import InputError
+
+METHODS = ("magsac", "fsnet_candidates", "fsnet_corresp_filter", "fsnet")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "estimate",
+        help="estimate E (with --K-a/--K-b) or F of one image pair from its matches",
+        description="Correspondences (SIFT, or --matches), then adaptive MAGSAC++ with local "
+        "optimisation and a robust final refinement; FSNet rescoring with --weights and an "
+        "fsnet_* method. Writes the estimate as JSON (fsnet_jax.TwoViewEstimate.to_json).",
+    )
+    p.add_argument("--image-a", required=True, help="image 0")
+    p.add_argument("--image-b", required=True, help="image 1")
+    p.add_argument("--matches", help=".npz with keypoints0, keypoints1 [M, 2] (pixels), scores [M]"
+                   " (default: SIFT matches of the two images)")
+    p.add_argument("--K-a", help="3x3 intrinsics of image 0 (text); with --K-b: relative pose")
+    p.add_argument("--K-b", help="3x3 intrinsics of image 1")
+    p.add_argument("--weights", help="FSNet checkpoint (.pth or exported), for the fsnet_* methods")
+    p.add_argument("--method", choices=METHODS, default="magsac",
+                   help="magsac (default), fsnet_candidates (FSNet rescores the best MAGSAC++ "
+                   "models), fsnet_corresp_filter (FSNet for pairs with <= 100 matches), fsnet "
+                   "(FSNet scores the sampled hypotheses)")
+    p.add_argument("--threshold", type=float, default=1.0,
+                   help="inlier threshold on the Sampson distance, pixels (default 1)")
+    p.add_argument("--confidence", type=float, default=0.9999, help="RANSAC confidence")
+    p.add_argument("--max-iterations", type=int, default=10000, help="most minimal samples")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--no-prosac", action="store_true",
+                   help="sample uniformly even when the matches have scores")
+    p.add_argument("--max-keypoints", type=int, default=2048, help="SIFT keypoint cap")
+    p.add_argument("--ratio", type=float, default=0.8, help="Lowe's ratio for SIFT")
+    p.add_argument("--no-mutual", action="store_true", help="skip the mutual-NN check for SIFT")
+    p.add_argument("--out", required=True, help="output .json")
+    p.add_argument("--plot", help="picture (.jpg / .png): inliers and epipolar lines")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fsnet_jax.atomic_io import write_image, write_json
+    from fsnet_jax.commands.hypotheses import read_matrix
+    from fsnet_jax.correspondences import (
+        SiftConfig,
+        load_image_gray,
+        load_matches,
+        sift_correspondences,
+    )
+    from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+    from fsnet_jax.preprocessing import read_image
+
+    if (args.K_a is None) != (args.K_b is None):
+        raise InputError("--K-a and --K-b: give both intrinsics or neither")
+    if args.method != "magsac" and not args.weights:
+        raise InputError(f"--method {args.method} needs --weights (an FSNet checkpoint)")
+    if args.plot and Path(args.plot).suffix.lower() not in (".jpg", ".jpeg", ".png"):
+        raise InputError(f"--plot {args.plot}: expected a .jpg or .png file name")
+    if args.max_iterations < 1:
+        raise InputError(f"--max-iterations: expected >= 1, got {args.max_iterations}")
+    K0 = read_matrix(args.K_a, (3, 3), "intrinsics") if args.K_a else None
+    K1 = read_matrix(args.K_b, (3, 3), "intrinsics") if args.K_b else None
+    image_a, image_b = read_image(args.image_a), read_image(args.image_b)
+    if args.matches:
+        kpts0, kpts1, scores = load_matches(args.matches)
+        source = args.matches
+    else:
+        config = SiftConfig(max_keypoints=args.max_keypoints, ratio=args.ratio,
+                            mutual=not args.no_mutual)
+        kpts0, kpts1, scores = sift_correspondences(load_image_gray(args.image_a),
+                                                    load_image_gray(args.image_b), config)
+        source = "SIFT"
+    scorer = None
+    if args.weights:
+        from fsnet_jax.checkpoint.io import load_checkpoint
+        from fsnet_jax.scoring import FSNetScorer
+
+        config, variables = load_checkpoint(args.weights)
+        scorer = FSNetScorer(config, variables)
+    kwargs = dict(image0=image_a, image1=image_b, scorer=scorer, method=args.method,
+                  match_scores=None if args.no_prosac else scores, threshold_px=args.threshold,
+                  confidence=args.confidence, max_iterations=args.max_iterations,
+                  min_iterations=min(50, args.max_iterations), seed=args.seed)
+    try:
+        if K0 is not None:
+            result = estimate_relative_pose(kpts0, kpts1, K0, K1, **kwargs)
+        else:
+            result = estimate_fundamental(kpts0, kpts1, **kwargs)
+    except InputError as err:
+        # Name the file the bad array came from.
+        raise InputError(f"{source}: {err}") from err
+    record = {"image_a": str(args.image_a), "image_b": str(args.image_b), "matches": source,
+              "num_matches": int(len(kpts0)), "weights": args.weights, **result.to_dict()}
+    write_json(args.out, record)
+    if result.success:
+        what = "relative pose (E, R, t)" if result.kind == "E" else "fundamental matrix"
+        print(f"{what}: {result.num_inliers} of {len(kpts0)} matches are inliers "
+              f"({result.iterations} samples, {result.timings['total'] * 1e3:.0f} ms)")
+    else:
+        print(f"estimation failed: {result.failure_reason}", file=sys.stderr)
+    print(f"wrote {args.out}")
+    if args.plot:
+        from fsnet_jax.estimation.plotting import draw_estimate
+
+        write_image(args.plot, draw_estimate(image_a, image_b, kpts0, kpts1, result.inlier_mask,
+                                             result.F))
+        print(f"wrote {args.plot}")
+    return 0 if result.success else 1
