@@ -233,6 +233,32 @@ def _required_samples(inlier_ratio: float, s: int, confidence: float) -> float:
     return math.log(1.0 - confidence) / math.log1p(-p)
 
 
+LOCAL_OPTIMIZATIONS = ("irls", "lo-ransac")
+
+
+def _local_optimization(prob: _Problem, model: np.ndarray, how: str, iterations: int,
+                        rng: np.random.Generator) -> np.ndarray:
+    """Polishes a model: "irls" (MAGSAC++-weighted LM over every correspondence) or "lo-ransac"
+    (Chum's inner RANSAC: LM fits to 10 non-minimal samples of the inliers, the best by MAGSAC++
+    quality over all correspondences)."""
+    if how == "irls":
+        return robust_lm(model, prob.x0h, prob.x1h, prob.kind, prob.tau_px, prob.K0, prob.K1,
+                         iterations=iterations)[0]
+    inliers = np.flatnonzero(prob.residuals(model) < prob.threshold_px)
+    size = min(len(inliers), 4 * prob.sample_size)
+    best, best_q = model, prob.quality(model)[0]
+    if size <= prob.sample_size:
+        return model
+    for _ in range(10):
+        sub = rng.choice(inliers, size, replace=False)
+        fit = robust_lm(best, prob.x0h[sub], prob.x1h[sub], prob.kind, prob.tau_px, prob.K0,
+                        prob.K1, iterations=iterations)[0]
+        q = prob.quality(fit)[0]
+        if q > best_q:
+            best, best_q = fit, q
+    return best
+
+
 @dataclasses.dataclass
 class _LoopResult:
     best: np.ndarray | None
@@ -246,7 +272,8 @@ class _LoopResult:
 
 def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarray | None,
                       confidence: float, min_iterations: int, max_iterations: int,
-                      batch_size: int, lo_iterations: int, keep_candidates: int,
+                      batch_size: int, lo_iterations: int, local_optimization: str,
+                      keep_candidates: int,
                       keep_sampled: int) -> _LoopResult:
     m = len(prob.x0)
     s = prob.sample_size
@@ -289,8 +316,8 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
         if q > best_q:
             best, best_q, best_support = models[top[0]], q, support
             if lo_iterations > 0:
-                refined, _ = robust_lm(best, prob.x0h, prob.x1h, prob.kind, prob.tau_px,
-                                       prob.K0, prob.K1, iterations=lo_iterations)
+                refined = _local_optimization(prob, best, local_optimization, lo_iterations,
+                                              rng)
                 refinements += 1
                 q_lo, support_lo = prob.quality(refined)
                 if q_lo > best_q:
@@ -308,8 +335,8 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
     return _LoopResult(best, best_q, drawn, refinements, candidates, sampled, timings)
 
 
-def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations: int
-                         ) -> list[np.ndarray]:
+def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations: int,
+                         local_optimization: str, rng: np.random.Generator) -> list[np.ndarray]:
     """The k best distinct models after local optimisation (distinct: different inlier sets)."""
     out: list[np.ndarray] = []
     masks: list[np.ndarray] = []
@@ -321,9 +348,7 @@ def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations
         # would converge to the same local optimum.
         if any(np.sum(mask & m0) >= 0.9 * max(np.sum(mask | m0), 1) for m0 in masks):
             continue
-        refined, _ = robust_lm(model, prob.x0h, prob.x1h, prob.kind, prob.tau_px, prob.K0,
-                               prob.K1, iterations=lo_iterations)
-        out.append(refined)
+        out.append(_local_optimization(prob, model, local_optimization, lo_iterations, rng))
         masks.append(mask)
     return out
 
@@ -349,7 +374,7 @@ def _failure(kind, method, m, reason, iterations, threshold_px, seed, timings, r
 
 def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method, match_scores,
               threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
-              batch_size, lo_iterations, final_iterations, num_candidates,
+              batch_size, lo_iterations, local_optimization, final_iterations, num_candidates,
               fsnet_max_hypotheses) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
@@ -358,6 +383,9 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         raise InputError(f"kpts0 and kpts1: expected the same number of correspondences, got "
                          f"{len(x0)} and {len(x1)}")
     m = len(x0)
+    if local_optimization not in LOCAL_OPTIMIZATIONS:
+        raise InputError(f"local_optimization: expected one of {', '.join(LOCAL_OPTIMIZATIONS)}, "
+                         f"got {local_optimization!r}")
     scores = _check_options(method, threshold_px, confidence, min_iterations, max_iterations,
                             match_scores, m, tau_factor, batch_size)
     if kind == "E":
@@ -397,7 +425,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
     k_candidates = int(num_candidates or DEFAULT_CANDIDATES[kind])
     loop = _sample_and_score(
         prob, rng, order, confidence, int(min_iterations), int(max_iterations), int(batch_size),
-        int(lo_iterations), keep_candidates=k_candidates if use_fsnet else 1,
+        int(lo_iterations), local_optimization,
+        keep_candidates=k_candidates if use_fsnet else 1,
         keep_sampled=int(fsnet_max_hypotheses) if (use_fsnet and method == "fsnet") else 0)
     timings.update(loop.timings)
     if loop.best is None:
@@ -412,7 +441,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         if method == "fsnet":
             pool = np.concatenate(loop.sampled)[: int(fsnet_max_hypotheses)]
         else:
-            pool = _distinct_candidates(prob, loop.candidates, k_candidates, int(lo_iterations))
+            pool = _distinct_candidates(prob, loop.candidates, k_candidates, int(lo_iterations),
+                                        local_optimization, rng)
         i, fsnet_t, fsnet_r = _fsnet_choose(prob, pool, scorer, image0, image1)
         start = pool[i]
         timings["fsnet"] = time.perf_counter() - t0
@@ -467,6 +497,9 @@ _DOC_ARGS = """
         the stopping criterion).
       batch_size: minimal samples solved per vectorised batch.
       lo_iterations: LM steps of each local optimisation (0: none).
+      local_optimization: "irls" (sigma-consensus++ style MAGSAC++-weighted LM over all
+        correspondences; the default, chosen by measurement, see BENCHMARKS.md) or "lo-ransac"
+        (inner RANSAC on non-minimal samples of the inliers).
       final_iterations: LM steps of the final refinement over all correspondences.
       num_candidates: models FSNet rescores ("fsnet_candidates"; default 20 for E, 10 for F).
       fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
@@ -485,8 +518,8 @@ def estimate_relative_pose(
     scorer: Any = None, method: str = "magsac", match_scores: Any = None,
     threshold_px: float = 1.0, confidence: float = 0.9999, min_iterations: int = 50,
     max_iterations: int = 10000, seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
-    lo_iterations: int = 5, final_iterations: int = 30, num_candidates: int | None = None,
-    fsnet_max_hypotheses: int = 500,
+    lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
+    num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -497,6 +530,7 @@ def estimate_relative_pose(
         match_scores=match_scores, threshold_px=threshold_px, confidence=confidence,
         min_iterations=min_iterations, max_iterations=max_iterations, seed=seed,
         tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
+        local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses)
 
@@ -506,8 +540,8 @@ def estimate_fundamental(
     method: str = "magsac", match_scores: Any = None, threshold_px: float = 1.0,
     confidence: float = 0.9999, min_iterations: int = 50, max_iterations: int = 10000,
     seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
-    final_iterations: int = 30, num_candidates: int | None = None,
-    fsnet_max_hypotheses: int = 500,
+    local_optimization: str = "irls", final_iterations: int = 30,
+    num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -515,6 +549,7 @@ def estimate_fundamental(
         method=method, match_scores=match_scores, threshold_px=threshold_px,
         confidence=confidence, min_iterations=min_iterations, max_iterations=max_iterations,
         seed=seed, tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
+        local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses)
 

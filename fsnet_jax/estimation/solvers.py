@@ -59,9 +59,6 @@ def _action_rows() -> tuple[np.ndarray, np.ndarray]:
 
 _PRODUCT_MAP = _triple_product_map()
 _ACTION_CUBIC, _ACTION_BASIS = _action_rows()
-_LEVI_CIVITA = np.zeros((3, 3, 3))
-for _i, _j, _k in itertools.permutations(range(3)):
-    _LEVI_CIVITA[_i, _j, _k] = np.linalg.det(np.eye(3)[[_i, _j, _k]])
 
 
 def design_matrices(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
@@ -113,11 +110,23 @@ def five_point_batch(x0n: np.ndarray, x1n: np.ndarray) -> tuple[np.ndarray, np.n
     B = len(x0n)
     basis, ok = _null_space(design_matrices(x0n, x1n), 4)  # [B, 4, 9]
     L = np.moveaxis(basis.reshape(B, 4, 3, 3), 1, -1)  # E_ij as a linear form in (x, y, z, 1)
-    EEt = np.einsum("bikp,bjkq->bijpq", L, L)
-    EEtE = np.einsum("bikpq,bkjr->bijpqr", EEt, L)
-    trace = np.einsum("biipq->bpq", EEt)
-    cubic9 = 2.0 * EEtE - np.einsum("bpq,bijr->bijpqr", trace, L)
-    det = np.einsum("ijk,bip,bjq,bkr->bpqr", _LEVI_CIVITA, L[:, 0], L[:, 1], L[:, 2])
+    # Products of linear forms as batched matmuls (einsum over these shapes is ~5x slower).
+    Lipk = np.swapaxes(L, 2, 3).reshape(B, 12, 3)  # rows (i, p), columns k
+    EEt = (Lipk @ np.swapaxes(Lipk, 1, 2)).reshape(B, 3, 4, 3, 4)  # (i, p, j, q)
+    EEt = EEt.transpose(0, 1, 3, 2, 4)  # (i, j, p, q)
+    EEtE = (EEt.transpose(0, 1, 3, 4, 2).reshape(B, 48, 3) @ L.reshape(B, 3, 12))
+    EEtE = EEtE.reshape(B, 3, 4, 4, 3, 4).transpose(0, 1, 4, 2, 3, 5)  # (i, j, p, q, r)
+    trace = EEt[:, 0, 0] + EEt[:, 1, 1] + EEt[:, 2, 2]  # (p, q)
+    cubic9 = 2.0 * EEtE - trace[:, None, None, :, :, None] * L[:, :, :, None, None, :]
+    r0, r1, r2 = L[:, 0], L[:, 1], L[:, 2]  # rows of E, [B, 3, 4]
+
+    def outer(a, b):
+        return a[:, :, None] * b[:, None, :]
+
+    cross = [outer(r1[:, 1], r2[:, 2]) - outer(r1[:, 2], r2[:, 1]),
+             outer(r1[:, 2], r2[:, 0]) - outer(r1[:, 0], r2[:, 2]),
+             outer(r1[:, 0], r2[:, 1]) - outer(r1[:, 1], r2[:, 0])]
+    det = sum(r0[:, i, :, None, None] * cross[i][:, None] for i in range(3))  # (p, q, r)
     C = np.concatenate([cubic9.reshape(B, 9, 64), det.reshape(B, 1, 64)], axis=1) @ _PRODUCT_MAP
     G, ok = _safe_solve(C[:, :, :10], C[:, :, 10:], ok)  # cubic monomials = -G @ basis
     action = np.zeros((B, 10, 10))
