@@ -216,6 +216,8 @@ def main(argv=None) -> int:
 
     records = []
     for kind, cases in (("E", args.cases), ("F", args.f_cases)):
+        if cases <= 0:
+            continue
         for n in sizes:
             for o in outliers:
                 for c in range(cases):

@@ -191,3 +191,24 @@ def test_magsac_tables_match_the_jax_kernel():
     ours = BatchScorer(pair["kpts0"], pair["kpts1"], 3.0)(F)
     np.testing.assert_allclose(ours, magsac_scores(F, pair["kpts0"], pair["kpts1"], 3.0),
                                rtol=1e-4)
+
+
+def test_estimator_rows_in_evaluation_beside_the_pool_rows():
+    from fsnet_jax.evaluation.methods import MethodConfig, PairContext
+    from fsnet_jax.pools import generate_pool
+
+    pair = synthetic_pair(np.random.default_rng(12), 200, 0.5)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
+    pool = generate_pool(pair["kpts0"], pair["kpts1"], kind="essential", num=30, seed=0,
+                         K0=pair["K0"], K1=pair["K1"], T_0to1=T)
+    ctx = PairContext("p", pool, MethodConfig())
+    pool_row = ctx.run("magsac")
+    est = ctx.run("estimator_magsac")
+    assert est.index == -1 and max(est.err_R, est.err_t) < 2.0
+    assert ctx.method_seconds("estimator_magsac") > 0
+    # The pool row is what it was without the estimator.
+    again = PairContext("p", pool, MethodConfig()).run("magsac")
+    assert again.index == pool_row.index and again.err_R == pool_row.err_R
+    with pytest.raises(InputError, match="weights"):
+        ctx.run("estimator_fsnet_candidates")

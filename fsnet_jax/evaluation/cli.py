@@ -18,7 +18,7 @@ from typing import Any
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.evaluation.analyses import ANALYSIS_NAMES, NEEDS_FSNET
-from fsnet_jax.evaluation.methods import FSNET_METHODS, METHOD_NAMES
+from fsnet_jax.evaluation.methods import FSNET_METHODS, METHOD_NAMES, POOL_METHOD_NAMES
 from fsnet_jax.evaluation.sources import (
     BENCHMARK_NUM_HYPOTHESES,
     BENCHMARK_PAIRS_PER_SCENE,
@@ -77,8 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = p.add_argument_group("methods")
     m.add_argument("--methods", nargs="+", metavar="METHOD",
-                   help=f"any of {', '.join(METHOD_NAMES)} (default: all with FSNet weights, "
-                   "else ransac magsac)")
+                   help=f"any of {', '.join(METHOD_NAMES)} (default: the pool-based ones with "
+                   "FSNet weights, else ransac magsac; estimator_* run the two-view estimator "
+                   "on the same correspondences)")
     m.add_argument("--weights", help="FSNet weights: an official .pth or a converted folder")
     m.add_argument("--train-workdir", default=DEFAULT_TRAIN_WORKDIR,
                    help="a training run (train.py --workdir) whose exported model_best "
@@ -238,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
     if args.methods:
         methods = check_methods(args.methods)
     else:
-        methods = METHOD_NAMES if weights else ("ransac", "magsac")
+        methods = POOL_METHOD_NAMES if weights else ("ransac", "magsac")
     names = list(ANALYSIS_NAMES) if "all" in args.analysis else list(
         dict.fromkeys(args.analysis))
     needs_fsnet = bool(FSNET_METHODS.intersection(methods))

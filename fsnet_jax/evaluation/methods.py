@@ -27,10 +27,19 @@ from typing import Any
 import numpy as np
 
 from fsnet_jax.errors import InputError
+from fsnet_jax.estimation.evaluation import (
+    ESTIMATOR_FSNET_METHODS,
+    ESTIMATOR_METHODS,
+    estimator_selection,
+)
 from fsnet_jax.selection import Scorer, Selection, magsac_scorer, ransac_scorer, select
 
-METHOD_NAMES = ("ransac", "magsac", "fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter")
-FSNET_METHODS = frozenset({"fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter"})
+# The paper's pool-based methods, then the estimator's rows (`fsnet_jax.estimation.evaluation`)
+# on the same correspondences.
+POOL_METHOD_NAMES = ("ransac", "magsac", "fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter")
+METHOD_NAMES = POOL_METHOD_NAMES + ESTIMATOR_METHODS
+FSNET_METHODS = frozenset({"fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter"}
+                          | ESTIMATOR_FSNET_METHODS)
 # The paper's candidate-filter k, from its validation search.
 DEFAULT_CANDIDATE_K = {"fundamental": 10, "essential": 20}
 # Timing components, in seconds; the per-method costs below are sums of these.
@@ -192,6 +201,7 @@ class PairContext:
         self._fsnet = np.full((self.num_hypotheses, 2), np.nan)
         self._fsnet_done = np.zeros(self.num_hypotheses, dtype=bool)
         self._selections: dict[int, Selection] = {}
+        self._estimates: dict[str, tuple[Selection, float]] = {}
 
     # Shared scores ------------------------------------------------------------------------------
 
@@ -286,8 +296,20 @@ class PairContext:
             self.refinements += 1
         return self._selections[index]
 
+    def run_estimator(self, method: str) -> Selection:
+        """The estimator's result on this pair's correspondences (ESTIMATOR_METHODS), cached."""
+        if method not in self._estimates:
+            if method in ESTIMATOR_FSNET_METHODS and self.fsnet is None:
+                raise InputError(f"{method} needs --weights")
+            scorer = self.fsnet.scorer if self.fsnet is not None else None
+            self._estimates[method] = estimator_selection(
+                self.pool, method, scorer, threshold_px=self.config.inlier_threshold_px)
+        return self._estimates[method][0]
+
     def run(self, method: str) -> Selection:
         """The selection of one method on this pair."""
+        if method in ESTIMATOR_METHODS:
+            return self.run_estimator(method)
         if self.num_hypotheses == 0:
             return self.select_scores(np.zeros(0))
         return self.select_scores(self.method_scores(method))
@@ -297,6 +319,8 @@ class PairContext:
     def method_seconds(self, method: str) -> float:
         """What `method` alone would have cost on this pair, seconds: the components it uses
         (FSNet scoring pro rata for the hypotheses it needs) plus one refinement."""
+        if method in ESTIMATOR_METHODS:
+            return self._estimates[method][1] if method in self._estimates else 0.0
         t = self.timings
         refine = t["refinement"] / max(self.refinements, 1)
         per_hypothesis = t["fsnet_scoring"] / max(self.hypotheses_scored, 1)
