@@ -195,8 +195,14 @@ def main(argv=None) -> int:
     p.add_argument("--ours", default="irls", help="comma list of our variants: irls, lo-ransac")
     p.add_argument("--max-iterations", type=int, default=10000)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--fsnet-weights", help="also time method fsnet_candidates with these FSNet "
+                   "weights on --fsnet-cases pairs per E regime (random images: with weights not "
+                   "trained on these scenes the rows measure cost only)")
+    p.add_argument("--fsnet-cases", type=int, default=2)
     p.add_argument("--out", help="results .json")
     args = p.parse_args(argv)
+    if args.fsnet_weights:
+        return fsnet_cost(args)
     sizes = [int(s) for s in args.sizes.split(",")]
     outliers = [float(s) for s in args.outliers.split(",")]
     peers = [s for s in args.peers.split(",") if s]
@@ -239,6 +245,10 @@ def main(argv=None) -> int:
                         dt = time.perf_counter() - t
                         row[name] = {"error": pair_error(pair, kind, out), "time": dt}
                     records.append(row)
+                if args.out:  # partial records after every regime: a killed run keeps them
+                    partial = Path(args.out).with_suffix(".partial.json")
+                    partial.parent.mkdir(parents=True, exist_ok=True)
+                    partial.write_text(json.dumps({"records": records}))
                 print(f"{kind} {n}/{o:.2f} done: " + ", ".join(
                     f"{m} {np.median([r[m]['error'] for r in records[-cases:]]):.2f}"
                     for m in methods), file=sys.stderr, flush=True)
@@ -272,6 +282,38 @@ def main(argv=None) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({"report": report, "records": records}, indent=1))
+    return 0
+
+
+def fsnet_cost(args) -> int:
+    """Cost of FSNet in the loop: magsac vs fsnet_candidates on the same pairs and images."""
+    import cv2
+
+    import fsnet_jax
+
+    config, variables = fsnet_jax.load_checkpoint(args.fsnet_weights)
+    scorer = fsnet_jax.FSNetScorer(config, variables)
+    rng = np.random.default_rng(args.seed)
+    images = [cv2.resize(rng.integers(0, 256, (HEIGHT // 8, WIDTH // 8, 3)).astype(np.uint8),
+                         (WIDTH, HEIGHT), interpolation=cv2.INTER_CUBIC) for _ in range(2)]
+    fs = dict(method="fsnet_candidates", scorer=scorer, image0=images[0], image1=images[1])
+    t0 = time.perf_counter()
+    run_ours(synthetic_pair(rng, 60, 0.5), "E", **fs)
+    print(f"FSNet warm-up (compilation) {time.perf_counter() - t0:.1f} s")
+    print("| regime | magsac error | fsnet_candidates error | magsac ms | fsnet_candidates ms |")
+    print("| --- | --- | --- | --- | --- |")
+    for n in [int(s) for s in args.sizes.split(",")]:
+        for o in [float(s) for s in args.outliers.split(",")]:
+            for c in range(args.fsnet_cases):
+                pair = synthetic_pair(np.random.default_rng([args.seed, 0, n, int(o * 100), c]),
+                                      n, o)
+                row = []
+                for kw in ({}, fs):
+                    t = time.perf_counter()
+                    out = run_ours(pair, "E", **kw)
+                    row.append((pair_error(pair, "E", out), time.perf_counter() - t))
+                print(f"| {n}/{int(o * 100)}% #{c} | {row[0][0]:.2f} | {row[1][0]:.2f} | "
+                      f"{row[0][1] * 1e3:.0f} | {row[1][1] * 1e3:.0f} |", flush=True)
     return 0
 
 
