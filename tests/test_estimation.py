@@ -176,21 +176,30 @@ def test_hostile_input_names_the_argument():
 
 
 def test_magsac_tables_match_the_jax_kernel():
+    import jax
+
+    from fsnet_jax.estimation.refinement import magsac_loss_np
     from fsnet_jax.estimation.scoring import BatchScorer, quality_tables
-    from fsnet_jax.geometry.robust_scoring import magsac_loss, magsac_scores, magsac_weight
+    from fsnet_jax.geometry.robust_scoring import magsac_loss, magsac_weight
 
     q, w = quality_tables()
-    u = np.linspace(0.0, 1.0, len(q))[::97]
-    loss = np.asarray(magsac_loss(u.astype(np.float32), 1.0), np.float64)
-    np.testing.assert_allclose(q[::97], 1.0 - loss / float(magsac_loss(np.float32(1.0), 1.0)),
-                               atol=1e-5)
-    np.testing.assert_allclose(w[::97][:-1], np.asarray(magsac_weight(u[:-1].astype(np.float32),
-                                                                      1.0)), rtol=1e-4, atol=1e-4)
+    u = np.linspace(0.0, 1.0, len(q))[::97].astype(np.float32)
+    # One jitted call: eager incomplete-gamma ops compile one by one (slow).
+    loss, weight = jax.jit(lambda u: (magsac_loss(u, 1.0) / magsac_loss(np.float32(1.0), 1.0),
+                                      magsac_weight(u, 1.0)))(u)
+    np.testing.assert_allclose(q[::97], 1.0 - np.asarray(loss), atol=1e-5)
+    np.testing.assert_allclose(w[::97][:-1], np.asarray(weight)[:-1], rtol=1e-4, atol=1e-4)
+    # The jitted batch kernel sums the same per-correspondence quality as the NumPy lookup.
     pair = synthetic_pair(np.random.default_rng(0), 100, 0.3, calibrated=False)
     F = np.stack([pair["F"], pair["F"] + 1e-4])
     ours = BatchScorer(pair["kpts0"], pair["kpts1"], 3.0)(F)
-    np.testing.assert_allclose(ours, magsac_scores(F, pair["kpts0"], pair["kpts1"], 3.0),
-                               rtol=1e-4)
+    x0h = np.c_[pair["kpts0"], np.ones(100)]
+    x1h = np.c_[pair["kpts1"], np.ones(100)]
+    for f, score in zip(F, ours, strict=True):
+        line1, line0 = x0h @ f.T, x1h @ f
+        r = np.abs(np.sum(line1 * x1h, 1)) / np.sqrt(line1[:, 0] ** 2 + line1[:, 1] ** 2
+                                                     + line0[:, 0] ** 2 + line0[:, 1] ** 2)
+        assert score == pytest.approx(np.sum(1.0 - magsac_loss_np(r, 3.0)), rel=1e-4)
 
 
 def test_estimator_rows_in_evaluation_beside_the_pool_rows():
