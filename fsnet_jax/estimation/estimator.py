@@ -36,6 +36,7 @@ import numpy as np
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.estimation.refinement import (
+    REL_TOL,
     homogeneous,
     magsac_loss_np,
     robust_lm,
@@ -448,8 +449,12 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         timings["fsnet"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    # F's 7-parameter Sampson cost is flat along directions that still move the pose: its final
+    # LM runs to a tight tolerance (measured on 200/20 % F pairs: pose errors 2.8 -> 1.6 and
+    # 3.2 -> 1.6 degrees); E converges in the default steps.
     model, _ = robust_lm(start, prob.x0h, prob.x1h, kind, prob.tau_px, K0, K1,
-                         iterations=int(final_iterations))
+                         iterations=int(final_iterations) * (1 if kind == "E" else 3),
+                         rel_tol=REL_TOL if kind == "E" else 1e-10)
     # The final LM only moves downhill from its start; keep the start if it scores better.
     q_model, _ = prob.quality(model)
     q_start, _ = prob.quality(start)
@@ -500,7 +505,8 @@ _DOC_ARGS = """
       local_optimization: "irls" (sigma-consensus++ style MAGSAC++-weighted LM over all
         correspondences; the default, chosen by measurement, see BENCHMARKS.md) or "lo-ransac"
         (inner RANSAC on non-minimal samples of the inliers).
-      final_iterations: LM steps of the final refinement over all correspondences.
+      final_iterations: LM steps of the final refinement over all correspondences (three times
+        as many, to a tighter tolerance, for F).
       num_candidates: models FSNet rescores ("fsnet_candidates"; default 20 for E, 10 for F).
       fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
 

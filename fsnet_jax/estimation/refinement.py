@@ -23,6 +23,9 @@ import numpy as np
 from fsnet_jax.estimation.scoring import TABLE_SIZE, quality_tables
 
 _GRID = np.linspace(0.0, 1.0, TABLE_SIZE)
+# LM stops once a step lowers the MAGSAC++ loss by less than this fraction (IRLS converges
+# linearly; later steps move the model by far less than the noise).
+REL_TOL = 1e-5
 
 
 def magsac_loss_np(r: np.ndarray, tau_max: float) -> np.ndarray:
@@ -124,6 +127,7 @@ def robust_lm(
     K0: np.ndarray | None = None,
     K1: np.ndarray | None = None,
     iterations: int = 20,
+    rel_tol: float = REL_TOL,
 ) -> tuple[np.ndarray, int]:
     """MAGSAC++-weighted Levenberg-Marquardt (IRLS) over every correspondence.
 
@@ -133,6 +137,7 @@ def robust_lm(
       kind: "E" or "F"; tau_px: MAGSAC++ tau_max in pixels.
       K0, K1: [3, 3] intrinsics (kind "E").
       iterations: the most LM steps.
+      rel_tol: stop once a step lowers the loss by less than this fraction.
 
     Returns:
       The refined model ([3, 3], same kind, unit Frobenius norm) and the number of accepted steps.
@@ -169,7 +174,7 @@ def robust_lm(
             cost_new = float(np.sum(magsac_loss_np(r_new, tau_px)))
             if cost_new < cost:
                 p, r, improved = p + delta, r_new, True
-                small = cost - cost_new < 1e-5 * max(cost, 1e-12)
+                small = cost - cost_new < rel_tol * max(cost, 1e-12)
                 cost = cost_new
                 lam = max(lam / 10.0, 1e-9)
                 break
