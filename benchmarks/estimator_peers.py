@@ -194,21 +194,38 @@ def main(argv=None) -> int:
     p.add_argument("--peers", default=",".join(PEERS))
     p.add_argument("--ours", default="irls", help="comma list of our variants: irls, lo-ransac")
     p.add_argument("--max-iterations", type=int, default=10000)
+    p.add_argument("--stopping-inliers", default="tau", choices=("tau", "threshold"),
+                   help="our stopping criterion's inlier count (estimate_* stopping_inliers)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fsnet-weights", help="also time method fsnet_candidates with these FSNet "
                    "weights on --fsnet-cases pairs per E regime (random images: with weights not "
                    "trained on these scenes the rows measure cost only)")
     p.add_argument("--fsnet-cases", type=int, default=2)
     p.add_argument("--out", help="results .json")
+    p.add_argument("--reuse-peers", default="", help="comma list of peers whose per-pair results "
+                   "are read from --reuse-from (an earlier --out of the same --seed: the pairs are "
+                   "identical) instead of rerun; their times are then from that run")
+    p.add_argument("--reuse-from", help="an earlier results .json for --reuse-peers")
     args = p.parse_args(argv)
     if args.fsnet_weights:
         return fsnet_cost(args)
     sizes = [int(s) for s in args.sizes.split(",")]
     outliers = [float(s) for s in args.outliers.split(",")]
     peers = [s for s in args.peers.split(",") if s]
-    ours = {f"ours_{v}": dict(local_optimization=v, max_iterations=args.max_iterations)
+    ours = {f"ours_{v}": dict(local_optimization=v, max_iterations=args.max_iterations,
+                                   stopping_inliers=args.stopping_inliers)
             for v in args.ours.split(",")}
     methods = list(ours) + peers
+    reused = [s for s in args.reuse_peers.split(",") if s]
+    previous = {}
+    if reused:
+        if not args.reuse_from:
+            p.error("--reuse-peers needs --reuse-from")
+        for r in json.loads(Path(args.reuse_from).read_text())["records"]:
+            previous[(r["kind"], r["num"], r["outliers"], r["case"])] = r
+        missing = [m for m in reused if m not in peers]
+        if missing:
+            p.error(f"--reuse-peers: {missing} are not in --peers")
 
     # Compilation: our first call for each padded number of correspondences.
     t0 = time.perf_counter()
@@ -233,6 +250,13 @@ def main(argv=None) -> int:
                     row = {"kind": kind, "num": n, "outliers": o, "case": c}
                     for name in methods:
                         t = time.perf_counter()
+                        key = (kind, n, o, c)
+                        if name in reused:
+                            if key not in previous or name not in previous[key]:
+                                sys.exit(f"--reuse-from {args.reuse_from}: no {name} record for "
+                                         f"{kind} {n}/{o}/{c}")
+                            row[name] = previous[key][name]
+                            continue
                         if name in ours:
                             out = run_ours(pair, kind, **ours[name])
                         else:

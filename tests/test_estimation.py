@@ -95,6 +95,19 @@ def test_outlier_regimes_recover_the_pose(num, outliers, max_error):
     assert np.mean(pair["is_inlier"][res.inlier_mask]) > 0.9
 
 
+def test_stopping_on_the_inliers_within_the_threshold():
+    # stopping_inliers="threshold" counts the support within threshold_px, not tau_max: with the
+    # looser count this 60 / 50 % pair stops after ~475 samples, fewer than half of what its 1 px
+    # inlier share asks for, and misses the sample the best model needs (11 degrees).
+    pair = synthetic_pair(np.random.default_rng([0, 0, 60, 50, 6]), 60, 0.5)
+    res = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
+                                 stopping_inliers="threshold")
+    assert res.success, res.failure_reason
+    required = np.log(1 - 0.9999) / np.log1p(-res.inlier_ratio**5)
+    assert res.iterations >= min(0.5 * required, 10000), (res.iterations, required)
+    assert _pose_error(res, pair) < 2.0
+
+
 def test_fundamental_with_outliers():
     pair = synthetic_pair(np.random.default_rng(5), 200, 0.5, calibrated=False)
     res = estimate_fundamental(pair["kpts0"], pair["kpts1"])
@@ -173,6 +186,8 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, match_scores=np.ones(3))
     with pytest.raises(InputError, match="threshold_px"):
         estimate_fundamental(x, x, threshold_px=-1)
+    with pytest.raises(InputError, match="stopping_inliers"):
+        estimate_fundamental(x, x, stopping_inliers="all")
 
 
 def test_magsac_tables_match_the_jax_kernel():

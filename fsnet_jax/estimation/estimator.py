@@ -9,7 +9,8 @@ The loop (one pair per call, NumPy + the jitted MAGSAC++ kernel):
    correspondences, sigma-consensus++ style; `estimation.refinement`) polishes it.
 3. Sampling stops when the standard confidence criterion is met,
    1 - (1 - w^s)^k >= confidence, with w the share of correspondences within tau_max of the best
-   model (as MAGSAC++ does) and k the minimal samples drawn, within [min_iterations,
+   model (as MAGSAC++ does; within threshold_px, as poselib does, with
+   stopping_inliers="threshold") and k the minimal samples drawn, within [min_iterations,
    max_iterations]. With PROSAC, w may also be the share among the top-scored points that the
    draws come from (at least 20 s of them).
 4. The best model gets a final robust Levenberg-Marquardt over all correspondences; the
@@ -57,6 +58,7 @@ METHODS = ("magsac", "fsnet_candidates", "fsnet_corresp_filter", "fsnet")
 DEFAULT_CANDIDATES = {"F": 10, "E": 20}
 # The paper's correspondence filter hands pairs with 0-100 correspondences to FSNet.
 CORRESP_FILTER_MAX = 100
+STOPPING_INLIERS = ("tau", "threshold")
 
 
 @dataclasses.dataclass
@@ -191,6 +193,7 @@ class _Problem:
     tau_px: float
     threshold_px: float
     scorer: BatchScorer
+    support_px: float  # the inlier threshold of the stopping criterion
 
     @property
     def sample_size(self) -> int:
@@ -211,10 +214,10 @@ class _Problem:
         return models[valid]
 
     def quality(self, model: np.ndarray) -> tuple[float, int]:
-        """MAGSAC++ quality (float64, pixels) and the count within tau_max of one model."""
+        """MAGSAC++ quality (float64, pixels) and the count within support_px of one model."""
         r = np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
         return (float(np.sum(1.0 - magsac_loss_np(r, self.tau_px))),
-                int(np.sum(r < self.tau_px)))
+                int(np.sum(r < self.support_px)))
 
     def residuals(self, model: np.ndarray) -> np.ndarray:
         return np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
@@ -330,7 +333,7 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
                 # that a model never vouches for its own sample).
                 top = order[: min(m, max(20 * s, int(schedule_size(schedule, drawn, s))))]
                 r_top = prob.residuals(best)[top]
-                needed = min(needed, _required_samples(float(np.mean(r_top < prob.tau_px)), s,
+                needed = min(needed, _required_samples(float(np.mean(r_top < prob.support_px)), s,
                                                        confidence))
         timings["local_optimization"] += time.perf_counter() - t3
     return _LoopResult(best, best_q, drawn, refinements, candidates, sampled, timings)
@@ -376,7 +379,7 @@ def _failure(kind, method, m, reason, iterations, threshold_px, seed, timings, r
 def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method, match_scores,
               threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
               batch_size, lo_iterations, local_optimization, final_iterations, num_candidates,
-              fsnet_max_hypotheses) -> TwoViewEstimate:
+              fsnet_max_hypotheses, stopping_inliers) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
     x1 = _points(kpts1, "kpts1")
@@ -384,6 +387,9 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         raise InputError(f"kpts0 and kpts1: expected the same number of correspondences, got "
                          f"{len(x0)} and {len(x1)}")
     m = len(x0)
+    if stopping_inliers not in STOPPING_INLIERS:
+        raise InputError(f"stopping_inliers: expected one of {', '.join(STOPPING_INLIERS)}, got "
+                         f"{stopping_inliers!r}")
     if local_optimization not in LOCAL_OPTIMIZATIONS:
         raise InputError(f"local_optimization: expected one of {', '.join(LOCAL_OPTIMIZATIONS)}, "
                          f"got {local_optimization!r}")
@@ -420,7 +426,12 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         x0n=normalize_points(x0, K0) if kind == "E" else None,
         x1n=normalize_points(x1, K1) if kind == "E" else None,
         tau_px=float(tau_factor * threshold_px), threshold_px=float(threshold_px),
-        scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px)))
+        scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px)),
+        # "threshold" (poselib's count) draws 4-8x more samples at 50 % outliers: E AUC@10
+        # 60/50 % 0.711 -> 0.860 but 25/50 % 0.721 -> 0.632 and the median time 3.6x poselib's
+        # (BENCHMARKS.md), so "tau" stays the default until the 5-point solver is faster.
+        support_px=float(threshold_px if stopping_inliers == "threshold"
+                         else tau_factor * threshold_px))
     rng = np.random.default_rng(seed)
     order = None if scores is None else np.argsort(-scores, kind="stable")
     k_candidates = int(num_candidates or DEFAULT_CANDIDATES[kind])
@@ -499,7 +510,10 @@ _DOC_ARGS = """
       min_iterations, max_iterations: bounds on the number of minimal samples.
       seed: the random generator's seed; the same seed gives the same result.
       tau_factor: MAGSAC++ tau_max = tau_factor * threshold_px (also the support threshold of
-        the stopping criterion).
+        the stopping criterion by default).
+      stopping_inliers: which correspondences are the inlier share w of the stopping criterion:
+        "tau" (within tau_max, MAGSAC++'s count; the default) or "threshold" (within
+        threshold_px, poselib's: many more samples where inliers are few, BENCHMARKS.md).
       batch_size: minimal samples solved per vectorised batch.
       lo_iterations: LM steps of each local optimisation (0: none).
       local_optimization: "irls" (sigma-consensus++ style MAGSAC++-weighted LM over all
@@ -526,6 +540,7 @@ def estimate_relative_pose(
     max_iterations: int = 10000, seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
+    stopping_inliers: str = "tau",
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -538,7 +553,7 @@ def estimate_relative_pose(
         tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
-        fsnet_max_hypotheses=fsnet_max_hypotheses)
+        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers)
 
 
 def estimate_fundamental(
@@ -548,6 +563,7 @@ def estimate_fundamental(
     seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
     local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
+    stopping_inliers: str = "tau",
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -557,7 +573,7 @@ def estimate_fundamental(
         seed=seed, tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
-        fsnet_max_hypotheses=fsnet_max_hypotheses)
+        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers)
 
 
 estimate_relative_pose.__doc__ += _DOC_ARGS
