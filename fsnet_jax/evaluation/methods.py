@@ -34,6 +34,11 @@ import jax
 import numpy as np
 
 from fsnet_jax.errors import InputError
+from fsnet_jax.estimation.evaluation import (
+    ESTIMATOR_FSNET_METHODS,
+    ESTIMATOR_METHODS,
+    estimator_selection,
+)
 from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
 from fsnet_jax.models.fsnet import Geometry
 from fsnet_jax.preprocessing import preprocess, read_image
@@ -46,9 +51,13 @@ from fsnet_jax.selection import (
 )
 from fsnet_jax.training.losses import selection_cost
 
-METHOD_NAMES = ("ransac", "magsac", "fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter")
+# The paper's pool-based methods, then the estimator's rows (`fsnet_jax.estimation.evaluation`)
+# on the same correspondences.
+POOL_METHOD_NAMES = ("ransac", "magsac", "fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter")
+METHOD_NAMES = POOL_METHOD_NAMES + ESTIMATOR_METHODS
 REFERENCE_METHODS = ("random", "oracle")
-FSNET_METHODS = frozenset({"fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter"})
+FSNET_METHODS = frozenset({"fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter"}
+                          | ESTIMATOR_FSNET_METHODS)
 # The paper's candidate-filter k, from its validation search.
 DEFAULT_CANDIDATE_K = {"fundamental": 10, "essential": 20}
 # Timing components, in seconds; the per-method costs below are sums of these.
@@ -200,6 +209,7 @@ class PairContext:
         self._fsnet = np.full((self.num_hypotheses, 2), np.nan)
         self._fsnet_done = np.zeros(self.num_hypotheses, dtype=bool)
         self._selections: dict[int, Selection] = {}
+        self._estimates: dict[str, tuple[Selection, float]] = {}
 
     # Shared scores ------------------------------------------------------------------------------
 
@@ -317,8 +327,20 @@ class PairContext:
         return dataclasses.replace(self._selections[index],
                                    scores=np.asarray(scores, np.float64).astype(np.float32))
 
+    def run_estimator(self, method: str) -> Selection:
+        """The estimator's result on this pair's correspondences (ESTIMATOR_METHODS), cached."""
+        if method not in self._estimates:
+            if method in ESTIMATOR_FSNET_METHODS and self.fsnet is None:
+                raise InputError(f"{method} needs --weights")
+            scorer = self.fsnet.scorer if self.fsnet is not None else None
+            self._estimates[method] = estimator_selection(
+                self.pool, method, scorer, threshold_px=self.config.inlier_threshold_px)
+        return self._estimates[method][0]
+
     def run(self, method: str) -> Selection:
         """The selection of one method on this pair."""
+        if method in ESTIMATOR_METHODS:
+            return self.run_estimator(method)
         if self.num_hypotheses == 0:
             return self.select_scores(np.zeros(0))
         return self.select_scores(self.method_scores(method))
@@ -328,6 +350,8 @@ class PairContext:
     def method_seconds(self, method: str) -> float:
         """What `method` alone would have cost on this pair, seconds: the components it uses
         (FSNet scoring pro rata for the hypotheses it needs) plus one refinement."""
+        if method in ESTIMATOR_METHODS:
+            return self._estimates[method][1] if method in self._estimates else 0.0
         t = self.timings
         refine = t["refinement"] / max(self.refinements, 1)
         per_hypothesis = t["fsnet_scoring"] / max(self.hypotheses_scored, 1)
