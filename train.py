@@ -6,6 +6,9 @@
 can be overridden on the command line (`--config.batch_size=8 --config.model.dtype=bfloat16`).
 Resuming is the default: the same command on the same workdir continues from its newest
 checkpoint with the same data order and RNG. See `fsnet_jax.training.trainer` for what is written.
+SIGTERM or SIGINT (a preempted job, Ctrl-C) finishes the current step, saves a checkpoint at a
+step every process agrees on and exits 0 ("preempted at step N; rerun the same command to
+resume"); a second signal stops at once.
 Multi-host: set JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES and JAX_PROCESS_ID (or
 FSNET_DISTRIBUTED=1 where JAX can detect the cluster) and run the same command on every host.
 """
@@ -37,6 +40,7 @@ def main(argv: list[str]) -> int:
     logging.getLogger("fsnet_jax").setLevel(logging.INFO)
     from fsnet_jax.errors import InputError
     from fsnet_jax.training.trainer import TrainingDiverged, train
+    from fsnet_jax.worker_pools import Terminated
 
     try:
         summary = train(FLAGS.config, FLAGS.workdir)
@@ -46,6 +50,10 @@ def main(argv: list[str]) -> int:
     except TrainingDiverged as err:
         print(f"train.py: training diverged: {err}", file=sys.stderr)
         return 1
+    except (Terminated, KeyboardInterrupt) as err:  # outside the loop, or a second signal
+        print(f"train.py: interrupted ({err or 'SIGINT'}); rerun the same command to resume",
+              file=sys.stderr)
+        return 130
     summary.pop("final_validation", None)
     print(json.dumps(summary, indent=2))
     return 0

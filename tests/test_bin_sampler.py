@@ -4,13 +4,12 @@ import numpy as np
 import pytest
 
 from fsnet_jax.training.bin_sampler import (
-    PairOrder,
     draw_hypotheses,
     draw_hypothesis,
-    epoch_permutation,
     example_rng,
     hypothesis_bins,
 )
+from fsnet_jax.training.input_pipeline import pair_order
 
 EDGES = (0.0, 1.0, 5.0, 20.0, 180.0)
 
@@ -80,12 +79,11 @@ def test_several_hypotheses_per_pair_come_from_distinct_uniform_bins():
 
 
 def test_epochs_are_shuffled_permutations():
-    order = PairOrder(10, seed=5)
-    epoch0 = [order.pair(k) for k in range(10)]
-    epoch1 = [order.pair(k) for k in range(10, 20)]
+    order = pair_order(10, seed=5)
+    epoch0 = [order[k] for k in range(10)]
+    epoch1 = [order[k] for k in range(10, 20)]
     assert sorted(epoch0) == list(range(10)) and sorted(epoch1) == list(range(10))
     assert epoch0 != epoch1
-    np.testing.assert_array_equal(epoch0, epoch_permutation(10, 5, 0))
     # Random access (as after a resume) gives the same pairs as a sequential pass.
-    assert PairOrder(10, seed=5).pair(13) == epoch1[3]
-    assert not np.array_equal(epoch_permutation(10, 6, 0), epoch0)
+    assert pair_order(10, seed=5)[13] == epoch1[3]
+    assert [pair_order(10, seed=6)[k] for k in range(10)] != epoch0

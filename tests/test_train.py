@@ -116,14 +116,23 @@ def final_params(workdir: Path, export: str = "model_last"):
 
 
 _SUBPROCESS = textwrap.dedent("""
-    import json, sys
+    import json, logging, os, signal, sys
+    logging.basicConfig(level=logging.WARNING)
     sys.path.insert(0, {tests!r})
     from fsnet_jax.training.trainer import maybe_initialize_distributed, train
     maybe_initialize_distributed()  # before anything starts the XLA backend
     from test_train import train_config
     import jax
     assert len(jax.devices()) == {devices} * jax.process_count(), jax.devices()
-    train(train_config({pools!r}, **json.loads({overrides!r})), {workdir!r})
+    signal_at = json.loads({signal_at!r})  # [step, signal name]: process 0 signals itself
+
+    def after_step(step):
+        if signal_at and step == signal_at[0] and jax.process_index() == 0:
+            os.kill(os.getpid(), getattr(signal, signal_at[1]))
+
+    summary = train(train_config({pools!r}, **json.loads({overrides!r})), {workdir!r},
+                    after_step=after_step)
+    print(json.dumps(summary["preempted"]))
 """)
 
 
@@ -134,18 +143,24 @@ def _env(devices: int) -> dict[str, str]:
     return env
 
 
-def _code(pools: Path, workdir: Path, devices: int, overrides: dict) -> str:
+def _code(pools: Path, workdir: Path, devices: int, overrides: dict,
+          signal_at: tuple[int, str] | None = None) -> str:
     return _SUBPROCESS.format(tests=str(REPO / "tests"), devices=devices, pools=str(pools),
-                              overrides=json.dumps(overrides), workdir=str(workdir))
+                              overrides=json.dumps(overrides), workdir=str(workdir),
+                              signal_at=json.dumps(signal_at))
 
 
-def run_subprocess(pools: Path, workdir: Path, devices: int = 1, **overrides):
-    return subprocess.run([sys.executable, "-c", _code(pools, workdir, devices, overrides)],
-                          env=_env(devices), cwd=REPO, capture_output=True, text=True,
-                          timeout=300)
+def run_subprocess(pools: Path, workdir: Path, devices: int = 1,
+                   signal_at: tuple[int, str] | None = None, **overrides):
+    """Trains in a fresh process; `signal_at` (step, 'SIGKILL' | 'SIGTERM' | ...) makes the
+    process send itself that signal right after that step."""
+    return subprocess.run(
+        [sys.executable, "-c", _code(pools, workdir, devices, overrides, signal_at)],
+        env=_env(devices), cwd=REPO, capture_output=True, text=True, timeout=300)
 
 
 def run_multiprocess(pools: Path, workdir: Path, processes: int = 2, devices: int = 2,
+                     signal_at: tuple[int, str] | None = None,
                      **overrides) -> list[tuple[int, str]]:
     """One training job as `processes` JAX processes on this machine (`devices` CPU devices
     each), coordinated through `jax.distributed` as on a multi-host cluster; returns each
@@ -160,7 +175,8 @@ def run_multiprocess(pools: Path, workdir: Path, processes: int = 2, devices: in
         env = dict(_env(devices), JAX_COORDINATOR_ADDRESS=f"localhost:{port}",
                    JAX_NUM_PROCESSES=str(processes), JAX_PROCESS_ID=str(i))
         procs.append(subprocess.Popen(
-            [sys.executable, "-c", _code(pools, workdir, devices, overrides)], env=env, cwd=REPO,
+            [sys.executable, "-c", _code(pools, workdir, devices, overrides, signal_at)],
+            env=env, cwd=REPO,
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
     out = []
     for p in procs:
@@ -202,49 +218,61 @@ def pools(tmp_path_factory):
     return make_pools(tmp_path_factory.mktemp("pools"))
 
 
-def test_one_step_on_1_and_4_devices_gives_the_same_parameters(pools, tmp_path):
-    """1 device and 4 devices in one process: the same step. 2 processes x 2 devices (multi-host
-    through `jax.distributed`, each process building its half of the batch): the same batch and
-    forward pass (loss), a finished run with every process taking part.
+def test_one_step_on_1_and_4_devices_and_2_hosts(pools, tmp_path):
+    """One step on 1 device, 4 devices (one process), 2 processes x 2 devices (multi-host through
+    `jax.distributed`, each process building its half of the batch) and 1 process x 4 devices
+    with `jax.distributed` initialised.
 
-    The 2-process parameters are not compared: on the CPU backend (gloo collectives) the
-    gradients of the backbone layers above the 4x4 maps differ from the single-process ones by up
-    to 10 % (measured; a minimal conv + BatchNorm program agrees to 1e-7, the cause is not
-    isolated)."""
+    Changing the all-reduce order moves activations by ~1e-5 in float32, enough to flip a ReLU
+    whose input sits that close to zero (on this seed two inputs of layer3_1 do in the 2 x 2 run)
+    and everything below it: so runs with different collective orders agree on the loss and the
+    gradient norm (rtol 1e-3), not leaf by leaf. The 2 x 2 run and the 1 x 4 run with
+    `jax.distributed` reduce in the same (gloo) order, and agree on every parameter leaf."""
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
 
-    train(train_config(pools, total_steps=1, checkpoint_every=1), tmp_path / "one")
-    proc = run_subprocess(pools, tmp_path / "four", devices=4, total_steps=1, checkpoint_every=1)
+    one_step = dict(total_steps=1, checkpoint_every=1)
+    train(train_config(pools, **one_step), tmp_path / "one")
+    proc = run_subprocess(pools, tmp_path / "four", devices=4, **one_step)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    for code, err in run_multiprocess(pools, tmp_path / "hosts", total_steps=1,
-                                      checkpoint_every=1):
+    for code, err in run_multiprocess(pools, tmp_path / "hosts", **one_step):
         assert code == 0, err
-    one, four = final_params(tmp_path / "one"), final_params(tmp_path / "four")
-    assert len(one) == len(four)
-    for a, b in zip(one, four, strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-    # Same loss and gradient norm; a non-zero gradient with lr > 0 means the step moved params.
-    (m1,), (m4,), (mh,) = ([r for r in read_metrics(tmp_path / d) if "loss" in r]
-                           for d in ("one", "four", "hosts"))
-    assert m1["grad_norm"] > 1e-3
-    np.testing.assert_allclose([m1["loss"], m1["grad_norm"]], [m4["loss"], m4["grad_norm"]],
-                               rtol=1e-5)
-    np.testing.assert_allclose(mh["loss"], m1["loss"], rtol=1e-5)
+    for code, err in run_multiprocess(pools, tmp_path / "dist4", processes=1, devices=4,
+                                      **one_step):
+        assert code == 0, err
+    metrics = {d: [(r["loss"], r["grad_norm"]) for r in read_metrics(tmp_path / d) if "loss" in r]
+               for d in ("one", "four", "hosts", "dist4")}
+    assert all(len(m) == 1 for m in metrics.values()), metrics
+    # A non-zero gradient with lr > 0 means the step moved the parameters.
+    assert metrics["one"][0][1] > 1e-3
+    for d in ("four", "hosts", "dist4"):
+        np.testing.assert_allclose(metrics[d], metrics["one"], rtol=1e-3, err_msg=d)
+    hosts, dist4 = final_params(tmp_path / "hosts"), final_params(tmp_path / "dist4")
+    assert len(hosts) == len(dist4) == len(final_params(tmp_path / "one"))
+    for a, b in zip(hosts, dist4, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
     summary = json.loads((tmp_path / "hosts" / "train_summary.json").read_text())
     assert summary["processes"] == 2 and summary["devices"] == 4
-    assert all(np.isfinite(a).all() for a in final_params(tmp_path / "hosts"))
 
 
-def test_kill_and_resume_equals_uninterrupted(pools, tmp_path):
+@pytest.fixture(scope="module")
+def straight_run(pools, tmp_path_factory):
+    """An uninterrupted 6-step run (the reference of the kill and preemption tests)."""
+    from fsnet_jax.training.trainer import train
+
+    workdir = tmp_path_factory.mktemp("straight")
+    train(train_config(pools), workdir)
+    return workdir
+
+
+def test_kill_and_resume_equals_uninterrupted(pools, straight_run, tmp_path):
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
 
-    straight = tmp_path / "straight"
-    train(train_config(pools), straight)
+    straight = straight_run
     resumed = tmp_path / "resumed"
     # Workers in the killed run, none in the resumed one: the data order must not depend on it.
-    proc = run_subprocess(pools, resumed, debug_kill_at_step=4, **{"data.workers": 1})
+    proc = run_subprocess(pools, resumed, signal_at=(4, "SIGKILL"), **{"data.workers": 1})
     assert proc.returncode == -9, (proc.returncode, proc.stderr[-3000:])
     assert sorted(int(p.name) for p in (resumed / "checkpoints").iterdir()
                   if p.name.isdigit()) == [3]
@@ -257,6 +285,38 @@ def test_kill_and_resume_equals_uninterrupted(pools, tmp_path):
     loss_b = [r["loss"] for r in read_metrics(resumed) if "loss" in r]
     assert [r["step"] for r in read_metrics(resumed) if "loss" in r] == list(range(1, 7))
     np.testing.assert_allclose(loss_a, loss_b, rtol=1e-6)
+
+
+def test_sigterm_saves_and_resumes_to_the_uninterrupted_result(pools, straight_run, tmp_path):
+    """SIGTERM after step 4 (between the checkpoints at 3 and 6): the step finishes, a
+    checkpoint of step 4 is saved, the process exits 0 with the rerun hint, and rerunning gives
+    the parameters of the uninterrupted run."""
+    from fsnet_jax.training.trainer import train
+
+    workdir = tmp_path / "preempted"
+    proc = run_subprocess(pools, workdir, signal_at=(4, "SIGTERM"), **{"data.workers": 1})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip().splitlines()[-1] == "true"
+    assert "preempted at step 4; rerun the same command to resume" in proc.stderr
+    assert sorted(int(p.name) for p in (workdir / "checkpoints").iterdir()
+                  if p.name.isdigit()) == [3, 4]
+    assert not (workdir / "model_last").exists()
+    summary = train(train_config(pools), workdir)
+    assert summary["step"] == 6 and not summary["preempted"]
+    for a, b in zip(final_params(straight_run), final_params(workdir), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+
+
+def test_sigterm_to_one_host_stops_every_host_at_the_same_step(pools, tmp_path):
+    """Process 0 of a 2-process run is sent SIGTERM after step 2: both processes stop after
+    step 2, save it together and exit 0."""
+    workdir = tmp_path / "hosts"
+    for code, err in run_multiprocess(pools, workdir, signal_at=(2, "SIGTERM"), total_steps=5,
+                                      checkpoint_every=100):
+        assert code == 0, err
+    assert sorted(int(p.name) for p in (workdir / "checkpoints").iterdir()
+                  if p.name.isdigit()) == [2]
+    assert not (workdir / "model_last").exists()
 
 
 def test_overfits_a_handful_of_pairs(pools, tmp_path):
@@ -309,7 +369,9 @@ def test_pipeline_is_deterministic_across_workers_and_restores(pools):
     again.restore({"next_batch": 2})
     np.testing.assert_array_equal(next(again)["fundamental"], batches[2]["fundamental"])
     # Two processes of a multi-host run each build half of every global batch.
-    halves = [BatchIterator(entries, workers=0, process_index=i, process_count=2, **kw)
+    import grain
+
+    halves = [BatchIterator(entries, workers=0, shard=grain.sharding.ShardOptions(i, 2), **kw)
               for i in range(2)]
     joined = np.concatenate([next(h)["err_t"] for h in halves])
     np.testing.assert_array_equal(joined, batches[0]["err_t"])

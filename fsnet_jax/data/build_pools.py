@@ -18,9 +18,7 @@ import collections
 import concurrent.futures as cf
 import dataclasses
 import logging
-import multiprocessing
 import os
-import sys
 import time
 import zlib
 from collections.abc import Sequence
@@ -31,6 +29,7 @@ import numpy as np
 
 from fsnet_jax.data.pair import PairRecord, load_depth, load_image
 from fsnet_jax.errors import InputError
+from fsnet_jax.worker_pools import PARENT_POLL_S, check_signals, spawn_pool
 
 log = logging.getLogger(__name__)
 
@@ -300,13 +299,10 @@ def build_pools(
     else:
         # Spawned workers (JAX does not survive fork); a bounded number of pairs in flight keeps
         # the parent's memory independent of the number of pairs.
-        ctx = multiprocessing.get_context("spawn")
+        # `spawn_pool` kills them on a signal or error, and they exit if this process dies.
         pending: set[cf.Future] = set()
         queue = iter(todo)
-        recycle = {}
-        if max_pairs_per_worker is not None and sys.version_info >= (3, 11):
-            recycle["max_tasks_per_child"] = max_pairs_per_worker
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, **recycle) as pool:
+        with spawn_pool(workers, max_tasks_per_child=max_pairs_per_worker) as pool:
             while True:
                 while len(pending) < 4 * workers:
                     record = next(queue, None)
@@ -315,7 +311,10 @@ def build_pools(
                     pending.add(pool.submit(build_pair, record, out, config))
                 if not pending:
                     break
-                finished, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                # With a timeout, so that a signal stops the job (see worker_pools.as_completed).
+                finished, pending = cf.wait(pending, timeout=PARENT_POLL_S,
+                                            return_when=cf.FIRST_COMPLETED)
+                check_signals()
                 for future in finished:
                     collect(future.result())
                     bar.update()

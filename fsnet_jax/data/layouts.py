@@ -20,9 +20,7 @@ Layouts under the output folder DIR (the ones LoFTR and SuperGlue made standard;
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
-import multiprocessing
 import os
 from pathlib import Path
 
@@ -31,6 +29,7 @@ import numpy as np
 from fsnet_jax.atomic_io import atomic_path, write_image, write_json, write_npz
 from fsnet_jax.data.synthetic import SceneResult, SynthConfig, generate_scene
 from fsnet_jax.errors import InputError
+from fsnet_jax.worker_pools import as_completed, spawn_pool
 
 LAYOUTS = ("scannet", "megadepth", "pairs")
 MEGADEPTH_DEPTH_ROOT = "phoenix/S6/zl548/MegaDepth_v1"
@@ -192,11 +191,11 @@ def write_synthetic(
             results[result.index] = result
             bar.update()
     else:
-        # Spawned workers: no inherited threads or JAX state, identical results to a serial run.
-        ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        # Spawned workers (`spawn_pool`: no inherited threads or JAX state, none left behind on
+        # a signal or error), identical results to a serial run.
+        with spawn_pool(workers) as pool:
             futures = [pool.submit(_scene_job, *args) for args in job_args]
-            for future in cf.as_completed(futures):
+            for future in as_completed(futures):
                 result = future.result()
                 _write_scene_index(root, layout, result)
                 results[result.index] = result

@@ -3,7 +3,7 @@
 Modules, one concept each (import the one you need; `trainer` ties them together):
 - `losses`: the paper's soft-L1 and its ablation losses (L1, weighted cross-entropy, RE1).
 - `bin_sampler`: which pair and which hypothesis each training example is (binned by pose error).
-- `input_pipeline`: worker processes that turn sample indices into batches; checkpointable.
+- `input_pipeline`: the grain pipeline that turns (seed, step) into batches; checkpointable.
 - `train_state`: the one pytree a run carries (params, batch_stats, opt_state, step, rng).
 - `steps`: pure jit-compiled `train_step` / `eval_step`.
 - `checkpointing`: orbax managers (last k + best) with the data-iterator state.

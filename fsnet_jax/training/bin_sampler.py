@@ -5,11 +5,11 @@ from which one hypothesis is uniformly sampled". Pools are dominated by bad hypo
 bin first gives the good ones (and the ground truth) as much weight as the bad ones. Empty bins are
 never drawn.
 
-Examples are numbered globally (example k of the run is batch k // B, slot k % B). Example k lies
-in epoch k // N (N pairs); each epoch visits the pairs in its own seeded permutation, and the
-hypothesis draw of example k uses its own generator seeded by (seed, k). Nothing is carried from
-one example to the next, so the data order of a run is a pure function of (seed, k): resuming at
-any step, on any number of workers or hosts, gives the same examples.
+Examples are numbered globally (example k of the run is batch k // B, slot k % B). Which pair
+example k reads is the input pipeline's (`input_pipeline.pair_order`: a seeded permutation per
+epoch); the hypothesis draw of example k uses its own generator seeded by (seed, k). Nothing is
+carried from one example to the next, so the data order of a run is a pure function of (seed, k):
+resuming at any step, on any number of workers or hosts, gives the same examples.
 """
 
 from __future__ import annotations
@@ -21,8 +21,7 @@ import numpy as np
 
 # Pose-error bin edges, degrees: fine where hypotheses are good, coarse where all are bad.
 DEFAULT_BIN_EDGES = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0, 180.0)
-# Stream tags so that the permutation and the hypothesis draws never share a random stream.
-_PERMUTATION_STREAM = 0
+# Stream tag of the hypothesis draws (1 since the pair permutation, now grain's, used stream 0).
 _HYPOTHESIS_STREAM = 1
 
 
@@ -94,41 +93,6 @@ def draw_hypotheses(errors_deg: Any, rng: np.random.Generator, count: int,
     return np.array([_member(bins, b, rng) for b in chosen])
 
 
-def epoch_permutation(num_pairs: int, seed: int, epoch: int) -> np.ndarray:
-    """[num_pairs] order in which epoch `epoch` visits the pairs (seeded, independent per epoch)."""
-    rng = np.random.default_rng([int(seed), _PERMUTATION_STREAM, int(epoch)])
-    return rng.permutation(num_pairs)
-
-
 def example_rng(seed: int, example: int) -> np.random.Generator:
     """The generator of global example `example` (hypothesis draw and any augmentation)."""
     return np.random.default_rng([int(seed), _HYPOTHESIS_STREAM, int(example)])
-
-
-class PairOrder:
-    """Global example index -> pair index, with the per-epoch permutations cached.
-
-    Args:
-      num_pairs: N, the number of training pairs.
-      seed: the run's data seed.
-    """
-
-    def __init__(self, num_pairs: int, seed: int):
-        if num_pairs < 1:
-            raise ValueError(f"num_pairs must be >= 1, got {num_pairs}")
-        self.num_pairs = int(num_pairs)
-        self.seed = int(seed)
-        self._epoch = -1
-        self._perm = np.zeros(0, np.int64)
-
-    def epoch_of(self, example: int) -> int:
-        """Epoch of global example `example`."""
-        return int(example) // self.num_pairs
-
-    def pair(self, example: int) -> int:
-        """Pair index of global example `example`."""
-        epoch, position = divmod(int(example), self.num_pairs)
-        if epoch != self._epoch:
-            self._perm = epoch_permutation(self.num_pairs, self.seed, epoch)
-            self._epoch = epoch
-        return int(self._perm[position])

@@ -61,7 +61,6 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.synthetic.enabled = False  # generate and cache data in WORKDIR/data if absent
 
     c.final_baselines = ("ransac", "magsac")  # also reported at the end of training
-    c.debug_kill_at_step = -1  # tests: SIGKILL the process right after this step (-1 = never)
     return c
 
 

@@ -1,14 +1,23 @@
-"""Training batches from hypothesis pools, built in worker processes; deterministic, checkpointable.
+"""Training batches from hypothesis pools on grain: deterministic, sharded per process, parallel,
+checkpointable.
 
 A training example is one (pair, hypothesis): the pair's two images (decoded, centre-cropped,
 resized and ImageNet-normalised by `fsnet_jax.preprocessing.preprocess`), one fundamental matrix
-drawn by `bin_sampler` and its ground truth. Which example sits in which slot of which batch is a
-pure function of (data seed, global example index) (see `bin_sampler`), so:
-- the pipeline state is one integer, the next batch to hand out (`state()` / `restore()`), saved
-  with every checkpoint; a resumed run sees exactly the batches an uninterrupted one would;
-- workers (spawned processes, `multiprocessing.Pool`) build examples in any order and the batches
-  come out in order; `prefetch` batches are in flight ahead of the training step;
-- on several hosts, each process builds only its slice of every global batch.
+drawn by `bin_sampler` and its ground truth. The pipeline is a `grain.MapDataset`, so every batch
+is a pure function of (data seed, batch index):
+- example k of the run is slot k % B of global batch k // B; it reads pair `order[k]`, where
+  `order = MapDataset.range(N).shuffle(seed).repeat()` (a fresh permutation each epoch), and draws
+  its hypotheses with `bin_sampler.example_rng(seed, k)`;
+- each process reads only its shard: with `grain.sharding.ShardOptions(i, n)` (by default
+  `ShardByJaxProcess`) it builds slots [i B/n, (i+1) B/n) of every global batch, so the global
+  batch does not depend on the number of processes;
+- worker processes (`grain`'s `mp_prefetch`, spawned) build whole local batches, each worker every
+  W-th one; grain interleaves them back in order, so the output does not depend on W;
+- the iterator state is the index of the next batch in that dataset (`state()` / `restore()`, the
+  `next_index` of grain's own MapDataset iterators), saved with every checkpoint: a resumed run
+  sees exactly the batches an uninterrupted one would, with any number of workers. (grain's
+  `mp_prefetch` state records per-worker positions and binds a restore to the same worker count;
+  the batch index carries the same information without that constraint.)
 
 A pair that cannot be read (missing image, corrupt pool) is replaced by the next pair in the
 epoch's order, deterministically, and counted (`skipped`); it never stops the run.
@@ -17,18 +26,20 @@ epoch's order, deterministically, and counted (`skipped`); it never stops the ru
 from __future__ import annotations
 
 import collections
-import multiprocessing
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import grain
 import numpy as np
 
 from fsnet_jax.errors import InputError
-from fsnet_jax.training.bin_sampler import PairOrder, draw_hypotheses, example_rng
+from fsnet_jax.training.bin_sampler import draw_hypotheses, example_rng
 from fsnet_jax.training.perturbed_hypotheses import POOL_KEYS, replace_with_perturbed
+from fsnet_jax.worker_pools import initialize_worker
 
 # Fallback pairs tried for an unreadable one before the example is given up (then the batch fails).
 _MAX_FALLBACKS = 16
@@ -161,42 +172,58 @@ def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, los
 
 
 # ----------------------------------------------------------------------------------------------
-# Worker side. Module-level state set once per process by the initializer (it is not pickled
-# with every task).
-
-_WORKER: dict[str, Any] = {}
+# The grain pipeline.
 
 
-def _init_worker(entries: list[PoolEntry], settings: dict[str, Any]) -> None:
-    try:
-        import cv2
-
-        cv2.setNumThreads(1)  # the workers are the parallelism
-    except ImportError:  # pragma: no cover - OpenCV is a dependency
-        pass
-    _WORKER["entries"] = entries
-    _WORKER["settings"] = settings
-    _WORKER["order"] = PairOrder(len(entries), settings["seed"])
+def pair_order(num_pairs: int, seed: int) -> grain.MapDataset:
+    """Global example index -> pair index: a seeded permutation per epoch (`[k]` is lazy)."""
+    if num_pairs < 1:
+        raise ValueError(f"num_pairs must be >= 1, got {num_pairs}")
+    return grain.MapDataset.range(int(num_pairs)).shuffle(seed=int(seed)).repeat()
 
 
-def _build_example(example: int) -> tuple[dict[str, np.ndarray] | None, list[str]]:
-    """Example `example` with the deterministic fallback; returns (example, skip messages)."""
-    entries, s, order = _WORKER["entries"], _WORKER["settings"], _WORKER["order"]
-    first = order.pair(example)
-    skipped = []
-    for j in range(_MAX_FALLBACKS):
-        entry = entries[(first + j) % len(entries)]
-        try:
-            return load_example(entry, example, s["seed"], s["image_size"], s["loss"],
-                                s["bin_edges"], s["hypotheses_per_pair"],
-                                s["perturbation"]), skipped
-        except Exception as err:  # noqa: BLE001 - a bad pair is skipped, never the end of a run
-            skipped.append(f"{entry.pool_file}: {type(err).__name__}: {err}")
-    return None, skipped
+class _LocalBatch:
+    """Batch index -> this process' slice of that global batch (picklable, for the workers)."""
 
+    def __init__(self, entries: Sequence[PoolEntry], settings: dict[str, Any], global_batch: int,
+                 shard: grain.sharding.ShardOptions):
+        self.entries = list(entries)
+        self.settings = settings
+        self.local_batch = global_batch // shard.shard_count
+        self.first_slot = shard.shard_index * self.local_batch
+        self.global_batch = global_batch
+        self.order = pair_order(len(self.entries), settings["seed"])
 
-def _build_examples(examples: Sequence[int]) -> list[tuple[dict | None, list[str]]]:
-    return [_build_example(k) for k in examples]
+    def examples(self, batch: int) -> list[int]:
+        first = int(batch) * self.global_batch + self.first_slot
+        return list(range(first, first + self.local_batch))
+
+    def example(self, k: int) -> tuple[dict[str, np.ndarray] | None, list[str]]:
+        """Example k with the deterministic fallback; returns (example or None, skip messages)."""
+        s, first = self.settings, int(self.order[k])
+        skipped = []
+        for j in range(_MAX_FALLBACKS):
+            entry = self.entries[(first + j) % len(self.entries)]
+            try:
+                return load_example(entry, k, s["seed"], s["image_size"], s["loss"],
+                                    s["bin_edges"], s["hypotheses_per_pair"],
+                                    s["perturbation"]), skipped
+            except Exception as err:  # noqa: BLE001 - a bad pair is skipped, never the end
+                skipped.append(f"{entry.pool_file}: {type(err).__name__}: {err}")
+        return None, skipped
+
+    def __call__(self, batch: int) -> dict[str, Any]:
+        examples, messages = [], []
+        for k in self.examples(batch):
+            example, skipped = self.example(k)
+            messages.extend(skipped)
+            if example is None:
+                raise InputError(f"batch {batch}: {_MAX_FALLBACKS} pairs in a row could not be "
+                                 f"read; last: {skipped[-1]}")
+            examples.append(example)
+        out: dict[str, Any] = stack_examples(examples)
+        out["skip_messages"] = messages
+        return out
 
 
 def stack_examples(examples: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -205,28 +232,31 @@ def stack_examples(examples: Sequence[dict[str, np.ndarray]]) -> dict[str, np.nd
 
 
 class BatchIterator:
-    """Process-local slices of the global training batches, in order, built by worker processes.
+    """Process-local slices of the global training batches, in order, from a grain pipeline.
 
     Args:
       entries: the training pairs (`list_pools`).
-      global_batch_size: pairs per global batch (all hosts together).
+      global_batch_size: pairs per global batch (all processes together).
       seed: data seed.
       image_size: network input side, pixels.
       loss: the training loss (RE1 needs hypotheses with a finite RE1).
       bin_edges: pose-error bin edges, degrees.
-      workers: worker processes; 0 builds batches in this process (tests, debugging).
-      prefetch: batches in flight ahead of the consumer.
-      process_index, process_count: this host's slice of each global batch.
+      workers: grain worker processes; 0 builds batches in this process (tests, debugging).
+      prefetch: batches in flight ahead of the consumer (spread over the workers).
+      shard: this process' shard (`grain.sharding.ShardOptions`); None = `ShardByJaxProcess`.
       start_batch: the first batch to hand out (from a checkpoint's `state()`).
       hypotheses_per_pair: k hypotheses drawn per pair (`bin_sampler.draw_hypotheses`); with
         k > 1 `fundamental` is [B, k, 3, 3] and the errors [B, k] (k = 1: [B, 3, 3], [B]).
       perturbation: (fraction, max rotation, max translation angle in degrees) of drawn
         hypotheses replaced by perturbed ground truths (`perturbed_hypotheses`); 0 = off.
+
+    Each item is {image_a, image_b: [B/n, S, S, 3] float32, fundamental: [B/n, 3, 3], disp_*,
+    scale_*: [B/n, 2], err_t, err_R (degrees), re1 (pixels): [B/n]} (n processes).
     """
 
     def __init__(self, entries: Sequence[PoolEntry], global_batch_size: int, seed: int,
                  image_size: int, loss: str, bin_edges: Sequence[float], workers: int = 2,
-                 prefetch: int = 4, process_index: int = 0, process_count: int = 1,
+                 prefetch: int = 4, shard: grain.sharding.ShardOptions | None = None,
                  start_batch: int = 0, hypotheses_per_pair: int = 1,
                  perturbation: Sequence[float] = (0.0, 0.0, 0.0)):
         if not entries:
@@ -240,50 +270,37 @@ class BatchIterator:
         if hypotheses_per_pair < 1:
             raise InputError(f"config.data.hypotheses_per_pair: expected >= 1, got "
                              f"{hypotheses_per_pair}")
-        if global_batch_size % process_count:
+        shard = shard if shard is not None else grain.sharding.ShardByJaxProcess()
+        if global_batch_size % shard.shard_count:
             raise InputError(f"config.batch_size ({global_batch_size}) must be divisible by the "
-                             f"number of processes ({process_count})")
-        self.entries = list(entries)
-        self.global_batch_size = int(global_batch_size)
-        self.local_batch_size = self.global_batch_size // process_count
-        self.process_index = int(process_index)
-        self.settings = {"seed": int(seed), "image_size": int(image_size), "loss": loss,
-                         "bin_edges": tuple(float(x) for x in bin_edges),
-                         "hypotheses_per_pair": int(hypotheses_per_pair),
-                         "perturbation": tuple(float(x) for x in perturbation)}
+                             f"number of processes ({shard.shard_count})")
+        settings = {"seed": int(seed), "image_size": int(image_size), "loss": loss,
+                    "bin_edges": tuple(float(x) for x in bin_edges),
+                    "hypotheses_per_pair": int(hypotheses_per_pair),
+                    "perturbation": tuple(float(x) for x in perturbation)}
+        self.build = _LocalBatch(entries, settings, int(global_batch_size), shard)
+        self.local_batch_size = self.build.local_batch
+        # Batch b of the run is element b: random access for validation batches and restores.
+        self.dataset = grain.MapDataset.range(2**62).map(self.build)
         self.workers = int(workers)
         self.prefetch = max(int(prefetch), 1)
         self.skipped = 0
         self.skip_messages: collections.deque[str] = collections.deque(maxlen=20)
         self._next = int(start_batch)
-        self._pending: collections.deque = collections.deque()
-        self._pool = None
-        if self.workers > 0:
-            # Spawned, not forked: the parent holds JAX's threads, which do not survive a fork.
-            ctx = multiprocessing.get_context("spawn")
-            self._pool = ctx.Pool(self.workers, initializer=_init_worker,
-                                  initargs=(self.entries, self.settings))
-        else:
-            _init_worker(self.entries, self.settings)
+        self._iterator = None
 
     def examples_of(self, batch: int) -> list[int]:
         """Global example indices of this process' slice of batch `batch`."""
-        first = batch * self.global_batch_size + self.process_index * self.local_batch_size
-        return list(range(first, first + self.local_batch_size))
+        return self.build.examples(batch)
 
-    def _submit(self, batch: int):
-        examples = self.examples_of(batch)
-        if self._pool is None:
-            return batch, _build_examples(examples)
-        # Split the batch over the workers; results come back in submission order.
-        parts = np.array_split(np.asarray(examples), min(self.workers, len(examples)))
-        return batch, [self._pool.apply_async(_build_examples, ([int(k) for k in p],))
-                       for p in parts if len(p)]
-
-    def _collect(self, handle) -> list[tuple[dict | None, list[str]]]:
-        if self._pool is None:
-            return handle
-        return [r for part in handle for r in part.get()]
+    def _start(self):
+        ds = self.dataset[self._next:].to_iter_dataset()
+        if self.workers > 0:
+            ds = ds.mp_prefetch(grain.MultiprocessingOptions(
+                num_workers=self.workers,
+                per_worker_buffer_size=max(math.ceil(self.prefetch / self.workers), 1)),
+                worker_init_fn=initialize_worker)
+        return iter(ds)
 
     def state(self) -> dict[str, int]:
         """Checkpointable state: the next batch `__next__` returns."""
@@ -291,40 +308,27 @@ class BatchIterator:
 
     def restore(self, state: dict[str, int]) -> None:
         """Continue from a `state()`; batches in flight are dropped."""
-        self._pending.clear()
+        self.close()
         self._next = int(state["next_batch"])
 
     def __iter__(self) -> BatchIterator:
         return self
 
     def __next__(self) -> dict[str, np.ndarray]:
-        while len(self._pending) < self.prefetch:
-            last = self._pending[-1][0] if self._pending else self._next - 1
-            self._pending.append(self._submit(last + 1))
-        batch, handle = self._pending.popleft()
-        assert batch == self._next
-        results = self._collect(handle)
-        examples = []
-        for example, skipped in results:
-            self.skipped += len(skipped)
-            self.skip_messages.extend(skipped)
-            if example is None:
-                raise InputError(f"batch {batch}: {_MAX_FALLBACKS} pairs in a row could not be "
-                                 f"read; last: {skipped[-1]}")
-            examples.append(example)
+        if self._iterator is None:
+            self._iterator = self._start()
+        batch = dict(next(self._iterator))
+        messages = list(batch.pop("skip_messages"))
+        self.skipped += len(messages)
+        self.skip_messages.extend(messages)
         self._next += 1
-        return stack_examples(examples)
+        return {k: np.asarray(v) for k, v in batch.items()}
 
     def close(self) -> None:
-        """Stops the workers."""
-        if self._pool is not None:
-            # A graceful close, not terminate(): terminate can deadlock when a worker holds the
-            # result queue's lock mid-write (seen in CI); the in-flight tasks are bounded by the
-            # prefetch depth, so letting them finish costs at most a few batches.
-            pool, self._pool = self._pool, None
-            self._pending.clear()
-            pool.close()
-            pool.join()
+        """Stops the workers (grain joins them, and kills any that do not stop)."""
+        iterator, self._iterator = self._iterator, None
+        if iterator is not None and hasattr(iterator, "close"):
+            iterator.close()
 
     def __del__(self):  # pragma: no cover - best effort at interpreter exit
         try:

@@ -14,10 +14,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import signal
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -164,37 +167,21 @@ def _export(workdir: Path, name: str, model_config, variables) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
-def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict[str, Any]:
-    """Trains (or resumes) the run in `workdir`; returns the final summary (also written to
-    `workdir/train_summary.json`).
+@dataclasses.dataclass
+class DataSetup:
+    """The pairs a run trains and validates on."""
 
-    Raises:
-      InputError: bad config or data (the message names the field).
-      TrainingDiverged: non-finite loss or gradients.
-    """
-    from tqdm import tqdm
+    train_entries: list  # [PoolEntry] training pairs
+    val_entries: list  # [PoolEntry] validation pairs (at most config.data.max_val_pairs)
+    left_out: int  # training pairs left out for too few hypotheses
 
-    from fsnet_jax.models.fsnet import FSNet
-    from fsnet_jax.scoring import FSNetScorer
-    from fsnet_jax.training.checkpointing import Checkpointer
-    from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
-    from fsnet_jax.training.losses import make_loss
-    from fsnet_jax.training.metrics_log import MetricsWriter, plot_curves
-    from fsnet_jax.training.steps import make_eval_step, make_train_step
-    from fsnet_jax.training.train_state import create_train_state, make_optimizer
-    from fsnet_jax.training.validation import validate
 
-    maybe_initialize_distributed()
-    workdir = Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
-    chief = jax.process_index() == 0
-    config = ml_collections.ConfigDict(config.to_dict())  # a private, unlocked copy
+def setup_data(config: ml_collections.ConfigDict, workdir: Path) -> DataSetup:
+    """Generates synthetic data if the config asks for it, then lists the pool folders."""
+    from fsnet_jax.training.input_pipeline import list_pools
+
     if config.data.synthetic.get("enabled", False):
         ensure_synthetic_data(config, workdir)
-    if chief:
-        write_json(workdir / CONFIG_NAME, _config_json(config))
-
-    # --- data
     image_root = config.data.image_root or None
     train_entries, left_out = list_pools(_pool_folders(config.data.train_pools,
                                                        "config.data.train_pools"),
@@ -204,8 +191,38 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
         val_entries, _ = list_pools(_pool_folders(config.data.val_pools, "config.data.val_pools"),
                                     1, image_root)
         val_entries = val_entries[: int(config.data.max_val_pairs)]
+    return DataSetup(train_entries, val_entries, left_out)
 
-    # --- devices
+
+@dataclasses.dataclass
+class StateSetup:
+    """Everything about the model a run carries: devices, state, compiled steps, checkpoints."""
+
+    mesh: Mesh
+    replicated: NamedSharding  # the state: a full copy on every device
+    sharded: NamedSharding  # batches: split along the mesh's 'data' axis
+    state: Any  # TrainState, replicated (restored from the newest checkpoint if any)
+    data_state: dict[str, int]  # the input pipeline's state that goes with `state`
+    start: int  # the step `state` is at
+    train_step: Callable  # jit: (state, global batch) -> (state, metrics)
+    eval_step: Callable  # jit: (state, global batch) -> metrics
+    ckpt: Any  # Checkpointer
+
+    def to_global(self, batch: dict[str, np.ndarray]) -> dict[str, jax.Array]:
+        """This process' slice of a batch -> the global batch, sharded along 'data'."""
+        return {k: jax.make_array_from_process_local_data(self.sharded, v)
+                for k, v in batch.items()}
+
+
+def setup_state(config: ml_collections.ConfigDict, workdir: Path) -> StateSetup:
+    """Mesh over every device, model, optimizer, loss, compiled steps; resumes from the newest
+    checkpoint in `workdir` (else starts fresh, from `config.init_from` if set)."""
+    from fsnet_jax.models.fsnet import FSNet
+    from fsnet_jax.training.checkpointing import Checkpointer
+    from fsnet_jax.training.losses import make_loss
+    from fsnet_jax.training.steps import make_eval_step, make_train_step
+    from fsnet_jax.training.train_state import create_train_state, make_optimizer
+
     devices = np.array(jax.devices())
     if config.batch_size % devices.size:
         raise InputError(f"config.batch_size ({config.batch_size}) must be divisible by the "
@@ -214,7 +231,6 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
     replicated = NamedSharding(mesh, PartitionSpec())
     sharded = NamedSharding(mesh, PartitionSpec("data"))
 
-    # --- model, state
     model = FSNet.from_config(config.model, score_maps=False)
     tx = make_optimizer(config)
     loss_fn = make_loss(config)
@@ -230,139 +246,260 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike) -> dict
         abstract = jax.tree.map(
             lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated), state)
         state, data_state = ckpt.restore(abstract)
-    start = int(jax.device_get(state.step))
-
     train_step = jax.jit(make_train_step(model, tx, loss_fn),
                          in_shardings=(replicated, sharded), out_shardings=(replicated, replicated),
                          donate_argnums=0)
     eval_step = jax.jit(make_eval_step(model, loss_fn), in_shardings=(replicated, sharded),
                         out_shardings=replicated)
+    return StateSetup(mesh, replicated, sharded, state, data_state,
+                      int(jax.device_get(state.step)), train_step, eval_step, ckpt)
 
-    def to_global(batch: dict[str, np.ndarray]) -> dict[str, jax.Array]:
-        return {k: jax.make_array_from_process_local_data(sharded, v) for k, v in batch.items()}
 
-    common = dict(global_batch_size=int(config.batch_size), image_size=int(config.model.image_size),
-                  loss=config.loss, bin_edges=tuple(config.data.bin_edges),
-                  process_index=jax.process_index(), process_count=jax.process_count(),
-                  hypotheses_per_pair=int(config.data.get("hypotheses_per_pair", 1)))
-    val_batches = []
-    if val_entries and int(config.data.val_loss_batches) > 0:
-        val_iter = BatchIterator(val_entries, seed=int(config.data.seed) + 1, workers=0,
-                                 prefetch=1, **common)
-        val_batches = [next(val_iter) for _ in range(int(config.data.val_loss_batches))]
+class TrainLog:
+    """Per-window training metrics: kept on device until a log step, then checked for
+    non-finite values, averaged and written with the window's speed and input-wait share.
+
+    Args:
+      writer: the run's MetricsWriter.
+      batch_size: pairs per global batch (for pairs/s).
+    """
+
+    def __init__(self, writer, batch_size: int):
+        self.writer = writer
+        self.batch_size = int(batch_size)
+        self.pending: list[tuple[int, dict]] = []
+        self.input_wait_s = 0.0  # the whole run's
+        self.restart_window()
+
+    def restart_window(self) -> None:
+        """Starts a new timing window (after validation: its time is not training time)."""
+        self.window_start, self.window_steps, self.window_wait = time.perf_counter(), 0, 0.0
+
+    def step(self, step: int, metrics: dict, input_wait_s: float) -> None:
+        """Records a finished step's (device) metrics and how long it waited for its batch."""
+        self.pending.append((step, metrics))
+        self.window_steps += 1
+        self.window_wait += input_wait_s
+        self.input_wait_s += input_wait_s
+
+    def flush(self, step: int, skipped_pairs: int, last_good_step: int | None,
+              ckpt_dir: Path) -> float | None:
+        """Writes the window's mean metrics at `step`; returns the mean loss (None when empty).
+
+        Raises:
+          TrainingDiverged: a pending step had a non-finite loss or gradient.
+        """
+        if not self.pending:
+            return None
+        fetched = jax.device_get([m for _, m in self.pending])
+        for (s, _), m in zip(self.pending, fetched, strict=True):
+            if not m["finite"] > 0:
+                self.writer.flush()
+                raise TrainingDiverged(
+                    f"non-finite loss or gradient at step {s} (loss={float(m['loss'])}, "
+                    f"grad_norm={float(m['grad_norm'])}): stopping. The last good checkpoint is "
+                    f"step {last_good_step} in {ckpt_dir}; lower config.learning_rate or set "
+                    "config.grad_clip_norm and run again.")
+        now = time.perf_counter()
+        elapsed = max(now - self.window_start, 1e-9)
+        mean = {k: float(np.mean([m[k] for m in fetched])) for k in ("loss", "grad_norm",
+                                                                     "pred_t", "pred_R")}
+        self.writer.write(step, **mean, steps_per_s=self.window_steps / elapsed,
+                          pairs_per_s=self.window_steps * self.batch_size / elapsed,
+                          input_wait_share=self.window_wait / elapsed,
+                          skipped_pairs=skipped_pairs)
+        self.writer.flush()
+        self.pending = []
+        self.window_start, self.window_steps, self.window_wait = now, 0, 0.0
+        return mean["loss"]
+
+
+class PreemptionRequest:
+    """SIGTERM / SIGINT during training -> stop at a step boundary every process agrees on.
+
+    Within the `with` block the first SIGTERM or SIGINT only sets a flag (the current step
+    finishes); a second one stops at once (KeyboardInterrupt, or death by SIGTERM) for a user who
+    does not want to wait. `agreed(step)` is True on every process at the same step once any
+    process has been signalled: one process alone reads its flag; several gather every flag
+    (`multihost_utils.process_allgather`, one scalar per step).
+
+    JAX's own `multihost_utils.reached_preemption_sync_point` listens for SIGTERM in C++ and knows
+    nothing of SIGINT or of a Python handler, so the flag is gathered here instead.
+    """
+
+    def __init__(self):
+        self.signal: str | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> PreemptionRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous.clear()
+
+    def _handle(self, signum, frame) -> None:
+        if self.signal is not None:  # the second one: stop now (grain's workers follow)
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+        self.signal = signal.Signals(signum).name
+        log.warning("%s received: finishing the current step, then saving a checkpoint",
+                    self.signal)
+
+    def agreed(self, step: int) -> bool:
+        """Whether every process stops after `step` (a collective when there are several)."""
+        local = self.signal is not None
+        if jax.process_count() == 1:
+            return local
+        from jax.experimental import multihost_utils
+
+        return bool(np.any(multihost_utils.process_allgather(np.int32(local))))
+
+
+def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
+          after_step: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Trains (or resumes) the run in `workdir`; returns the final summary (also written to
+    `workdir/train_summary.json` when the run completes).
+
+    On SIGTERM or SIGINT the current step finishes, a checkpoint is saved at a step every process
+    agrees on, and the summary comes back with `preempted: True` (nothing exported); running
+    the same command again resumes from there.
+
+    Args:
+      config: the training config (`configs/*.py`).
+      workdir: the run's folder.
+      after_step: called with the step number after each step's logging, checkpoint and
+        validation (tests use it to kill or signal the process at a known step).
+
+    Raises:
+      InputError: bad config or data (the message names the field).
+      TrainingDiverged: non-finite loss or gradients.
+    """
+    from tqdm import tqdm
+
+    from fsnet_jax.scoring import FSNetScorer
+    from fsnet_jax.training.input_pipeline import BatchIterator
+    from fsnet_jax.training.metrics_log import MetricsWriter, plot_curves
+    from fsnet_jax.training.validation import validate
+
+    maybe_initialize_distributed()
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    chief = jax.process_index() == 0
+    config = ml_collections.ConfigDict(config.to_dict())  # a private, unlocked copy
+    data = setup_data(config, workdir)
+    if chief:
+        write_json(workdir / CONFIG_NAME, _config_json(config))
+    run = setup_state(config, workdir)
+    ckpt, start = run.ckpt, run.start
     d = config.data
+    common = dict(global_batch_size=int(config.batch_size), image_size=int(config.model.image_size),
+                  loss=config.loss, bin_edges=tuple(d.bin_edges),
+                  hypotheses_per_pair=int(d.get("hypotheses_per_pair", 1)))
+    val_batches = []
+    if data.val_entries and int(d.val_loss_batches) > 0:
+        val_data = BatchIterator(data.val_entries, seed=int(d.seed) + 1, workers=0, **common)
+        val_batches = [val_data.dataset[i] for i in range(int(d.val_loss_batches))]
+        for b in val_batches:
+            b.pop("skip_messages")
     perturbation = (float(d.get("perturbed_fraction", 0.0)),
                     float(d.get("perturbed_max_rotation", 0.0)),
                     float(d.get("perturbed_max_translation", 0.0)))
-    batches = BatchIterator(train_entries, seed=int(config.data.seed),
-                            workers=int(config.data.workers), prefetch=int(config.data.prefetch),
-                            start_batch=int(data_state["next_batch"]),
+    batches = BatchIterator(data.train_entries, seed=int(d.seed), workers=int(d.workers),
+                            prefetch=int(d.prefetch), start_batch=int(run.data_state["next_batch"]),
                             perturbation=perturbation, **common)
     scorer = None
-    if val_entries:
-        scorer = FSNetScorer(config.model, _host_variables(state),
-                             chunk_size=int(config.data.val_chunk_size))
-
+    if data.val_entries:
+        scorer = FSNetScorer(config.model, _host_variables(run.state),
+                             chunk_size=int(d.val_chunk_size))
     writer = MetricsWriter(workdir, resume_step=start, tensorboard=bool(config.tensorboard),
                            enabled=chief)
+    logger = TrainLog(writer, int(config.batch_size))
     if chief:
         log.info("training %d pairs (%d left out: < %d hypotheses), %d val pairs, %d devices, "
-                 "from step %d", len(train_entries), left_out, config.data.min_hypotheses,
-                 len(val_entries), devices.size, start)
+                 "from step %d", len(data.train_entries), data.left_out, d.min_hypotheses,
+                 len(data.val_entries), run.mesh.devices.size, start)
 
-    def run_validation(step: int, final: bool = False) -> dict[str, Any]:
+    def run_validation(state, final: bool) -> dict[str, Any]:
         out: dict[str, Any] = {}
         if val_batches:
-            losses = [np.asarray(jax.device_get(eval_step(state, to_global(b))["loss"]))
+            losses = [np.asarray(jax.device_get(run.eval_step(state, run.to_global(b))["loss"]))
                       for b in val_batches]
             out["val_loss"] = float(np.mean(np.concatenate(losses)))
         if scorer is not None:
             scorer.variables = _host_variables(state)
             baselines = tuple(config.final_baselines) if final else ()
-            out.update(validate(scorer, val_entries, config.loss, baselines,
+            out.update(validate(scorer, data.val_entries, config.loss, baselines,
                                 progress=bool(config.progress) and chief))
         return out
+
+    def flush_log(step: int) -> None:
+        loss = logger.flush(step, batches.skipped, ckpt.latest_step(), workdir / "checkpoints")
+        if loss is not None:
+            bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
 
     total = int(config.total_steps)
     bar = tqdm(total=total, initial=start, desc="train", unit="step", dynamic_ncols=True,
                disable=not (config.progress and chief), smoothing=0.05)
-    pending: list[tuple[int, dict]] = []
-    input_wait = 0.0
-    window_start, window_steps = time.perf_counter(), 0
-    wait_in_window = 0.0
     best_value = ckpt.best_value()
-    step = start
-    last_val: dict[str, Any] = {}
-
-    def check_and_log(step: int) -> None:
-        nonlocal pending, window_start, window_steps, wait_in_window
-        if not pending:
-            return
-        fetched = jax.device_get([m for _, m in pending])
-        for (s, _), m in zip(pending, fetched, strict=True):
-            if not m["finite"] > 0:
-                writer.flush()
-                raise TrainingDiverged(
-                    f"non-finite loss or gradient at step {s} (loss={float(m['loss'])}, "
-                    f"grad_norm={float(m['grad_norm'])}): stopping. The last good checkpoint is "
-                    f"step {ckpt.latest_step()} in {workdir / 'checkpoints'}; lower "
-                    "config.learning_rate or set config.grad_clip_norm and run again.")
-        now = time.perf_counter()
-        elapsed = max(now - window_start, 1e-9)
-        mean = {k: float(np.mean([m[k] for m in fetched])) for k in ("loss", "grad_norm",
-                                                                     "pred_t", "pred_R")}
-        writer.write(step, **mean, steps_per_s=window_steps / elapsed,
-                     pairs_per_s=window_steps * config.batch_size / elapsed,
-                     input_wait_share=wait_in_window / elapsed, skipped_pairs=batches.skipped)
-        bar.set_postfix(loss=f"{mean['loss']:.4f}", refresh=False)
-        writer.flush()
-        pending = []
-        window_start, window_steps, wait_in_window = now, 0, 0.0
-
+    state, step, last_val, preempted = run.state, start, {}, False
     try:
-        while step < total:
-            t0 = time.perf_counter()
-            batch = next(batches)
-            t1 = time.perf_counter()
-            wait_in_window += t1 - t0
-            input_wait += t1 - t0
-            state, metrics = train_step(state, to_global(batch))
-            step += 1
-            window_steps += 1
-            pending.append((step, metrics))
-            bar.update()
-            is_ckpt = step % int(config.checkpoint_every) == 0 or step == total
-            is_eval = bool(val_entries) and (step % int(config.eval_every) == 0 or step == total)
-            if step % int(config.log_every) == 0 or is_ckpt or is_eval:
-                check_and_log(step)  # before any save: nothing non-finite reaches the disk
-            if is_ckpt:
-                ckpt.save(state, batches.state())
-            if is_eval:
-                last_val = run_validation(step, final=step == total)
-                flat = {k: v for k, v in last_val.items() if k != "splits"}
-                writer.write(step, **flat)
-                writer.flush()
-                if "val_maa" in last_val and (best_value is None
-                                               or last_val["val_maa"] > best_value):
-                    if ckpt.save_best(state, batches.state(), last_val["val_maa"]) and chief:
-                        _export(workdir, "model_best", config.model, _host_variables(state))
-                    best_value = last_val["val_maa"]
-                window_start = time.perf_counter()  # validation time is not training time
-            if step == int(config.debug_kill_at_step):
-                writer.flush()
-                os.kill(os.getpid(), signal.SIGKILL)
-        check_and_log(step)
+        with PreemptionRequest() as preemption:
+            while step < total:
+                t0 = time.perf_counter()
+                batch = next(batches)
+                wait = time.perf_counter() - t0
+                state, metrics = run.train_step(state, run.to_global(batch))
+                step += 1
+                logger.step(step, metrics, wait)
+                bar.update()
+                is_ckpt = step % int(config.checkpoint_every) == 0 or step == total
+                is_eval = bool(data.val_entries) and (step % int(config.eval_every) == 0
+                                                      or step == total)
+                if step % int(config.log_every) == 0 or is_ckpt or is_eval:
+                    flush_log(step)  # before any save: nothing non-finite reaches the disk
+                if is_ckpt:
+                    ckpt.save(state, batches.state())
+                if is_eval:
+                    last_val = run_validation(state, final=step == total)
+                    writer.write(step, **{k: v for k, v in last_val.items() if k != "splits"})
+                    writer.flush()
+                    if "val_maa" in last_val and (best_value is None
+                                                   or last_val["val_maa"] > best_value):
+                        if ckpt.save_best(state, batches.state(), last_val["val_maa"]) and chief:
+                            _export(workdir, "model_best", config.model, _host_variables(state))
+                        best_value = last_val["val_maa"]
+                    logger.restart_window()
+                if after_step is not None:
+                    after_step(step)
+                if step < total and preemption.agreed(step):
+                    flush_log(step)
+                    ckpt.save(state, batches.state())
+                    preempted = True
+                    if chief:
+                        log.warning("preempted at step %d; rerun the same command to resume",
+                                    step)
+                    break
+            flush_log(step)
     finally:
         bar.close()
         batches.close()
         writer.close()
         ckpt.close()
 
-    summary = {"step": step, "total_steps": total, "train_pairs": len(train_entries),
-               "val_pairs": len(val_entries), "devices": int(devices.size),
-               "processes": jax.process_count(), "input_wait_s": round(input_wait, 3),
+    summary = {"step": step, "total_steps": total, "train_pairs": len(data.train_entries),
+               "val_pairs": len(data.val_entries), "devices": int(run.mesh.devices.size),
+               "processes": jax.process_count(), "input_wait_s": round(logger.input_wait_s, 3),
                "skipped_pairs": batches.skipped, "best_val_maa": best_value,
-               "tensorboard": writer.tensorboard_backend}
+               "tensorboard": writer.tensorboard_backend, "preempted": preempted}
+    if preempted:
+        return summary
     if last_val:
         summary["final_validation"] = last_val
     if chief:

@@ -1,0 +1,178 @@
+"""Spawned worker processes that never outlive the command that started them.
+
+Every parallel phase of a long command (synthetic generation, pool building, the training input
+pipeline) runs in spawned processes; forked ones would inherit JAX's threads, which do not survive a
+fork. Three ways a worker could be left behind, and what closes each:
+- the parent is signalled (SIGTERM from a scheduler, Ctrl-C): `spawn_pool` turns SIGTERM and
+  SIGINT into exceptions in the main thread (`stop_on_signals`) and kills its workers on the way
+  out;
+- the parent fails (any exception, including a failed task): the same path;
+- the parent dies without running any code (SIGKILL, OOM killer): each worker runs
+  `watch_parent`, a thread that ends the worker as soon as it has been re-parented.
+`PR_SET_PDEATHSIG` is not used: it fires when the *thread* that started the worker exits, and
+both `ProcessPoolExecutor` and grain start workers from helper threads.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import contextlib
+import multiprocessing
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+# How often a worker checks that its parent is alive, seconds.
+PARENT_POLL_S = 0.5
+
+
+class Terminated(Exception):  # noqa: N818 - named for the signal, like KeyboardInterrupt
+    """SIGTERM arrived while a `stop_on_signals` block was running."""
+
+
+def watch_parent(poll_s: float = PARENT_POLL_S) -> None:
+    """Ends this process (exit status 1) once its parent has died; call it in a worker.
+
+    A daemon thread compares `os.getppid()` with the process that spawned this one (known to
+    multiprocessing from the start, so a parent that died while this worker was still importing is
+    caught too): an orphan is re-parented to init (or a subreaper), so a changed parent means the
+    original one is gone.
+    """
+    spawner = multiprocessing.parent_process()
+    parent = spawner.pid if spawner is not None else os.getppid()
+    if os.getppid() != parent:
+        os._exit(1)
+
+    def poll() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)  # no cleanup: nobody is left to receive this worker's results
+
+    threading.Thread(target=poll, name="fsnet-parent-watchdog", daemon=True).start()
+
+
+def _initialize_worker(initializer: Callable[..., None] | None, initargs: tuple) -> None:
+    watch_parent()
+    # Ctrl-C reaches the whole process group: the parent decides what stops (and stops us).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)  # the workers are the parallelism
+    except ImportError:  # pragma: no cover - OpenCV is a dependency
+        pass
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def initialize_worker(*_: Any) -> None:
+    """Worker set-up for pools that are not `spawn_pool` (grain's `worker_init_fn`): the
+    parent-death watchdog and single-threaded OpenCV."""
+    _initialize_worker(None, ())
+
+
+_RECEIVED: list[int] = []  # signals recorded by `stop_on_signals`, oldest first
+
+
+def check_signals() -> None:
+    """Raises `Terminated` (SIGTERM) or KeyboardInterrupt (SIGINT) if one arrived within a
+    `stop_on_signals` block."""
+    if _RECEIVED:
+        signum = _RECEIVED[0]
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise Terminated(f"signal {signal.Signals(signum).name}")
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """Within the block, SIGTERM and SIGINT are recorded and `check_signals` (which
+    `as_completed` calls) raises them as `Terminated` / KeyboardInterrupt in the main thread, so
+    `except` / `finally` clauses run; the previous handlers are restored on exit.
+
+    The handler does not raise itself: a Python signal handler runs wherever the main thread is,
+    including inside a garbage-collection callback (JAX registers one), where an exception is
+    printed and dropped. Outside the main thread this does nothing (only it receives signals).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        _RECEIVED.append(signum)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+        check_signals()
+    finally:
+        for sig, handler_before in previous.items():
+            signal.signal(sig, handler_before)
+        _RECEIVED.clear()
+
+
+def kill_workers(pool: cf.ProcessPoolExecutor, timeout_s: float = 5.0) -> None:
+    """Kills the pool's worker processes now and waits for them (up to `timeout_s`)."""
+    # ProcessPoolExecutor has no public way to stop running tasks before Python 3.14
+    # (terminate_workers); its process table is the only handle on them.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for p in processes:
+        with contextlib.suppress(Exception):
+            p.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+    deadline = time.monotonic() + timeout_s
+    for p in processes:
+        with contextlib.suppress(Exception):
+            p.join(max(deadline - time.monotonic(), 0.0))
+
+
+def as_completed(futures: Iterable[cf.Future], poll_s: float = PARENT_POLL_S
+                 ) -> Iterator[cf.Future]:
+    """`concurrent.futures.as_completed` that wakes every `poll_s` seconds to `check_signals`.
+
+    A signal's Python handler runs only when the main thread executes bytecode; a main thread
+    blocked in a wait without timeout (as in `cf.as_completed`) would notice SIGTERM / SIGINT only
+    once a task finishes, minutes later.
+    """
+    pending = set(futures)
+    while pending:
+        check_signals()
+        done, pending = cf.wait(pending, timeout=poll_s, return_when=cf.FIRST_COMPLETED)
+        yield from done
+
+
+@contextlib.contextmanager
+def spawn_pool(workers: int, initializer: Callable[..., None] | None = None,
+               initargs: tuple = (), max_tasks_per_child: int | None = None
+               ) -> Iterator[cf.ProcessPoolExecutor]:
+    """A `ProcessPoolExecutor` of `workers` spawned processes that cannot be orphaned.
+
+    On leaving the block normally the pool is shut down (waiting for its tasks); on any exception,
+    SIGINT or SIGTERM (`stop_on_signals`) its workers are killed first, then the exception
+    propagates. Each worker runs `watch_parent` and then `initializer(*initargs)`. Wait for
+    results with `as_completed` (or `cf.wait` with a timeout, then `check_signals`).
+
+    Args:
+      workers: number of processes (>= 1).
+      initializer, initargs: per-worker set-up, as for ProcessPoolExecutor.
+      max_tasks_per_child: replace a worker after this many tasks (Python >= 3.11; None = never).
+    """
+    extra = {}
+    if max_tasks_per_child is not None and sys.version_info >= (3, 11):
+        extra["max_tasks_per_child"] = int(max_tasks_per_child)
+    pool = cf.ProcessPoolExecutor(max_workers=int(workers),
+                                  mp_context=multiprocessing.get_context("spawn"),
+                                  initializer=_initialize_worker,
+                                  initargs=(initializer, tuple(initargs)), **extra)
+    with stop_on_signals():
+        try:
+            yield pool
+            pool.shutdown(wait=True)
+        except BaseException:
+            kill_workers(pool)
+            raise

@@ -1,0 +1,160 @@
+"""No orphaned workers: every long command, signalled during its parallel phase, leaves no
+process behind, and a worker whose parent was killed exits by itself.
+
+Each command is started as a subprocess; once it has worker processes (its parallel phase) it is
+sent SIGTERM (or SIGINT), and every process that descended from it must be gone a few seconds
+later. Descendants are read from /proc (Linux)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+
+
+def _stat(pid: int) -> tuple[str, int] | None:
+    """(state, parent pid) of a live process, None when it is gone (zombies count as gone)."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    state, ppid = text.rsplit(")", 1)[1].split()[:2]
+    return None if state in "ZX" else (state, int(ppid))
+
+
+def descendants(pid: int) -> set[int]:
+    """Pids of every live process below `pid`."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            st = _stat(int(entry.name))
+            if st is not None:
+                children.setdefault(st[1], []).append(int(entry.name))
+    out, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.add(child)
+            todo.append(child)
+    return out
+
+
+def workers_of(pid: int) -> set[int]:
+    """The multiprocessing workers (spawned, `spawn_main`) among `pid`'s descendants."""
+    out = set()
+    for p in descendants(pid):
+        try:
+            if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes():
+                out.add(p)
+        except OSError:
+            pass
+    return out
+
+
+def _env() -> dict[str, str]:
+    return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(REPO))
+
+
+def signal_in_parallel_phase(cmd: list[str], cwd: Path, workers: int = 2,
+                             sig: int = signal.SIGTERM, timeout_s: float = 240.0) -> int:
+    """Starts `cmd`, waits until it has `workers` worker processes, sends `sig` and checks that
+    the command and all its descendants are gone within 10 s; returns the exit status."""
+    proc = subprocess.Popen(cmd, cwd=cwd, env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + timeout_s
+        seen: set[int] = set()
+        while len(seen) < workers:
+            assert proc.poll() is None, f"{cmd} ended before its parallel phase: " \
+                                        f"{proc.stderr.read()[-2000:]}"
+            assert time.monotonic() < deadline, f"{cmd}: no {workers} workers in {timeout_s} s"
+            seen = workers_of(proc.pid)
+            time.sleep(0.2)
+        time.sleep(0.5)
+        seen |= descendants(proc.pid)
+        proc.send_signal(sig)
+        code = proc.wait(timeout=60)
+        deadline = time.monotonic() + 10
+        while any(_stat(p) for p in seen) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        left = [p for p in seen if _stat(p)]
+        assert not left, f"{cmd}: processes left after {signal.Signals(sig).name}: {left}"
+        return code
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for p in descendants(proc.pid):
+            os.kill(p, signal.SIGKILL)
+
+
+def test_a_worker_exits_when_its_parent_is_killed(tmp_path):
+    """SIGKILL runs no cleanup in the parent: the workers' watchdog must end them."""
+    script = textwrap.dedent("""
+        import os, sys, time
+        from fsnet_jax.worker_pools import spawn_pool
+        with spawn_pool(2) as pool:
+            futures = [pool.submit(time.sleep, 120) for _ in range(2)]
+            while len(pool._processes) < 2:
+                time.sleep(0.1)
+            print(" ".join(str(p) for p in pool._processes), flush=True)
+            time.sleep(120)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], env=_env(), cwd=tmp_path,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        workers = [int(p) for p in proc.stdout.readline().split()]
+        assert len(workers) == 2 and all(_stat(p) for p in workers)
+        time.sleep(1.0)  # the workers are up (their initializer ran before the first task)
+        proc.kill()
+        proc.wait()
+        deadline = time.monotonic() + 10
+        while any(_stat(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not [p for p in workers if _stat(p)], "workers outlived their killed parent"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for p in descendants(proc.pid):
+            os.kill(p, signal.SIGKILL)
+
+
+def test_synth_and_build_pools_leave_no_workers(tmp_path):
+    cli = [sys.executable, "-m", "fsnet_jax.cli"]
+    small = ["--layout", "pairs", "--size", "96", "72", "--no-progress"]
+    code = signal_in_parallel_phase(cli + ["synth", "--out", str(tmp_path / "big"),
+                                           "--scenes", "200", "--pairs-per-scene", "2",
+                                           "--workers", "2"] + small, tmp_path)
+    assert code != 0
+    # A small data set, generated serially, for build-pools.
+    subprocess.run(cli + ["synth", "--out", str(tmp_path / "data"), "--scenes", "2",
+                          "--pairs-per-scene", "4"] + small,
+                   env=_env(), cwd=tmp_path, check=True, capture_output=True, timeout=300)
+    data = tmp_path / "data"
+    code = signal_in_parallel_phase(
+        cli + ["build-pools", "--dataset", "pairs", "--pairs-file", str(data / "pairs_with_gt.txt"),
+               "--images", str(data / "images"), "--out", str(tmp_path / "pools"),
+               "--num", "2000", "--workers", "2", "--no-progress"], tmp_path, sig=signal.SIGINT)
+    assert code != 0
+
+
+def test_train_and_evaluate_leave_no_workers(tmp_path):
+    # train.py generating its synthetic data (the case of the issue), then evaluate.py building
+    # its embedded benchmark.
+    code = signal_in_parallel_phase(
+        [sys.executable, str(REPO / "train.py"), "--config", str(REPO / "configs/synthetic_cpu.py"),
+         "--workdir", str(tmp_path / "run"), "--config.progress=False",
+         "--config.data.synthetic.workers=2"], tmp_path)
+    assert code != 0
+    code = signal_in_parallel_phase(
+        [sys.executable, str(REPO / "evaluate.py"), "--cache", str(tmp_path / "cache"),
+         "--workers", "2", "--no-progress"], tmp_path)
+    assert code != 0
