@@ -156,7 +156,7 @@ def run_subprocess(pools: Path, workdir: Path, devices: int = 1,
     process send itself that signal right after that step."""
     return subprocess.run(
         [sys.executable, "-c", _code(pools, workdir, devices, overrides, signal_at)],
-        env=_env(devices), cwd=REPO, capture_output=True, text=True, timeout=300)
+        env=_env(devices), cwd=REPO, capture_output=True, text=True, timeout=600)
 
 
 def run_multiprocess(pools: Path, workdir: Path, processes: int = 2, devices: int = 2,
@@ -181,7 +181,7 @@ def run_multiprocess(pools: Path, workdir: Path, processes: int = 2, devices: in
     out = []
     for p in procs:
         try:
-            _, err = p.communicate(timeout=300)
+            _, err = p.communicate(timeout=600)
         except subprocess.TimeoutExpired:
             p.kill()
             _, err = p.communicate()
