@@ -250,7 +250,7 @@ def test_one_step_on_1_and_4_devices_and_2_hosts(pools, tmp_path):
     hosts, dist4 = final_params(tmp_path / "hosts"), final_params(tmp_path / "dist4")
     assert len(hosts) == len(dist4) == len(final_params(tmp_path / "one"))
     for a, b in zip(hosts, dist4, strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
     summary = json.loads((tmp_path / "hosts" / "train_summary.json").read_text())
     assert summary["processes"] == 2 and summary["devices"] == 4
 

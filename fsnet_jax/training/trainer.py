@@ -9,7 +9,11 @@
    starts fresh (optionally from `config.init_from`);
 5. trains to `config.total_steps` with a progress bar, logging, checkpoints, validation (the best
    checkpoint kept apart and exported as `workdir/model_best`), and stops with `TrainingDiverged`
-   on a non-finite loss or gradient before anything non-finite is saved.
+   on a non-finite loss or gradient before anything non-finite is saved; on SIGTERM / SIGINT it
+   saves at a step every process agrees on and returns (`PreemptionRequest`).
+
+In code: `setup_data` (steps 2 and the pool lists), `setup_state` (3-4), then the loop in `train`
+with a `TrainLog` for the per-window metrics.
 """
 
 from __future__ import annotations
