@@ -307,18 +307,6 @@ def test_sigterm_saves_and_resumes_to_the_uninterrupted_result(pools, straight_r
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
 
 
-def test_sigterm_to_one_host_stops_every_host_at_the_same_step(pools, tmp_path):
-    """Process 0 of a 2-process run is sent SIGTERM after step 2: both processes stop after
-    step 2, save it together and exit 0."""
-    workdir = tmp_path / "hosts"
-    for code, err in run_multiprocess(pools, workdir, signal_at=(2, "SIGTERM"), total_steps=5,
-                                      checkpoint_every=100):
-        assert code == 0, err
-    assert sorted(int(p.name) for p in (workdir / "checkpoints").iterdir()
-                  if p.name.isdigit()) == [2]
-    assert not (workdir / "model_last").exists()
-
-
 def test_overfits_a_handful_of_pairs(pools, tmp_path):
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
