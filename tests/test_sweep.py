@@ -21,6 +21,20 @@ TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
 from test_train import make_pools  # noqa: E402
 
+# Runs train.py (argv[1:]) with `trainer.train` wrapped so that the process SIGKILLs itself right
+# after step 3: an interrupted run at a known step, without a test switch in the config.
+_KILL_AFTER_STEP_3 = """
+import os, runpy, signal, sys
+from fsnet_jax.training import trainer
+_train = trainer.train
+def _kill_at_3(step):
+    if step == 3:
+        os.kill(os.getpid(), signal.SIGKILL)
+trainer.train = lambda config, workdir: _train(config, workdir, after_step=_kill_at_3)
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
 
 def _maa_by_hand(max_err):
     return np.mean([np.mean([e < t for e in max_err]) for t in range(1, 11)])
@@ -104,7 +118,9 @@ def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsy
     # The sweep's XLA cache, so that its runs reuse what this one compiles.
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "xla_cache"),
                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
-    proc = subprocess.run([*cmd, "--config.debug_kill_at_step=3"], capture_output=True,
+    # train.py run unchanged, with the trainer's after_step callback SIGKILLing it after step 3.
+    python, script, *args = cmd
+    proc = subprocess.run([python, "-c", _KILL_AFTER_STEP_3, script, *args], capture_output=True,
                           text=True, timeout=900, env=env)
     assert proc.returncode == -9, proc.stderr[-3000:]
     assert not (killed.workdir / "train_summary.json").exists()

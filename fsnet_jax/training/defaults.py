@@ -83,7 +83,6 @@ def base_config() -> ml_collections.ConfigDict:
     # The evaluators of validation (big_vision's config.evals; fsnet_jax.training.validation):
     # methods of every validation, those added at the end of training, refinement or not.
     c.evals = evals_config()
-    c.debug_kill_at_step = -1  # tests: SIGKILL the process right after this step (-1 = never)
     return c
 
 
