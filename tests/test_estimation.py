@@ -219,7 +219,7 @@ def test_magsac_tables_match_the_jax_kernel():
 
 def test_estimator_rows_in_evaluation_beside_the_pool_rows():
     from fsnet_jax.evaluation.methods import MethodConfig, PairContext
-    from fsnet_jax.pools import generate_pool
+    from fsnet_jax.hypotheses import generate_pool
 
     pair = synthetic_pair(np.random.default_rng(12), 200, 0.5)
     T = np.eye(4)

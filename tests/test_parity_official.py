@@ -16,7 +16,7 @@ import pytest
 from fsnet_testing import official_fixture
 
 import fsnet_jax
-from fsnet_jax.models.fsnet import FSNet, Geometry
+from fsnet_jax.models.fsnet import FSNet, Geometry, hypothesis_positions
 from fsnet_jax.preprocessing import preprocess
 
 ILL_CONDITIONED = (61, 62)
@@ -70,12 +70,12 @@ def test_shared_transformer(fixture, encoded):
 
 
 def test_sampling_positions(fixture, encoded):
-    _, ref, _, variables = fixture
+    _, ref, _, _ = fixture
     model, _ = encoded
     expected = ref["sampling_positions_in_b"]
     fs = jnp.asarray(ref["fundamentals"][: len(expected)])
-    got = jax.jit(jax.vmap(lambda f: model.apply(variables, f, geometry(ref),
-                                                 method=FSNet.sampling_positions)[0]))(fs)
+    kwargs = model.sampling_kwargs()
+    got = jax.jit(jax.vmap(lambda f: hypothesis_positions(f, geometry(ref), **kwargs)[0]))(fs)
     got = np.asarray(got)
     inside = ((expected[..., 0] >= 0) & (expected[..., 0] <= 63) & (expected[..., 1] >= 0)
               & (expected[..., 1] <= 63))

@@ -50,9 +50,8 @@ def run(args: argparse.Namespace) -> int:
     from fsnet_jax.commands.hypotheses import read_matrix
     from fsnet_jax.correspondences import (
         SiftConfig,
-        load_image_gray,
         load_matches,
-        sift_correspondences,
+        sift_correspondences_rgb,
     )
     from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
     from fsnet_jax.preprocessing import read_image
@@ -74,8 +73,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         config = SiftConfig(max_keypoints=args.max_keypoints, ratio=args.ratio,
                             mutual=not args.no_mutual)
-        kpts0, kpts1, scores = sift_correspondences(load_image_gray(args.image_a),
-                                                    load_image_gray(args.image_b), config)
+        # The one image-to-SIFT path of `hypotheses` and `build-pools`.
+        kpts0, kpts1, scores = sift_correspondences_rgb(image_a, image_b, config)
         source = "SIFT"
     scorer = None
     if args.weights:

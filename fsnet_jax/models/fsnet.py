@@ -162,20 +162,8 @@ class FSNet(nn.Module):
     # ----------------------------------------------------------------------------------------
     # Per hypothesis.
 
-    def sampling_positions(self, fundamental: jnp.ndarray, geometry: Geometry
-                           ) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """Epipolar sampling positions of ONE hypothesis, both directions.
-
-        Args:
-          fundamental: [3, 3] F with x_B^T F x_A = 0 in original pixels.
-          geometry: `Geometry` with [2] entries.
-        Returns:
-          (in_b, in_a): [Q, D, 2] feature-map positions sampled in B (lines F x_A) and in A
-          (lines F^T x_B).
-        """
-        return hypothesis_positions(fundamental, geometry, **self._sampling_kwargs())
-
-    def _sampling_kwargs(self) -> dict[str, Any]:
+    def sampling_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of `epipolar_sampling.hypothesis_positions` for this model."""
         # The official spacing is 8 network pixels at 256 input and scales with the input size.
         return dict(map_size=self.map_size, query_step=self.query_step,
                     num_samples=self.num_samples,
@@ -202,7 +190,7 @@ class FSNet(nn.Module):
         safe = jnp.where(finite[:, None, None],
                          fundamentals / jnp.where(finite, norm, 1.0)[:, None, None],
                          jnp.eye(3, dtype=jnp.float32))
-        kwargs = self._sampling_kwargs()
+        kwargs = self.sampling_kwargs()
 
         def one(fundamental: jnp.ndarray, geo: Geometry):
             return hypothesis_positions(fundamental, geo, **kwargs)

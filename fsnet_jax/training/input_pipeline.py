@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import collections
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +36,7 @@ import grain
 import numpy as np
 
 from fsnet_jax.errors import InputError
+from fsnet_jax.hypotheses import read_pool_arrays
 from fsnet_jax.training.bin_sampler import draw_hypotheses, example_rng
 from fsnet_jax.training.perturbed_hypotheses import POOL_KEYS, replace_with_perturbed
 from fsnet_jax.worker_pools import initialize_worker
@@ -103,17 +103,18 @@ def list_pools(folders: Sequence[str], min_hypotheses: int = 1,
     return entries, left_out
 
 
-def read_pool_arrays(path: str, ground_truth: bool = False) -> dict[str, np.ndarray]:
-    """The arrays of a pool file that training needs (fundamentals, err_R, err_t, re1), plus
-    with `ground_truth` the pose, intrinsics and correspondences (None where absent)."""
-    with np.load(path, allow_pickle=False) as data:
-        h = data["fundamentals"].shape[0]
-        out = {"fundamentals": data["fundamentals"]}
-        for key in ("err_R", "err_t", "re1"):
-            out[key] = data[key] if key in data.files else np.full(h, np.nan)
-        if ground_truth:
-            for key in POOL_KEYS:
-                out[key] = data[key] if key in data.files else None
+def training_arrays(path: str, ground_truth: bool = False) -> dict[str, np.ndarray]:
+    """The arrays of a pool file that training needs (fundamentals, err_R, err_t, re1; NaN
+    labels where the pool has none), plus with `ground_truth` the pose, intrinsics and
+    correspondences (None where absent), read through the one lazy pool reader."""
+    keys = ("fundamentals", "err_R", "err_t", "re1") + (tuple(POOL_KEYS) if ground_truth else ())
+    out = read_pool_arrays(path, keys)
+    if out["fundamentals"] is None:
+        raise KeyError(f"{path}: no 'fundamentals' array")
+    h = out["fundamentals"].shape[0]
+    for key in ("err_R", "err_t", "re1"):
+        if out[key] is None:
+            out[key] = np.full(h, np.nan)
     return out
 
 
@@ -143,7 +144,7 @@ def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, los
     from fsnet_jax.preprocessing import preprocess, read_image
 
     fraction, max_rot, max_trans = (float(x) for x in perturbation)
-    pool = read_pool_arrays(entry.pool_file, ground_truth=fraction > 0)
+    pool = training_arrays(entry.pool_file, ground_truth=fraction > 0)
     k = int(hypotheses_per_pair)
     rng = example_rng(seed, example)
     h = draw_hypotheses(usable_errors(pool, loss), rng, k, bin_edges)
@@ -335,8 +336,3 @@ class BatchIterator:
             self.close()
         except Exception:  # noqa: BLE001
             pass
-
-
-def default_workers() -> int:
-    """Worker processes by default: every core but one (at least one)."""
-    return max((os.cpu_count() or 2) - 1, 1)

@@ -38,6 +38,7 @@ import signal
 import subprocess
 import sys
 import time
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -381,7 +382,7 @@ def heldout_errors(workdir: str | os.PathLike, chunk_size: int = 100,
        selection cost and max(e_R, e_t) over the pool's hypotheses (NaN when undefined)}.
     """
     from fsnet_jax.checkpoint.io import load_checkpoint
-    from fsnet_jax.pools import load_pool
+    from fsnet_jax.hypotheses import load_pool
     from fsnet_jax.preprocessing import read_image
     from fsnet_jax.scoring import FSNetScorer
     from fsnet_jax.training.input_pipeline import list_pools
@@ -423,7 +424,8 @@ def heldout_errors(workdir: str | os.PathLike, chunk_size: int = 100,
                                        pool["fundamentals"])
             cost = np.asarray(selection_cost(np.asarray(pred), spec), np.float64)
             i = int(np.argmin(np.where(np.isfinite(cost), cost, np.inf)))
-        except Exception:  # noqa: BLE001 - a bad pair counts as a failure, never the end
+        except (InputError, OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            # An unreadable pool or image counts as a failed pair; anything else is a bug.
             eR.append(180.0)
             et.append(180.0)
             corr.append(np.nan)
