@@ -192,10 +192,23 @@ def test_hostile_input_names_the_argument():
 
 def test_magsac_tables_match_the_jax_kernel():
     import jax
+    import jax.numpy as jnp
+    from jax.scipy.special import gamma, gammaincc
 
     from fsnet_jax.estimation.refinement import magsac_loss_np
     from fsnet_jax.estimation.scoring import BatchScorer, quality_tables
-    from fsnet_jax.geometry.robust_scoring import magsac_loss, magsac_weight
+    from fsnet_jax.geometry.robust_scoring import MAGSAC_DOF, MAGSAC_K, magsac_loss
+
+    def magsac_weight(r, tau_max, k=MAGSAC_K, n=MAGSAC_DOF):
+        # The MAGSAC++ IRLS weight (robust_scoring's docstring): the derivative of the loss.
+        def upper(a, x):
+            return gammaincc(a, x) * gamma(a)
+
+        sigma = tau_max / k
+        x = jnp.minimum(r, tau_max) ** 2 / (2.0 * sigma**2)
+        w = 2.0 ** ((n + 1) / 2) / sigma * 0.5 * (upper((n - 1) / 2, x)
+                                                  - upper((n - 1) / 2, k**2 / 2))
+        return jnp.where(r < tau_max, jnp.maximum(w, 0.0), 0.0)
 
     q, w = quality_tables()
     u = np.linspace(0.0, 1.0, len(q))[::97].astype(np.float32)
