@@ -218,6 +218,7 @@ def pools(tmp_path_factory):
     return make_pools(tmp_path_factory.mktemp("pools"))
 
 
+@pytest.mark.cluster
 def test_one_step_on_1_and_4_devices_and_2_hosts(pools, tmp_path):
     """One step on 1 device, 4 devices (one process), 2 processes x 2 devices (multi-host through
     `jax.distributed`, each process building its half of the batch) and 1 process x 4 devices
