@@ -31,12 +31,28 @@ from typing import Any
 import jax
 import ml_collections
 import numpy as np
+import orbax.checkpoint as ocp
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from tqdm import tqdm
 
 from fsnet_jax.atomic_io import write_json
+from fsnet_jax.checkpoint.io import load_checkpoint, save_checkpoint
 from fsnet_jax.config import config_to_dict
+from fsnet_jax.data.build_pools import BuildConfig, build_pools
+from fsnet_jax.data.layouts import write_synthetic
+from fsnet_jax.data.readers import read_pairs_file
+from fsnet_jax.data.synthetic import SynthConfig
 from fsnet_jax.errors import InputError
-from fsnet_jax.training.metrics_log import jsonable
+from fsnet_jax.models.fsnet import FSNet
+from fsnet_jax.scoring import FSNetScorer
+from fsnet_jax.training.checkpointing import Checkpointer
+from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
+from fsnet_jax.training.losses import resolve_loss
+from fsnet_jax.training.metrics_log import MetricsWriter, jsonable, plot_curves
+from fsnet_jax.training.steps import make_eval_step, make_train_step
+from fsnet_jax.training.train_state import create_train_state, make_optimizer
+from fsnet_jax.training.validation import run_evals
 
 log = logging.getLogger(__name__)
 CONFIG_NAME = "config.json"
@@ -79,10 +95,6 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
     scenes come from different seeds, so no scene is in both. Interrupted generation resumes
     (pool building skips finished pairs; scene rendering is redone).
     """
-    from fsnet_jax.data.build_pools import BuildConfig, build_pools
-    from fsnet_jax.data.layouts import write_synthetic
-    from fsnet_jax.data.readers import read_pairs_file
-    from fsnet_jax.data.synthetic import SynthConfig
 
     s = config.data.synthetic
     root = workdir / "data"
@@ -112,7 +124,6 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
                                            progress=bool(config.progress))
         write_json(ready, summaries)
     if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
 
         multihost_utils.sync_global_devices("synthetic data ready")
     config.data.train_pools = tuple(str(root / "train_pools" / k) for k in kinds)
@@ -134,11 +145,9 @@ def _pool_folders(value: Any, name: str) -> list[str]:
 def load_init_variables(path: str, model_config: ml_collections.ConfigDict) -> dict[str, Any]:
     """{'params', 'batch_stats'} to fine-tune from: an official `.pth`, a converted checkpoint
     folder, or an earlier training workdir (its best checkpoint if any, else its latest)."""
-    from fsnet_jax.checkpoint.io import load_checkpoint
 
     p = Path(path)
     if (p / "checkpoints").is_dir():
-        import orbax.checkpoint as ocp
 
         for sub in ("best", "checkpoints"):
             mngr = ocp.CheckpointManager((p / sub).absolute(), item_names=("state", "data"))
@@ -163,7 +172,6 @@ def _host_variables(state) -> dict[str, Any]:
 
 
 def _export(workdir: Path, name: str, model_config, variables) -> None:
-    from fsnet_jax.checkpoint.io import save_checkpoint
 
     save_checkpoint(workdir / name, model_config, variables, overwrite=True)
 
@@ -182,7 +190,6 @@ class DataSetup:
 
 def setup_data(config: ml_collections.ConfigDict, workdir: Path) -> DataSetup:
     """Generates synthetic data if the config asks for it, then lists the pool folders."""
-    from fsnet_jax.training.input_pipeline import list_pools
 
     if config.data.synthetic.get("enabled", False):
         ensure_synthetic_data(config, workdir)
@@ -221,10 +228,6 @@ class StateSetup:
 def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> StateSetup:
     """Mesh over every device, model, optimizer, loss, compiled steps; resumes from the newest
     checkpoint in `workdir` (else starts fresh, from `config.init_from` if set)."""
-    from fsnet_jax.models.fsnet import FSNet
-    from fsnet_jax.training.checkpointing import Checkpointer
-    from fsnet_jax.training.steps import make_eval_step, make_train_step
-    from fsnet_jax.training.train_state import create_train_state, make_optimizer
 
     devices = np.array(jax.devices())
     if config.batch_size % devices.size:
@@ -360,7 +363,6 @@ class PreemptionRequest:
         local = self.signal is not None
         if jax.process_count() == 1:
             return local
-        from jax.experimental import multihost_utils
 
         return bool(np.any(multihost_utils.process_allgather(np.int32(local))))
 
@@ -384,13 +386,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
       InputError: bad config or data (the message names the field).
       TrainingDiverged: non-finite loss or gradients.
     """
-    from tqdm import tqdm
 
-    from fsnet_jax.scoring import FSNetScorer
-    from fsnet_jax.training.input_pipeline import BatchIterator
-    from fsnet_jax.training.losses import resolve_loss
-    from fsnet_jax.training.metrics_log import MetricsWriter, plot_curves
-    from fsnet_jax.training.validation import run_evals
 
     maybe_initialize_distributed()
     workdir = Path(workdir)
