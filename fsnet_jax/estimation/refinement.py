@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from fsnet_jax.estimation.scoring import TABLE_SIZE, quality_tables
+from fsnet_jax.geometry.refinement import svd_rotations
 
 _GRID = np.linspace(0.0, 1.0, TABLE_SIZE)
 # LM stops once a step lowers the MAGSAC++ loss by less than this fraction (IRLS converges
@@ -75,21 +76,12 @@ def _rodrigues(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * W + b * (W @ W)
 
 
-def _proper_svd(M: np.ndarray):
-    U, d, Vt = np.linalg.svd(M)
-    if np.linalg.det(U) < 0:
-        U[:, 2] *= -1
-    if np.linalg.det(Vt) < 0:
-        Vt[2] *= -1
-    return U, d, Vt.T
-
-
 class _Manifold:
     """A chart around a start model: parameters p -> [P, 3, 3] pixel-space fundamental matrices."""
 
     def __init__(self, model: np.ndarray, kind: str, K0: np.ndarray | None, K1: np.ndarray | None):
         self.kind = kind
-        U, d, V = _proper_svd(model)
+        U, d, V = svd_rotations(model)
         self.U, self.V = U, V
         if kind == "E":
             self.dim = 5

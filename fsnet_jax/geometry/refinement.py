@@ -64,7 +64,8 @@ def _rot(w: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(w).as_matrix()
 
 
-def _svd_rotations(M: np.ndarray):
+def svd_rotations(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """SVD M = U diag(d) V^T of a [3, 3] matrix with U and V proper rotations (det +1)."""
     U, d, Vt = np.linalg.svd(M)
     # Proper rotations; the discarded third singular direction makes the sign flips harmless.
     if np.linalg.det(U) < 0:
@@ -105,7 +106,7 @@ def lm_fundamental(
     F = F / norm
     if len(x0) < 7:
         return F
-    U, d, V = _svd_rotations(F)
+    U, d, V = svd_rotations(F)
     s0 = d[1] / d[0]
 
     def model(p):
@@ -141,7 +142,7 @@ def lm_essential(
     E = project_to_essential(np.asarray(E, dtype=np.float64))
     if len(x0) < 5:
         return E / np.linalg.norm(E)
-    U, _, V = _svd_rotations(E)
+    U, _, V = svd_rotations(E)
     D = np.diag([1.0, 1.0, 0.0])
     if K0 is not None and K1 is not None:
         A1, A0 = np.linalg.inv(np.asarray(K1, float)).T, np.linalg.inv(np.asarray(K0, float))
