@@ -137,7 +137,7 @@ _SUBPROCESS = textwrap.dedent("""
 
 
 def _env(devices: int) -> dict[str, str]:
-    env = dict(os.environ, JAX_PLATFORMS="cpu", **_CACHE_ENV)
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
     if devices > 1:
         env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
     return env
@@ -187,30 +187,6 @@ def run_multiprocess(pools: Path, workdir: Path, processes: int = 2, devices: in
             _, err = p.communicate()
         out.append((p.returncode, err[-3000:]))
     return out
-
-
-_CACHE_ENV: dict[str, str] = {}
-
-
-@pytest.fixture(scope="module", autouse=True)
-def compilation_cache(tmp_path_factory):
-    """A persistent XLA cache shared by this file's runs (in-process and subprocesses): the same
-    tiny programs are compiled once instead of once per run."""
-    import jax
-
-    folder = str(tmp_path_factory.mktemp("xla_cache"))
-    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
-             "jax_persistent_cache_min_entry_size_bytes")
-    before = {n: getattr(jax.config, n) for n in names}
-    for name, value in zip(names, (folder, 0.0, -1), strict=True):
-        jax.config.update(name, value)
-    _CACHE_ENV.update(JAX_COMPILATION_CACHE_DIR=folder,
-                      JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-                      JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
-    yield
-    for name, value in before.items():
-        jax.config.update(name, value)
-    _CACHE_ENV.clear()
 
 
 @pytest.fixture(scope="module")

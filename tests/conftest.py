@@ -1,0 +1,57 @@
+"""Suite-wide settings: one persistent XLA compilation cache for every test and every
+subprocess a test starts, and the number of pytest-xdist workers.
+
+Most of the suite's time is XLA compiling the same tiny programs again: in each test module, in
+each CLI subprocess, in each xdist worker. The cache turns every compilation after the first
+into a file read. It lives in a folder shared by the xdist workers of one run (the parent of
+their per-worker base temp folders) and is set through the environment too, so that
+subprocesses (train.py, the CLI, multi-process training) read and write the same entries.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import pytest
+
+#: Workers for `-n auto` (pyproject's addopts): XLA compilation and tracing run on one core,
+#: so two workers use a 2-core machine fully; more than 4 mostly costs memory (each worker
+#: holds its own JAX runtime and compiled programs, 1-3 GB).
+MAX_WORKERS = 4
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """`-n auto`: one worker per CPU core this process may use, at most MAX_WORKERS."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(MAX_WORKERS, cores or 1))
+
+
+def _shared_cache_folder(config: pytest.Config) -> Path:
+    """One folder per pytest run, the same for all its xdist workers."""
+    run_id = os.environ.get("PYTEST_XDIST_TESTRUNUID") or f"pid{os.getpid()}"
+    base = Path(config.option.basetemp) if config.option.basetemp else Path(tempfile.gettempdir())
+    return base / f"fsnet_jax_xla_cache_{run_id}"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return  # the caller chose a cache; keep it
+    folder = _shared_cache_folder(config)
+    folder.mkdir(parents=True, exist_ok=True)
+    # Every compilation is cached, however small or fast: the suite compiles the same small
+    # programs many times over. Set before any test imports jax, and inherited by subprocesses.
+    os.environ.update(JAX_COMPILATION_CACHE_DIR=str(folder),
+                      JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                      JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """The controller (or a run without xdist) removes the cache folder it made."""
+    if hasattr(config, "workerinput"):
+        return
+    folder = _shared_cache_folder(config)
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR") == str(folder):
+        shutil.rmtree(folder, ignore_errors=True)
