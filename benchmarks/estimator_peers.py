@@ -185,6 +185,20 @@ def paired_bootstrap(ours: np.ndarray, peer: np.ndarray, rng, draws: int = 2000)
     return float(np.percentile(diffs, 2.5)), float(np.percentile(diffs, 97.5))
 
 
+def _parse_options(spec: str) -> dict:
+    """'a=1,b=x' -> {'a': 1, 'b': 'x'} (ints, then floats, else strings)."""
+    out = {}
+    for item in filter(None, spec.split(",")):
+        key, _, value = item.partition("=")
+        for cast in (int, float, str):
+            try:
+                out[key.strip()] = cast(value)
+                break
+            except ValueError:
+                continue
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", default="25,60,200,500,2000")
@@ -196,6 +210,10 @@ def main(argv=None) -> int:
     p.add_argument("--max-iterations", type=int, default=10000)
     p.add_argument("--stopping-inliers", default="tau", choices=("tau", "threshold"),
                    help="our stopping criterion's inlier count (estimate_* stopping_inliers)")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                   help="an extra variant of ours, ours_NAME, with these estimate_* keyword "
+                   "arguments over the defaults (numbers or strings), e.g. "
+                   "'thr:stopping_inliers=threshold,min_iterations=1000'; repeatable")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fsnet-weights", help="also time method fsnet_candidates with these FSNet "
                    "weights on --fsnet-cases pairs per E regime (random images: with weights not "
@@ -214,7 +232,12 @@ def main(argv=None) -> int:
     peers = [s for s in args.peers.split(",") if s]
     ours = {f"ours_{v}": dict(local_optimization=v, max_iterations=args.max_iterations,
                                    stopping_inliers=args.stopping_inliers)
-            for v in args.ours.split(",")}
+            for v in args.ours.split(",") if v}
+    for spec in args.variant:
+        name, _, kv = spec.partition(":")
+        ours[f"ours_{name}"] = dict(max_iterations=args.max_iterations,
+                                    stopping_inliers=args.stopping_inliers)
+        ours[f"ours_{name}"].update(_parse_options(kv))
     methods = list(ours) + peers
     reused = [s for s in args.reuse_peers.split(",") if s]
     previous = {}

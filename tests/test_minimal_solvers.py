@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from geometry_synthetic import make_scene, model_distance
 
+from fsnet_jax.estimation.solvers import _real_roots, five_point_batch, seven_point_batch
 from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
 from fsnet_jax.geometry.two_view import normalize_points
 
@@ -84,3 +85,73 @@ def test_degenerate_samples_give_empty_arrays():
     for name, (a, b) in cases5.items():
         out = five_point(a, b)
         assert out.shape == (0, 3, 3), name
+
+
+# The batched solvers of the adaptive estimator (numba; `estimation.solvers`).
+
+
+def test_batched_five_point_recovers_true_essential_on_noise_free_samples():
+    scenes = [make_scene(seed, n=5) for seed in range(16)] + [make_scene(3, n=5, planar=True)]
+    x0n = np.stack([normalize_points(s.kpts0, s.K0) for s in scenes])
+    x1n = np.stack([normalize_points(s.kpts1, s.K1) for s in scenes])
+    E, valid = five_point_batch(x0n, x1n)
+    assert E.shape == (len(scenes), 10, 3, 3) and valid.shape == (len(scenes), 10)
+    for b, s in enumerate(scenes):
+        sols = E[b][valid[b]]
+        assert valid[b, : len(sols)].all()  # valid solutions come first
+        assert min(model_distance(e, s.E) for e in sols) < 1e-8
+        sv = np.linalg.svd(sols, compute_uv=False)
+        np.testing.assert_allclose(sv[:, 0], sv[:, 1], atol=1e-8)
+        np.testing.assert_allclose(sv[:, 2], 0.0, atol=1e-8)
+
+
+def test_batched_five_point_gives_opencvs_solutions_on_noisy_samples():
+    # Every real solution of an independent implementation (OpenCV's) is among ours and the
+    # numbers agree: the Sturm bracketing neither loses nor invents roots.
+    rng = np.random.default_rng(0)
+    s = make_scene(5, n=60, noise_px=1.0, outlier_ratio=0.5)
+    x0n, x1n = normalize_points(s.kpts0, s.K0), normalize_points(s.kpts1, s.K1)
+    idx = np.stack([rng.choice(60, 5, replace=False) for _ in range(60)])
+    E, valid = five_point_batch(x0n[idx], x1n[idx])
+    for b in range(len(idx)):
+        ref = five_point(x0n[idx[b]], x1n[idx[b]])
+        assert valid[b].sum() == len(ref)
+        for e in ref:
+            assert min(model_distance(e, f) for f in E[b][valid[b]]) < 1e-5
+
+
+def test_batched_seven_point_recovers_true_fundamental_and_agrees_with_opencv():
+    scenes = [make_scene(seed, n=7) for seed in range(8)]
+    F, valid = seven_point_batch(np.stack([s.kpts0 for s in scenes]),
+                                 np.stack([s.kpts1 for s in scenes]))
+    for b, s in enumerate(scenes):
+        assert min(model_distance(f, s.F) for f in F[b][valid[b]]) < 1e-8
+    noisy = make_scene(11, n=7, noise_px=1.0)
+    F, valid = seven_point_batch(noisy.kpts0[None], noisy.kpts1[None])
+    F_cv, _ = cv2.findFundamentalMat(noisy.kpts0, noisy.kpts1, cv2.FM_7POINT)
+    theirs = F_cv.reshape(-1, 3, 3)
+    assert valid[0].sum() == len(theirs)
+    for f in theirs:
+        assert min(model_distance(f, g) for g in F[0][valid[0]]) < 1e-6
+
+
+@pytest.mark.parametrize("roots", [
+    [0.341214314, -127.966166],  # spread as in 5-point polynomials: Newton alone stalls
+    [-3.0, -1.0, 0.5, 2.0, 7.0, 1e3],
+    [1.0, 1.0 + 1e-6],  # close, not multiple
+])
+def test_real_roots_finds_every_real_root(roots):
+    # (z - r) for every root, times an irreducible quadratic (complex pair) to keep it honest.
+    coeffs = np.polynomial.polynomial.polyfromroots(roots)
+    coeffs = np.polynomial.polynomial.polymul(coeffs, [2.0, 0.3, 1.0]) * 4.4e-3
+    out = np.empty(len(coeffs) - 1)
+    n = _real_roots(np.asarray(coeffs, np.float64), out)
+    assert n == len(roots)
+    np.testing.assert_allclose(np.sort(out[:n]), np.sort(roots), rtol=1e-9)
+
+
+def test_real_roots_of_polynomials_without_real_roots_or_degree():
+    out = np.empty(4)
+    assert _real_roots(np.array([1.0, 0.0, 1.0]), out) == 0  # 1 + z^2
+    assert _real_roots(np.array([3.0, 0.0, 0.0]), out) == 0  # a constant
+    assert _real_roots(np.array([2.0, -1.0, 0.0, 0.0]), out) == 1 and out[0] == pytest.approx(2.0)

@@ -39,7 +39,6 @@ from fsnet_jax.errors import InputError
 from fsnet_jax.estimation.refinement import (
     REL_TOL,
     homogeneous,
-    magsac_loss_np,
     robust_lm,
     sampson_signed_batch,
 )
@@ -215,9 +214,8 @@ class _Problem:
 
     def quality(self, model: np.ndarray) -> tuple[float, int]:
         """MAGSAC++ quality (float64, pixels) and the count within support_px of one model."""
-        r = np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
-        return (float(np.sum(1.0 - magsac_loss_np(r, self.tau_px))),
-                int(np.sum(r < self.support_px)))
+        q, support = self.scorer.score(self.pixel(model)[None])
+        return float(q[0]), int(support[0])
 
     def residuals(self, model: np.ndarray) -> np.ndarray:
         return np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
@@ -277,8 +275,8 @@ class _LoopResult:
 def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarray | None,
                       confidence: float, min_iterations: int, max_iterations: int,
                       batch_size: int, lo_iterations: int, local_optimization: str,
-                      keep_candidates: int,
-                      keep_sampled: int) -> _LoopResult:
+                      keep_candidates: int, keep_sampled: int,
+                      trials_factor: float = 1.0) -> _LoopResult:
     m = len(prob.x0)
     s = prob.sample_size
     schedule = prosac_schedule(m, s) if order is not None else None
@@ -309,14 +307,17 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
         if n_sampled < keep_sampled:
             sampled.append(models[: keep_sampled - n_sampled])
             n_sampled += len(sampled[-1])
-        scores = prob.scorer(prob.pixel(models))
-        top = np.argsort(-scores, kind="stable")[: max(1, keep_candidates)]
+        scores, supports = prob.scorer.score(prob.pixel(models))
+        if keep_candidates > 1:
+            top = np.argsort(-scores, kind="stable")[:keep_candidates]
+        else:
+            top = np.array([int(np.argmax(scores))])
         t3 = time.perf_counter()
         timings["scoring"] += t3 - t2
         for i in top[1:]:
             candidates.append((float(scores[i]), models[i]))
-        q, support = prob.quality(models[top[0]])
-        candidates.append((float(scores[top[0]]), models[top[0]]))
+        q, support = float(scores[top[0]]), int(supports[top[0]])
+        candidates.append((q, models[top[0]]))
         if q > best_q:
             best, best_q, best_support = models[top[0]], q, support
             if lo_iterations > 0:
@@ -326,15 +327,15 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
                 q_lo, support_lo = prob.quality(refined)
                 if q_lo > best_q:
                     best, best_q, best_support = refined, q_lo, support_lo
-            needed = _required_samples(best_support / m, s, confidence)
+            needed = trials_factor * _required_samples(best_support / m, s, confidence)
             if order is not None:
                 # PROSAC draws from the top of the score order: an all-inlier sample is as
                 # likely as the best model's inlier share there (over at least 20 s points, so
                 # that a model never vouches for its own sample).
                 top = order[: min(m, max(20 * s, int(schedule_size(schedule, drawn, s))))]
                 r_top = prob.residuals(best)[top]
-                needed = min(needed, _required_samples(float(np.mean(r_top < prob.support_px)), s,
-                                                       confidence))
+                needed = min(needed, trials_factor * _required_samples(
+                    float(np.mean(r_top < prob.support_px)), s, confidence))
         timings["local_optimization"] += time.perf_counter() - t3
     return _LoopResult(best, best_q, drawn, refinements, candidates, sampled, timings)
 
@@ -379,7 +380,7 @@ def _failure(kind, method, m, reason, iterations, threshold_px, seed, timings, r
 def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method, match_scores,
               threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
               batch_size, lo_iterations, local_optimization, final_iterations, num_candidates,
-              fsnet_max_hypotheses, stopping_inliers) -> TwoViewEstimate:
+              fsnet_max_hypotheses, stopping_inliers, trials_factor) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
     x1 = _points(kpts1, "kpts1")
@@ -387,6 +388,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         raise InputError(f"kpts0 and kpts1: expected the same number of correspondences, got "
                          f"{len(x0)} and {len(x1)}")
     m = len(x0)
+    if not (np.isfinite(trials_factor) and trials_factor > 0):
+        raise InputError(f"trials_factor: expected a positive number, got {trials_factor}")
     if stopping_inliers not in STOPPING_INLIERS:
         raise InputError(f"stopping_inliers: expected one of {', '.join(STOPPING_INLIERS)}, got "
                          f"{stopping_inliers!r}")
@@ -421,17 +424,18 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
             timings["total"] = time.perf_counter() - t_start
             return _failure(kind, method, m, reason, 0, threshold_px, seed, timings)
 
+    support_px = float(threshold_px if stopping_inliers == "threshold"
+                       else tau_factor * threshold_px)
     prob = _Problem(
         kind=kind, x0=x0, x1=x1, x0h=homogeneous(x0), x1h=homogeneous(x1), K0=K0, K1=K1,
         x0n=normalize_points(x0, K0) if kind == "E" else None,
         x1n=normalize_points(x1, K1) if kind == "E" else None,
         tau_px=float(tau_factor * threshold_px), threshold_px=float(threshold_px),
-        scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px)),
+        scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px), support_px),
         # "threshold" (poselib's count) draws 4-8x more samples at 50 % outliers: E AUC@10
         # 60/50 % 0.711 -> 0.860 but 25/50 % 0.721 -> 0.632 and the median time 3.6x poselib's
         # (BENCHMARKS.md), so "tau" stays the default until the 5-point solver is faster.
-        support_px=float(threshold_px if stopping_inliers == "threshold"
-                         else tau_factor * threshold_px))
+        support_px=support_px)
     rng = np.random.default_rng(seed)
     order = None if scores is None else np.argsort(-scores, kind="stable")
     k_candidates = int(num_candidates or DEFAULT_CANDIDATES[kind])
@@ -439,7 +443,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         prob, rng, order, confidence, int(min_iterations), int(max_iterations), int(batch_size),
         int(lo_iterations), local_optimization,
         keep_candidates=k_candidates if use_fsnet else 1,
-        keep_sampled=int(fsnet_max_hypotheses) if (use_fsnet and method == "fsnet") else 0)
+        keep_sampled=int(fsnet_max_hypotheses) if (use_fsnet and method == "fsnet") else 0,
+        trials_factor=float(trials_factor))
     timings.update(loop.timings)
     if loop.best is None:
         timings["total"] = time.perf_counter() - t_start
@@ -514,6 +519,9 @@ _DOC_ARGS = """
       stopping_inliers: which correspondences are the inlier share w of the stopping criterion:
         "tau" (within tau_max, MAGSAC++'s count; the default) or "threshold" (within
         threshold_px, poselib's: many more samples where inliers are few, BENCHMARKS.md).
+      trials_factor: the confidence criterion's sample count is multiplied by this (poselib's
+        dyn_num_trials_mult): the inlier share of the best model so far over-states that of
+        an all-inlier sample accurate enough to find it.
       batch_size: minimal samples solved per vectorised batch.
       lo_iterations: LM steps of each local optimisation (0: none).
       local_optimization: "irls" (sigma-consensus++ style MAGSAC++-weighted LM over all
@@ -540,7 +548,7 @@ def estimate_relative_pose(
     max_iterations: int = 10000, seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
-    stopping_inliers: str = "tau",
+    stopping_inliers: str = "tau", trials_factor: float = 1.0,
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -553,7 +561,8 @@ def estimate_relative_pose(
         tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
-        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers)
+        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
+        trials_factor=trials_factor)
 
 
 def estimate_fundamental(
@@ -563,7 +572,7 @@ def estimate_fundamental(
     seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
     local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
-    stopping_inliers: str = "tau",
+    stopping_inliers: str = "tau", trials_factor: float = 1.0,
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -573,7 +582,8 @@ def estimate_fundamental(
         seed=seed, tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
-        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers)
+        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
+        trials_factor=trials_factor)
 
 
 estimate_relative_pose.__doc__ += _DOC_ARGS

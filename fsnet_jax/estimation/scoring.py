@@ -1,38 +1,41 @@
-"""MAGSAC++ quality of hypothesis batches for the estimator's loop (jitted JAX, float32).
+"""MAGSAC++ quality of hypothesis batches for the estimator's loop (numba, float64).
 
 The same quantity as `geometry.robust_scoring.magsac_scores` (sum over correspondences of
-1 - rho(r) / rho_max, pixel Sampson r, interpolated in a table of r / tau_max). The table here is
-computed with SciPy's incomplete gamma functions from the closed form documented in
-`geometry.robust_scoring` (a test pins it to `robust_scoring.magsac_loss` / `magsac_weight`):
-building it with the JAX functions costs 9 s of compilation (jitted) or 18 s (eager) on this CPU,
-measured, which a one-pair command line would pay at every run. Shapes are padded to powers of
-two so that a pair compiles few programs.
+1 - rho(r) / rho_max, pixel Sampson r, interpolated in a table of r / tau_max), with the count of
+correspondences within a support threshold in the same pass. The table is computed with SciPy's
+incomplete gamma functions from the closed form documented in `geometry.robust_scoring` (a test
+pins it to `robust_scoring.magsac_loss`). A compiled loop over (model, correspondence) rather than
+the earlier jitted JAX kernel: with 5-point samples solved in tens of microseconds, the kernel's
+per-batch overhead (float32 copies, padding to powers of two, dispatch, a compilation per padded
+shape) was most of the loop's time (measured, BENCHMARKS.md).
 """
 
 from __future__ import annotations
 
 import functools
 
-import jax
-import jax.numpy as jnp
+import numba
 import numpy as np
 from scipy.special import gamma, gammainc, gammaincc
 
-from fsnet_jax.geometry.residuals import sampson
 from fsnet_jax.geometry.robust_scoring import MAGSAC_DOF, MAGSAC_K
 
 TABLE_SIZE = 4096
 
 
-@functools.lru_cache(maxsize=2)
-def quality_tables(k: float = MAGSAC_K, n: int = MAGSAC_DOF) -> tuple[np.ndarray, np.ndarray]:
-    """(q, w) on u = r / tau_max in [0, 1] (float64, [TABLE_SIZE] each).
+@functools.lru_cache(maxsize=4)
+def quality_tables(k: float = MAGSAC_K, n: int = MAGSAC_DOF,
+                   squared: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(q, w) on u = r / tau_max in [0, 1] (float64, [TABLE_SIZE] each); with squared=True on
+    a uniform grid of u^2 instead (entry i at u = sqrt(i / (TABLE_SIZE - 1))).
 
     q = 1 - rho / rho_max (the MAGSAC++ quality per correspondence), w = the IRLS weight times
     tau_max; both 0 at u = 1 and beyond. Formulas: `geometry.robust_scoring`'s module docstring
     with tau_max = 1, sigma = 1 / k.
     """
     u = np.linspace(0.0, 1.0, TABLE_SIZE)
+    if squared:
+        u = np.sqrt(u)
     sigma = 1.0 / k
     x = u**2 / (2.0 * sigma**2)
     a_lo, a_up = (n + 1) / 2, (n - 1) / 2
@@ -47,36 +50,63 @@ def quality_tables(k: float = MAGSAC_K, n: int = MAGSAC_DOF) -> tuple[np.ndarray
     return q, w
 
 
-@jax.jit
-def _quality_kernel(F, x0, x1, tau, table):
-    u = sampson(F, x0, x1) / tau
-    inside = u < 1.0
-    pos = jnp.where(inside, u, 0.0) * (table.shape[0] - 1)
-    i = jnp.minimum(pos.astype(jnp.int32), table.shape[0] - 2)
-    q = table[i] + (pos - i) * (table[i + 1] - table[i])
-    return jnp.sum(jnp.where(inside, q, 0.0), axis=-1)
+# No nnan / ninf: a non-finite residual must stay non-finite (and then count nowhere).
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "arcp", "afn"})
+def _quality_kernel(F, x0, x1, inv_tau2, table_sq, support2, quality, support):  # pragma: no cover
+    """quality[h] = sum_m q(r_hm^2 / tau^2), support[h] = #{m : r_hm^2 < support2}.
 
-
-def _bucket(n: int, minimum: int) -> int:
-    return max(minimum, 1 << max(0, int(n - 1).bit_length()))
+    On squared Sampson distances (no square root; table_sq is q on a grid of u^2), which with
+    fastmath reductions halves the time per (model, correspondence) (measured: 24 -> 12 ns).
+    """
+    last = table_sq.shape[0] - 1
+    for h in range(F.shape[0]):
+        f00, f01, f02 = F[h, 0, 0], F[h, 0, 1], F[h, 0, 2]
+        f10, f11, f12 = F[h, 1, 0], F[h, 1, 1], F[h, 1, 2]
+        f20, f21, f22 = F[h, 2, 0], F[h, 2, 1], F[h, 2, 2]
+        total = 0.0
+        count = 0
+        for m in range(x0.shape[0]):
+            u0, v0, u1, v1 = x0[m, 0], x0[m, 1], x1[m, 0], x1[m, 1]
+            l0 = f00 * u0 + f01 * v0 + f02  # F x0
+            l1 = f10 * u0 + f11 * v0 + f12
+            l2 = f20 * u0 + f21 * v0 + f22
+            a = f00 * u1 + f10 * v1 + f20  # F^T x1
+            b = f01 * u1 + f11 * v1 + f21
+            c = l0 * u1 + l1 * v1 + l2
+            r2 = c * c / (l0 * l0 + l1 * l1 + a * a + b * b)
+            count += r2 < support2
+            u = r2 * inv_tau2
+            if u < 1.0:
+                pos = u * last
+                i = int(pos)
+                total += table_sq[i] + (pos - i) * (table_sq[i + 1] - table_sq[i])
+        quality[h] = total
+        support[h] = count
 
 
 class BatchScorer:
     """MAGSAC++ qualities of [H, 3, 3] pixel fundamental matrices against one pair's matches."""
 
-    def __init__(self, kpts0: np.ndarray, kpts1: np.ndarray, tau_px: float):
-        m = len(kpts0)
-        mp = _bucket(m, 64)
-        # NaN padding gives +inf residuals, which score nothing.
-        self.x0 = np.full((mp, 2), np.nan, np.float32)
-        self.x1 = np.full((mp, 2), np.nan, np.float32)
-        self.x0[:m], self.x1[:m] = kpts0, kpts1
-        self.tau = np.float32(tau_px)
-        self.table = jnp.asarray(quality_tables()[0], jnp.float32)
+    def __init__(self, kpts0: np.ndarray, kpts1: np.ndarray, tau_px: float,
+                 support_px: float | None = None):
+        """kpts0, kpts1: [M, 2] pixels; tau_px: MAGSAC++ tau_max; support_px: the threshold of
+        the support count (default tau_px)."""
+        self.x0 = np.ascontiguousarray(kpts0, np.float64)
+        self.x1 = np.ascontiguousarray(kpts1, np.float64)
+        self.tau = float(tau_px)
+        self.support_px = float(tau_px if support_px is None else support_px)
+        self.table_sq = np.ascontiguousarray(quality_tables(squared=True)[0], np.float64)
+
+    def score(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """[H, 3, 3] models (any scale; the Sampson distance is scale-free) -> quality [H]
+        (higher is better) and support [H] (int: correspondences within support_px)."""
+        F = np.ascontiguousarray(F, np.float64).reshape(-1, 3, 3)
+        quality = np.empty(len(F))
+        support = np.empty(len(F), np.int64)
+        _quality_kernel(F, self.x0, self.x1, 1.0 / self.tau**2, self.table_sq,
+                        self.support_px**2, quality, support)
+        return quality, support
 
     def __call__(self, F: np.ndarray) -> np.ndarray:
-        h = len(F)
-        Fp = np.zeros((_bucket(h, 64), 3, 3), np.float32)
-        # Unit norm first: pixel F entries span many orders of magnitude.
-        Fp[:h] = F / np.linalg.norm(F.reshape(h, 9), axis=1)[:, None, None]
-        return np.asarray(_quality_kernel(Fp, self.x0, self.x1, self.tau, self.table))[:h]
+        """[H, 3, 3] models -> quality [H] (`score`'s first output)."""
+        return self.score(F)[0]

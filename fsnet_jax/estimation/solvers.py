@@ -1,98 +1,472 @@
-"""Batched minimal solvers and minimal-sample draws for the adaptive estimator (NumPy, float64).
+"""Minimal solvers for the adaptive estimator, per sample in compiled loops (numba, float64).
 
-`fsnet_jax.geometry.minimal_solvers` solves one sample per call (about 2 ms each on this CPU,
-mostly Python and OpenCV overhead); an adaptive RANSAC draws thousands of samples per pair, so
-these solve a whole batch [B, s, 2] with stacked LAPACK calls (SVD, solve, eig) instead. They
-return the same solutions as the per-sample solvers (tests compare them) in a padded layout:
-models [B, k, 3, 3] with a validity mask [B, k] (k = 10 for E, 3 for F).
+`fsnet_jax.geometry.minimal_solvers` solves one sample per Python call (about 2 ms each on this
+CPU, mostly Python and OpenCV overhead); an adaptive RANSAC draws thousands of samples per pair.
+These solve a whole batch [B, s, 2] in one numba loop with the small dense algebra written out
+(no LAPACK and no general eigen-solver: a stacked 10x10 `numpy.linalg.eig`, the previous
+formulation, cost about 200-300 us per sample; these take tens of microseconds, BENCHMARKS.md).
+Models come in a padded layout: [B, k, 3, 3] with a validity mask [B, k] (k = 10 for E, 3 for F).
 
-- `five_point_batch`: Stewenius' Groebner-basis formulation of the 5-point problem. E is
-  x E1 + y E2 + z E3 + E4 in the null space of the 5 epipolar constraints; det(E) = 0 and
-  2 E E^T E - tr(E E^T) E = 0 are 10 cubics in (x, y, z). Eliminating the 10 cubic monomials
-  leaves the 10 monomials of degree <= 2 as a basis of the quotient ring, and the eigenvectors of
-  the action matrix of multiplication by x hold (x, y, z) of every solution.
-- `seven_point_batch`: the Hartley-normalised 7-point algorithm; the cubic det(l F1 + (1-l) F2)
-  is solved through its companion matrix.
+- `five_point_batch`: Nister's 5-point algorithm (Nister 2004, with Stewenius' constraint
+  form): E = x N0 + y N1 + z N2 + N3 spans the null space of the five epipolar constraints
+  (Householder QR); det(E) = 0 and 2 E E^T E - tr(E E^T) E = 0 are 10 cubics in (x, y, z);
+  Gauss-Jordan elimination of the 10 monomials {x^3, y^3, x^2 y, x y^2, x^2 z, x^2, y^2 z, y^2,
+  x y z, x y} leaves three pairs of rows whose differences (row(x^2 z) - z row(x^2), ...) are
+  linear in (x, y, 1) with coefficients polynomial in z: a 3x3 matrix B(z) whose determinant is
+  of degree 10. Its real roots are bracketed by a Sturm sequence and polished by safeguarded
+  Newton steps; (x, y) come from the null vector of B(z).
+- `seven_point_batch`: the Hartley-normalised 7-point algorithm; the real roots of the cubic
+  det(l F1 + (1 - l) F2) by the same Sturm bracketing.
 
 Convention as everywhere: x1^T F x0 = 0 (x1n^T E x0n = 0 for normalised coordinates).
 """
 
 from __future__ import annotations
 
-import itertools
-
+import numba
 import numpy as np
 
 _RANK_TOL = 1e-10  # as in geometry.minimal_solvers: exact degeneracies land at ~1e-16
 
-# Monomials in (x, y, z) as exponent triples: the 10 cubics first (the ones eliminated), then the
-# quotient basis, the 10 monomials of degree <= 2.
-_CUBICS = [(3, 0, 0), (2, 1, 0), (2, 0, 1), (1, 2, 0), (1, 1, 1), (1, 0, 2),
-           (0, 3, 0), (0, 2, 1), (0, 1, 2), (0, 0, 3)]
-_BASIS = [(2, 0, 0), (1, 1, 0), (1, 0, 1), (0, 2, 0), (0, 1, 1), (0, 0, 2),
-          (1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0)]
-_MONOMIALS = _CUBICS + _BASIS
 
+def _monomial_tables() -> tuple[np.ndarray, np.ndarray]:
+    """Index tables of products of linear forms in (x, y, z, 1).
 
-def _triple_product_map() -> np.ndarray:
-    """[64, 20]: the monomial of a product of three linear forms in the basis (x, y, z, 1)."""
+    Returns:
+      quad [4, 4]: the quadratic monomial (index into 10) of variable a times variable b;
+      cubic [10, 4]: the monomial (index into the 20 of degree <= 3, Nister's order: the 10
+      eliminated ones first) of quadratic monomial i times variable a.
+    """
     unit = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0)]
-    out = np.zeros((64, 20))
-    for n, (p, q, r) in enumerate(itertools.product(range(4), repeat=3)):
-        e = tuple(unit[p][i] + unit[q][i] + unit[r][i] for i in range(3))
-        out[n, _MONOMIALS.index(e)] = 1.0
+    quads = [(2, 0, 0), (1, 1, 0), (1, 0, 1), (0, 2, 0), (0, 1, 1), (0, 0, 2),
+             (1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0)]
+    monomials = [(3, 0, 0), (0, 3, 0), (2, 1, 0), (1, 2, 0), (2, 0, 1), (2, 0, 0), (0, 2, 1),
+                 (0, 2, 0), (1, 1, 1), (1, 1, 0),  # eliminated
+                 (1, 0, 2), (1, 0, 1), (1, 0, 0), (0, 1, 2), (0, 1, 1), (0, 1, 0), (0, 0, 3),
+                 (0, 0, 2), (0, 0, 1), (0, 0, 0)]
+
+    def add(a, b):
+        return tuple(i + j for i, j in zip(a, b, strict=True))
+
+    quad = np.array([[quads.index(add(unit[a], unit[b])) for b in range(4)] for a in range(4)])
+    cubic = np.array([[monomials.index(add(q, unit[a])) for a in range(4)] for q in quads])
+    return quad, cubic
+
+
+_QUAD, _CUBIC = _monomial_tables()
+# Rows (leading monomials) paired as row(m z) - z row(m): x^2 z / x^2, y^2 z / y^2, x y z / x y.
+_PAIRS = np.array([[4, 5], [6, 7], [8, 9]])
+
+
+# ------------------------------------------------------------------------------------------------
+# Per-sample kernels (numba): small dense linear algebra written out, no LAPACK calls.
+
+_NJIT = dict(cache=True, nogil=True)
+
+
+@numba.njit(**_NJIT)
+def _householder_null(A, Q):  # pragma: no cover - compiled
+    """Orthonormal basis of the null space of A [n, 9] (n < 9) in Q[:, n:] (Q [9, 9] scratch).
+
+    Householder QR of A^T; False when A is not finite or not of full row rank.
+    """
+    n = A.shape[0]
+    R = np.empty((9, n))  # A^T
+    for i in range(9):
+        for j in range(n):
+            R[i, j] = A[j, i]
+    for i in range(9):
+        for j in range(9):
+            Q[i, j] = 1.0 if i == j else 0.0
+    diag_max = 0.0
+    diag_min = np.inf
+    v = np.empty(9)
+    for k in range(n):
+        norm = 0.0
+        for i in range(k, 9):
+            norm += R[i, k] * R[i, k]
+        norm = np.sqrt(norm)
+        if not np.isfinite(norm):
+            return False
+        alpha = -norm if R[k, k] >= 0.0 else norm
+        diag_max = max(diag_max, norm)
+        diag_min = min(diag_min, norm)
+        vnorm = 0.0
+        for i in range(9):
+            v[i] = R[i, k] if i >= k else 0.0
+        v[k] -= alpha
+        for i in range(k, 9):
+            vnorm += v[i] * v[i]
+        if vnorm == 0.0:
+            return False
+        # R <- (I - 2 v v^T / v^T v) R, Q <- Q (I - 2 v v^T / v^T v)
+        for j in range(k, n):
+            d = 0.0
+            for i in range(k, 9):
+                d += v[i] * R[i, j]
+            d *= 2.0 / vnorm
+            for i in range(k, 9):
+                R[i, j] -= d * v[i]
+        for i in range(9):
+            d = 0.0
+            for j in range(k, 9):
+                d += Q[i, j] * v[j]
+            d *= 2.0 / vnorm
+            for j in range(k, 9):
+                Q[i, j] -= d * v[j]
+    return diag_min > _RANK_TOL * diag_max
+
+
+@numba.njit(**_NJIT)
+def _poly_eval(c, deg, x):  # pragma: no cover - compiled
+    """c[0] + c[1] x + ... + c[deg] x^deg (Horner)."""
+    out = c[deg]
+    for k in range(deg - 1, -1, -1):
+        out = out * x + c[k]
     return out
 
 
-def _action_rows() -> tuple[np.ndarray, np.ndarray]:
-    """For each basis monomial b_i, x * b_i: either a cubic (index >= 0) or a basis monomial."""
-    cubic = np.full(10, -1)
-    basis = np.full(10, -1)
-    for i, (a, b, c) in enumerate(_BASIS):
-        e = (a + 1, b, c)
-        if e in _CUBICS:
-            cubic[i] = _CUBICS.index(e)
-        else:
-            basis[i] = _BASIS.index(e)
-    return cubic, basis
+@numba.njit(**_NJIT)
+def _sign_changes(seq, degs, count, x):  # pragma: no cover - compiled
+    changes = 0
+    last = 0.0
+    for k in range(count):
+        v = _poly_eval(seq[k], degs[k], x)
+        if v != 0.0:
+            if last != 0.0 and (v > 0.0) != (last > 0.0):
+                changes += 1
+            last = v
+    return changes
 
 
-_PRODUCT_MAP = _triple_product_map()
-_ACTION_CUBIC, _ACTION_BASIS = _action_rows()
+@numba.njit(**_NJIT)
+def _polish_root(p, deg, lo, hi):  # pragma: no cover - compiled
+    """The one root of p in (lo, hi]: Newton steps inside a shrinking sign bracket, bisection
+    whenever a step leaves the bracket or fails to halve the previous one (far from the root a
+    degree-10 Newton step shrinks x by only ~1/10)."""
+    f_lo = _poly_eval(p, deg, lo)
+    f_hi = _poly_eval(p, deg, hi)
+    if f_lo == 0.0:
+        return lo
+    if f_hi == 0.0:
+        return hi
+    bracket = (f_lo > 0.0) != (f_hi > 0.0)
+    x = 0.5 * (lo + hi)
+    step_old = hi - lo
+    for _ in range(200):
+        f = 0.0
+        df = 0.0
+        for k in range(deg, -1, -1):  # p and p' together (Horner)
+            df = df * x + f
+            f = f * x + p[k]
+        if f == 0.0:
+            return x
+        if bracket:
+            if (f > 0.0) == (f_lo > 0.0):
+                lo, f_lo = x, f
+            else:
+                hi = x
+        step = f / df if df != 0.0 else np.inf
+        x_new = x - step
+        if not (lo < x_new < hi) or abs(step) > 0.5 * abs(step_old):
+            x_new = 0.5 * (lo + hi)
+        step_old = x_new - x
+        if abs(step_old) <= 1e-15 * (1.0 + abs(x)):
+            return x_new
+        x = x_new
+    return x
 
 
-def design_matrices(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
-    """Rows kron([x1, 1], [x0, 1]) per sample: [B, n, 2] x 2 -> [B, n, 9]."""
-    ones = np.ones(x0.shape[:-1] + (1,))
-    x0h = np.concatenate([x0, ones], axis=-1)
-    x1h = np.concatenate([x1, ones], axis=-1)
-    return (x1h[..., :, None] * x0h[..., None, :]).reshape(x0.shape[:-1] + (9,))
+@numba.njit(**_NJIT)
+def _real_roots(coeffs, roots):  # pragma: no cover - compiled
+    """Distinct real roots of sum_k coeffs[k] z^k (Sturm sequence bracketing, Newton polish).
+
+    Writes them into roots and returns their number. Leading coefficients below 1e-14 of the
+    largest lower the degree (a root at infinity is no solution here).
+    """
+    deg = len(coeffs) - 1
+    scale = 0.0
+    for k in range(deg + 1):
+        scale = max(scale, abs(coeffs[k]))
+    if not np.isfinite(scale) or scale == 0.0:
+        return 0
+    while deg > 0 and abs(coeffs[deg]) <= 1e-14 * scale:
+        deg -= 1
+    if deg == 0:
+        return 0
+    n = deg + 1
+    seq = np.zeros((n, n))
+    degs = np.zeros(n, np.int64)
+    for k in range(deg + 1):
+        seq[0, k] = coeffs[k] / coeffs[deg]
+    degs[0] = deg
+    for k in range(1, deg + 1):
+        seq[1, k - 1] = k * seq[0, k] / deg
+    degs[1] = deg - 1
+    count = 2
+    while degs[count - 1] > 0:
+        # seq[count] = -rem(seq[count - 2], seq[count - 1])
+        a = np.empty(n)
+        for k in range(n):
+            a[k] = seq[count - 2, k]
+        da, db = degs[count - 2], degs[count - 1]
+        b = seq[count - 1]
+        lead = b[db]
+        for s in range(da - db, -1, -1):
+            q = a[s + db] / lead
+            for k in range(db + 1):
+                a[s + k] -= q * b[k]
+            a[s + db] = 0.0
+        dr = db - 1
+        mag = 0.0
+        for k in range(db):
+            mag = max(mag, abs(a[k]))
+        while dr >= 0 and abs(a[dr]) <= 1e-14 * mag:
+            dr -= 1
+        if dr < 0 or mag == 0.0:
+            break  # p and p' share a factor (a multiple root): the chain ends here
+        for k in range(dr + 1):
+            seq[count, k] = -a[k]
+        degs[count] = dr
+        count += 1
+    # Fujiwara's bound on the roots of the monic polynomial (much tighter than Cauchy's here:
+    # the coefficients span many orders of magnitude, and every level of bisection costs).
+    bound = 0.0
+    for k in range(1, deg + 1):
+        a = abs(seq[0, deg - k])
+        if k == deg:
+            a *= 0.5
+        bound = max(bound, a ** (1.0 / k))
+    bound = 2.0 * bound * (1.0 + 1e-12) + 1e-300
+    stack_lo = np.empty(64)
+    stack_hi = np.empty(64)
+    stack_vlo = np.empty(64, np.int64)
+    stack_vhi = np.empty(64, np.int64)
+    top = 0
+    stack_lo[0], stack_hi[0] = -bound, bound
+    stack_vlo[0] = _sign_changes(seq, degs, count, -bound)
+    stack_vhi[0] = _sign_changes(seq, degs, count, bound)
+    top = 1
+    found = 0
+    while top > 0:
+        top -= 1
+        lo, hi = stack_lo[top], stack_hi[top]
+        v_lo, v_hi = stack_vlo[top], stack_vhi[top]
+        inside = v_lo - v_hi
+        if inside <= 0:
+            continue
+        if inside == 1 or hi - lo <= 1e-12 * (1.0 + abs(lo) + abs(hi)) or top >= 62:
+            if found < len(roots):
+                roots[found] = _polish_root(seq[0], deg, lo, hi)
+                found += 1
+            continue
+        mid = 0.5 * (lo + hi)
+        v_mid = _sign_changes(seq, degs, count, mid)
+        stack_lo[top], stack_hi[top], stack_vlo[top], stack_vhi[top] = lo, mid, v_lo, v_mid
+        top += 1
+        stack_lo[top], stack_hi[top], stack_vlo[top], stack_vhi[top] = mid, hi, v_mid, v_hi
+        top += 1
+    return found
 
 
-def _null_space(A: np.ndarray, dim: int) -> tuple[np.ndarray, np.ndarray]:
-    """The last `dim` right singular vectors of [B, n, 9] and whether the rank is full."""
-    finite = np.all(np.isfinite(A), axis=(1, 2))
-    A = np.where(finite[:, None, None], A, 0.0)
-    _, s, Vt = np.linalg.svd(A, full_matrices=True)
-    n = A.shape[1]
-    ok = finite & (s[:, n - 1] > _RANK_TOL * s[:, 0])
-    return Vt[:, 9 - dim:], ok
+@numba.njit(**_NJIT)
+def _cofactor(i):  # pragma: no cover - compiled
+    """The two other indices of 3 and the sign of the cofactor expansion along index i."""
+    return (1 if i == 0 else 0), (1 if i == 2 else 2), (-1.0 if i == 1 else 1.0)
 
 
-def _safe_solve(A: np.ndarray, b: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Batched solve that marks singular systems instead of failing the whole batch."""
-    A = np.where(ok[:, None, None], A, np.eye(A.shape[-1]))
-    try:
-        return np.linalg.solve(A, b), ok
-    except np.linalg.LinAlgError:
-        out = np.zeros(b.shape)
-        ok = ok.copy()
-        for i in np.flatnonzero(ok):
-            try:
-                out[i] = np.linalg.solve(A[i], b[i])
-            except np.linalg.LinAlgError:
-                ok[i] = False
-        return out, ok
+@numba.njit(**_NJIT)
+def _append_unit(M, models, valid, count):  # pragma: no cover - compiled
+    """models[count] <- M / |M|_F and valid[count] <- True when finite; the new count."""
+    nrm = 0.0
+    for r in range(3):
+        for c in range(3):
+            nrm += M[r, c] * M[r, c]
+    nrm = np.sqrt(nrm)
+    if not (np.isfinite(nrm) and nrm > 0.0):
+        return count
+    for r in range(3):
+        for c in range(3):
+            models[count, r, c] = M[r, c] / nrm
+    valid[count] = True
+    return count + 1
+
+
+@numba.njit(**_NJIT)
+def _lin_lin(a, b, quad, out):  # pragma: no cover - compiled
+    for i in range(10):
+        out[i] = 0.0
+    for i in range(4):
+        for j in range(4):
+            out[quad[i, j]] += a[i] * b[j]
+
+
+@numba.njit(**_NJIT)
+def _quad_lin(q, b, cubic, out, sign):  # pragma: no cover - compiled
+    """out += sign * q * b (out: [20] cubic coefficients)."""
+    for i in range(10):
+        for j in range(4):
+            out[cubic[i, j]] += sign * q[i] * b[j]
+
+
+@numba.njit(**_NJIT)
+def _poly_mul(a, da, b, db, out):  # pragma: no cover - compiled
+    for k in range(da + db + 1):
+        out[k] = 0.0
+    for i in range(da + 1):
+        for j in range(db + 1):
+            out[i + j] += a[i] * b[j]
+
+
+@numba.njit(**_NJIT)
+def _five_point_one(x0, x1, quad, cubic, pairs, E_out, valid_out):  # pragma: no cover
+    """One sample: x0, x1 [5, 2] normalised points -> E_out [10, 3, 3], valid_out [10]."""
+    A = np.empty((5, 9))
+    for i in range(5):
+        for r in range(3):
+            a1 = x1[i, r] if r < 2 else 1.0
+            for c in range(3):
+                a0 = x0[i, c] if c < 2 else 1.0
+                A[i, 3 * r + c] = a1 * a0
+    Q = np.empty((9, 9))
+    if not _householder_null(A, Q):
+        return
+    L = np.empty((3, 3, 4))  # E_rc as a linear form in (x, y, z, 1)
+    for r in range(3):
+        for c in range(3):
+            for a in range(4):
+                L[r, c, a] = Q[3 * r + c, 5 + a]
+    C = np.zeros((10, 20))
+    tmp = np.empty(10)
+    EEt = np.zeros((3, 3, 10))
+    for i in range(3):
+        for j in range(i, 3):
+            for k in range(3):
+                _lin_lin(L[i, k], L[j, k], quad, tmp)
+                for m in range(10):
+                    EEt[i, j, m] += tmp[m]
+            for m in range(10):
+                EEt[j, i, m] = EEt[i, j, m]
+    M = np.empty((3, 3, 10))  # 2 E E^T - tr(E E^T) I
+    for i in range(3):
+        for j in range(3):
+            for m in range(10):
+                M[i, j, m] = 2.0 * EEt[i, j, m]
+    for m in range(10):
+        trace = EEt[0, 0, m] + EEt[1, 1, m] + EEt[2, 2, m]
+        for i in range(3):
+            M[i, i, m] -= trace
+    for i in range(3):
+        for j in range(3):
+            for k in range(3):
+                _quad_lin(M[i, k], L[k, j], cubic, C[3 * i + j], 1.0)
+    minor = np.empty(10)
+    tmp2 = np.empty(10)
+    for col in range(3):
+        a, b, sign = _cofactor(col)  # (-1)^col E_0col (E_1a E_2b - E_1b E_2a)
+        _lin_lin(L[1, a], L[2, b], quad, tmp)
+        _lin_lin(L[1, b], L[2, a], quad, tmp2)
+        for m in range(10):
+            minor[m] = tmp[m] - tmp2[m]
+        _quad_lin(minor, L[0, col], cubic, C[9], sign)
+    # Gauss-Jordan elimination of the first 10 columns, partial pivoting.
+    scale = 0.0
+    for i in range(10):
+        for j in range(10):
+            scale = max(scale, abs(C[i, j]))
+    if not np.isfinite(scale) or scale == 0.0:
+        return
+    for col in range(10):
+        piv = col
+        for r in range(col + 1, 10):
+            if abs(C[r, col]) > abs(C[piv, col]):
+                piv = r
+        if abs(C[piv, col]) <= 1e-14 * scale:
+            return
+        if piv != col:
+            for j in range(col, 20):
+                C[col, j], C[piv, j] = C[piv, j], C[col, j]
+        inv = 1.0 / C[col, col]
+        for j in range(col, 20):
+            C[col, j] *= inv
+        for r in range(10):
+            if r != col:
+                f = C[r, col]
+                if f != 0.0:
+                    for j in range(col, 20):
+                        C[r, j] -= f * C[col, j]
+    # B(z): rows row(a) - z row(b) over columns (x: deg 3, y: deg 3, 1: deg 4), low degree first.
+    Bx = np.zeros((3, 4))
+    By = np.zeros((3, 4))
+    B1 = np.zeros((3, 5))
+    for r in range(3):
+        a, b = pairs[r, 0], pairs[r, 1]
+        for d in range(3):  # x z^d: columns 12, 11, 10; y z^d: 15, 14, 13
+            Bx[r, d] += C[a, 12 - d]
+            Bx[r, d + 1] -= C[b, 12 - d]
+            By[r, d] += C[a, 15 - d]
+            By[r, d + 1] -= C[b, 15 - d]
+        for d in range(4):  # z^d: columns 19, 18, 17, 16
+            B1[r, d] += C[a, 19 - d]
+            B1[r, d + 1] -= C[b, 19 - d]
+    m1 = np.empty(7)
+    m2 = np.empty(7)
+    t10 = np.empty(11)
+    det = np.zeros(11)
+    for r in range(3):
+        s, u, sign = _cofactor(r)  # (-1)^r B1[r] (Bx[s] By[u] - By[s] Bx[u])
+        _poly_mul(Bx[s], 3, By[u], 3, m1)
+        _poly_mul(By[s], 3, Bx[u], 3, m2)
+        for k in range(7):
+            m1[k] -= m2[k]
+        _poly_mul(m1, 6, B1[r], 4, t10)
+        for k in range(11):
+            det[k] += sign * t10[k]
+    roots = np.empty(10)
+    n_roots = _real_roots(det, roots)
+    out = 0
+    for k in range(n_roots):
+        z = roots[k]
+        rows = np.empty((3, 3))
+        for r in range(3):
+            rows[r, 0] = _poly_eval(Bx[r], 3, z)
+            rows[r, 1] = _poly_eval(By[r], 3, z)
+            rows[r, 2] = _poly_eval(B1[r], 4, z)
+        best = -1.0
+        v = np.zeros(3)
+        for pq in range(3):
+            p = 0 if pq < 2 else 1
+            q = 1 if pq == 0 else 2
+            c0 = rows[p, 1] * rows[q, 2] - rows[p, 2] * rows[q, 1]
+            c1 = rows[p, 2] * rows[q, 0] - rows[p, 0] * rows[q, 2]
+            c2 = rows[p, 0] * rows[q, 1] - rows[p, 1] * rows[q, 0]
+            nrm = c0 * c0 + c1 * c1 + c2 * c2
+            if nrm > best:
+                best = nrm
+                v[0], v[1], v[2] = c0, c1, c2
+        if not (abs(v[2]) > 1e-12 * np.sqrt(best)):
+            continue
+        x = v[0] / v[2]
+        y = v[1] / v[2]
+        for r in range(3):
+            for c in range(3):
+                rows[r, c] = x * L[r, c, 0] + y * L[r, c, 1] + z * L[r, c, 2] + L[r, c, 3]
+        out = _append_unit(rows, E_out, valid_out, out)
+
+
+@numba.njit(**_NJIT)
+def _five_point_kernel(x0n, x1n, quad, cubic, pairs, E, valid):  # pragma: no cover - compiled
+    for b in range(x0n.shape[0]):
+        _five_point_one(x0n[b], x1n[b], quad, cubic, pairs, E[b], valid[b])
+
+
+def _sample_arrays(x0, x1, size: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+    x0 = np.ascontiguousarray(x0, np.float64)
+    x1 = np.ascontiguousarray(x1, np.float64)
+    if x0.ndim != 3 or x0.shape[1:] != (size, 2) or x1.shape != x0.shape:
+        raise ValueError(f"{name}: expected two [B, {size}, 2] arrays, got {x0.shape} and "
+                         f"{x1.shape}")
+    return x0, x1
 
 
 def five_point_batch(x0n: np.ndarray, x1n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,64 +477,113 @@ def five_point_batch(x0n: np.ndarray, x1n: np.ndarray) -> tuple[np.ndarray, np.n
 
     Returns:
       E [B, 10, 3, 3] (unit Frobenius norm) and valid [B, 10] bool: the real solutions of each
-      sample; a degenerate sample (non-finite, rank-deficient) has none.
+      sample first (valid), zeros after; a degenerate sample (non-finite, rank-deficient) has
+      none.
     """
-    x0n = np.asarray(x0n, np.float64)
-    x1n = np.asarray(x1n, np.float64)
-    B = len(x0n)
-    basis, ok = _null_space(design_matrices(x0n, x1n), 4)  # [B, 4, 9]
-    L = np.moveaxis(basis.reshape(B, 4, 3, 3), 1, -1)  # E_ij as a linear form in (x, y, z, 1)
-    # Products of linear forms as batched matmuls (einsum over these shapes is ~5x slower).
-    Lipk = np.swapaxes(L, 2, 3).reshape(B, 12, 3)  # rows (i, p), columns k
-    EEt = (Lipk @ np.swapaxes(Lipk, 1, 2)).reshape(B, 3, 4, 3, 4)  # (i, p, j, q)
-    EEt = EEt.transpose(0, 1, 3, 2, 4)  # (i, j, p, q)
-    EEtE = (EEt.transpose(0, 1, 3, 4, 2).reshape(B, 48, 3) @ L.reshape(B, 3, 12))
-    EEtE = EEtE.reshape(B, 3, 4, 4, 3, 4).transpose(0, 1, 4, 2, 3, 5)  # (i, j, p, q, r)
-    trace = EEt[:, 0, 0] + EEt[:, 1, 1] + EEt[:, 2, 2]  # (p, q)
-    cubic9 = 2.0 * EEtE - trace[:, None, None, :, :, None] * L[:, :, :, None, None, :]
-    r0, r1, r2 = L[:, 0], L[:, 1], L[:, 2]  # rows of E, [B, 3, 4]
-
-    def outer(a, b):
-        return a[:, :, None] * b[:, None, :]
-
-    cross = [outer(r1[:, 1], r2[:, 2]) - outer(r1[:, 2], r2[:, 1]),
-             outer(r1[:, 2], r2[:, 0]) - outer(r1[:, 0], r2[:, 2]),
-             outer(r1[:, 0], r2[:, 1]) - outer(r1[:, 1], r2[:, 0])]
-    det = sum(r0[:, i, :, None, None] * cross[i][:, None] for i in range(3))  # (p, q, r)
-    C = np.concatenate([cubic9.reshape(B, 9, 64), det.reshape(B, 1, 64)], axis=1) @ _PRODUCT_MAP
-    G, ok = _safe_solve(C[:, :, :10], C[:, :, 10:], ok)  # cubic monomials = -G @ basis
-    action = np.zeros((B, 10, 10))
-    rows = _ACTION_CUBIC >= 0
-    action[:, rows] = -G[:, _ACTION_CUBIC[rows]]
-    action[:, ~rows, _ACTION_BASIS[~rows]] = 1.0
-    action = np.where(ok[:, None, None] & np.all(np.isfinite(action), axis=(1, 2))[:, None, None],
-                      action, 0.0)
-    eigvals, V = np.linalg.eig(action)  # V[b, :, k] = basis monomials at solution k
-    w = V[:, 9, :]
-    real = (np.abs(eigvals.imag) <= 1e-8 * (1.0 + np.abs(eigvals.real))) & (np.abs(w) > 1e-12)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        xyz = (V[:, 6:9, :] / np.where(real, w, 1.0)[:, None, :]).real  # [B, 3, 10]
-    E = np.einsum("bks,bkij->bsij", np.concatenate([xyz, np.ones((B, 1, 10))], axis=1),
-                  basis.reshape(B, 4, 3, 3))
-    norm = np.linalg.norm(E.reshape(B, 10, 9), axis=-1)
-    valid = real & ok[:, None] & np.isfinite(norm) & (norm > 0)
-    E = E / np.where(valid, norm, 1.0)[..., None, None]
-    return np.where(valid[..., None, None], E, 0.0), valid
+    x0n, x1n = _sample_arrays(x0n, x1n, 5, "five_point_batch")
+    E = np.zeros((len(x0n), 10, 3, 3))
+    valid = np.zeros((len(x0n), 10), np.bool_)
+    _five_point_kernel(x0n, x1n, _QUAD, _CUBIC, _PAIRS, E, valid)
+    return E, valid
 
 
-def _hartley_batch(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-sample similarity T ([B, 3, 3]) centring [B, n, 2] points at mean distance sqrt(2)."""
-    c = x.mean(axis=1)
-    d = np.mean(np.linalg.norm(x - c[:, None], axis=-1), axis=1)
-    ok = np.isfinite(d) & (d > 1e-12 * np.maximum(1.0, np.abs(c).max(axis=1)))
-    s = np.sqrt(2.0) / np.where(ok, d, 1.0)
-    T = np.zeros((len(x), 3, 3))
-    T[:, 0, 0] = T[:, 1, 1] = s
-    T[:, :2, 2] = -s[:, None] * c
-    T[:, 2, 2] = 1.0
-    return T, ok
+@numba.njit(**_NJIT)
+def _hartley_one(x, T):  # pragma: no cover - compiled
+    """T [3, 3] <- the similarity centring x [n, 2] at mean distance sqrt(2) (False: degenerate)."""
+    n = x.shape[0]
+    cx = 0.0
+    cy = 0.0
+    for i in range(n):
+        cx += x[i, 0]
+        cy += x[i, 1]
+    cx /= n
+    cy /= n
+    d = 0.0
+    for i in range(n):
+        d += np.sqrt((x[i, 0] - cx) ** 2 + (x[i, 1] - cy) ** 2)
+    d /= n
+    if not (np.isfinite(d) and d > 1e-12 * max(1.0, abs(cx), abs(cy))):
+        return False
+    s = np.sqrt(2.0) / d
+    for i in range(3):
+        for j in range(3):
+            T[i, j] = 0.0
+    T[0, 0] = T[1, 1] = s
+    T[0, 2] = -s * cx
+    T[1, 2] = -s * cy
+    T[2, 2] = 1.0
+    return True
 
 
+@numba.njit(**_NJIT)
+def _det3(M):  # pragma: no cover - compiled
+    return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+            - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+            + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+
+
+@numba.njit(**_NJIT)
+def _seven_point_one(x0, x1, vander_inv, F_out, valid_out):  # pragma: no cover - compiled
+    """One sample: x0, x1 [7, 2] pixels -> F_out [3, 3, 3], valid_out [3]."""
+    T0 = np.empty((3, 3))
+    T1 = np.empty((3, 3))
+    if not (_hartley_one(x0, T0) and _hartley_one(x1, T1)):
+        return
+    A = np.empty((7, 9))
+    for i in range(7):
+        for r in range(3):
+            a1 = T1[r, 0] * x1[i, 0] + T1[r, 1] * x1[i, 1] + T1[r, 2]
+            for c in range(3):
+                a0 = T0[c, 0] * x0[i, 0] + T0[c, 1] * x0[i, 1] + T0[c, 2]
+                A[i, 3 * r + c] = a1 * a0
+    Q = np.empty((9, 9))
+    if not _householder_null(A, Q):
+        return
+    F1 = np.empty((3, 3))
+    F2 = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            F1[r, c] = Q[3 * r + c, 7]
+            F2[r, c] = Q[3 * r + c, 8]
+    dets = np.empty(4)
+    Fl = np.empty((3, 3))
+    for k in range(4):
+        lam = k - 1.0  # -1, 0, 1, 2
+        for r in range(3):
+            for c in range(3):
+                Fl[r, c] = lam * F1[r, c] + (1.0 - lam) * F2[r, c]
+        dets[k] = _det3(Fl)
+    coeffs = np.zeros(4)  # low degree first
+    for d in range(4):
+        for k in range(4):
+            coeffs[3 - d] += vander_inv[d, k] * dets[k]
+    roots = np.empty(3)
+    F = np.empty((3, 3))
+    n_roots = _real_roots(coeffs, roots)
+    out = 0
+    for k in range(n_roots):
+        lam = roots[k]
+        # F = T1^T (lam F1 + (1 - lam) F2) T0
+        for r in range(3):
+            for c in range(3):
+                Fl[r, c] = lam * F1[r, c] + (1.0 - lam) * F2[r, c]
+        for r in range(3):
+            for c in range(3):
+                f = 0.0
+                for i in range(3):
+                    for j in range(3):
+                        f += T1[i, r] * Fl[i, j] * T0[j, c]
+                F[r, c] = f
+        out = _append_unit(F, F_out, valid_out, out)
+
+
+@numba.njit(**_NJIT)
+def _seven_point_kernel(x0, x1, vander_inv, F, valid):  # pragma: no cover - compiled
+    for b in range(x0.shape[0]):
+        _seven_point_one(x0[b], x1[b], vander_inv, F[b], valid[b])
+
+
+# Cubic coefficients (highest degree first) from its values at -1, 0, 1, 2.
 _VANDER_INV = np.linalg.inv(np.vander(np.array([-1.0, 0.0, 1.0, 2.0]), 4))
 
 
@@ -171,39 +594,14 @@ def seven_point_batch(x0: np.ndarray, x1: np.ndarray) -> tuple[np.ndarray, np.nd
       x0, x1: [B, 7, 2] pixel coordinates in views 0 and 1.
 
     Returns:
-      F [B, 3, 3, 3] (unit Frobenius norm) and valid [B, 3] bool: the real roots per sample.
+      F [B, 3, 3, 3] (unit Frobenius norm) and valid [B, 3] bool: the real roots of each sample
+      first (valid), zeros after.
     """
-    x0 = np.asarray(x0, np.float64)
-    x1 = np.asarray(x1, np.float64)
-    B = len(x0)
-    T0, ok0 = _hartley_batch(x0)
-    T1, ok1 = _hartley_batch(x1)
-    y0 = x0 @ np.swapaxes(T0[:, :2, :2], 1, 2) + T0[:, None, :2, 2]
-    y1 = x1 @ np.swapaxes(T1[:, :2, :2], 1, 2) + T1[:, None, :2, 2]
-    null, ok = _null_space(design_matrices(y0, y1), 2)
-    ok &= ok0 & ok1
-    F1 = null[:, 0].reshape(B, 3, 3)
-    F2 = null[:, 1].reshape(B, 3, 3)
-    lam = np.array([-1.0, 0.0, 1.0, 2.0])
-    dets = np.linalg.det(lam[None, :, None, None] * F1[:, None] + (1.0 - lam)[None, :, None, None]
-                         * F2[:, None])
-    coeffs = dets @ _VANDER_INV.T  # highest degree first
-    lead = coeffs[:, 0]
-    ok &= np.isfinite(coeffs).all(axis=1) & (np.abs(lead) > 1e-12 * np.abs(coeffs).max(axis=1))
-    monic = coeffs[:, 1:] / np.where(ok, lead, 1.0)[:, None]
-    companion = np.zeros((B, 3, 3))
-    companion[:, 0, :] = -monic
-    companion[:, 1, 0] = companion[:, 2, 1] = 1.0
-    companion = np.where(ok[:, None, None], companion, 0.0)
-    roots = np.linalg.eigvals(companion)
-    real = ok[:, None] & (np.abs(roots.imag) <= 1e-8 * (1.0 + np.abs(roots.real)))
-    r = roots.real[:, :, None, None]
-    Fn = r * F1[:, None] + (1.0 - r) * F2[:, None]
-    F = np.swapaxes(T1, 1, 2)[:, None] @ Fn @ T0[:, None]
-    norm = np.linalg.norm(F.reshape(B, 3, 9), axis=-1)
-    valid = real & np.isfinite(norm) & (norm > 0)
-    F = F / np.where(valid, norm, 1.0)[..., None, None]
-    return np.where(valid[..., None, None], F, 0.0), valid
+    x0, x1 = _sample_arrays(x0, x1, 7, "seven_point_batch")
+    F = np.zeros((len(x0), 3, 3, 3))
+    valid = np.zeros((len(x0), 3), np.bool_)
+    _seven_point_kernel(x0, x1, _VANDER_INV, F, valid)
+    return F, valid
 
 
 def uniform_samples(rng: np.random.Generator, n: int, size: int, batch: int) -> np.ndarray:
