@@ -207,9 +207,11 @@ def main(argv=None) -> int:
     p.add_argument("--f-cases", type=int, default=5, help="F pairs per regime (0: no F variant)")
     p.add_argument("--peers", default=",".join(PEERS))
     p.add_argument("--ours", default="irls", help="comma list of our variants: irls, lo-ransac")
-    p.add_argument("--max-iterations", type=int, default=10000)
-    p.add_argument("--stopping-inliers", default="tau", choices=("tau", "threshold"),
-                   help="our stopping criterion's inlier count (estimate_* stopping_inliers)")
+    p.add_argument("--max-iterations", type=int,
+                   help="our most minimal samples (default: the estimator's)")
+    p.add_argument("--stopping-inliers", choices=("tau", "threshold"),
+                   help="our stopping criterion's inlier count (estimate_* stopping_inliers; "
+                   "default: the estimator's)")
     p.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
                    help="an extra variant of ours, ours_NAME, with these estimate_* keyword "
                    "arguments over the defaults (numbers or strings), e.g. "
@@ -230,14 +232,12 @@ def main(argv=None) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     outliers = [float(s) for s in args.outliers.split(",")]
     peers = [s for s in args.peers.split(",") if s]
-    ours = {f"ours_{v}": dict(local_optimization=v, max_iterations=args.max_iterations,
-                                   stopping_inliers=args.stopping_inliers)
-            for v in args.ours.split(",") if v}
+    common = {k: v for k, v in (("max_iterations", args.max_iterations),
+                                ("stopping_inliers", args.stopping_inliers)) if v is not None}
+    ours = {f"ours_{v}": dict(common, local_optimization=v) for v in args.ours.split(",") if v}
     for spec in args.variant:
         name, _, kv = spec.partition(":")
-        ours[f"ours_{name}"] = dict(max_iterations=args.max_iterations,
-                                    stopping_inliers=args.stopping_inliers)
-        ours[f"ours_{name}"].update(_parse_options(kv))
+        ours[f"ours_{name}"] = dict(common, **_parse_options(kv))
     methods = list(ours) + peers
     reused = [s for s in args.reuse_peers.split(",") if s]
     previous = {}
@@ -256,7 +256,7 @@ def main(argv=None) -> int:
     for n in sizes:
         for kind in ("E", "F") if args.f_cases else ("E",):
             run_ours(synthetic_pair(warm, n, 0.5, calibrated=kind == "E"), kind,
-                     max_iterations=600)
+                     max_iterations=600, min_iterations=50)
     compile_s = time.perf_counter() - t0
     print(f"warm-up (compilation) {compile_s:.1f} s", file=sys.stderr, flush=True)
 

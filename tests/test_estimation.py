@@ -188,6 +188,8 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, threshold_px=-1)
     with pytest.raises(InputError, match="stopping_inliers"):
         estimate_fundamental(x, x, stopping_inliers="all")
+    with pytest.raises(InputError, match="trials_factor"):
+        estimate_fundamental(x, x, trials_factor=0.0)
 
 
 def test_magsac_tables_match_the_jax_kernel():
@@ -249,3 +251,29 @@ def test_estimator_rows_in_evaluation_beside_the_pool_rows():
     assert again.index == pool_row.index and again.err_R == pool_row.err_R
     with pytest.raises(InputError, match="weights"):
         ctx.run("estimator_fsnet_candidates")
+
+
+def test_bail_out_abandons_only_models_below_the_best_quality():
+    from fsnet_jax.estimation.scoring import BAIL_MIN_POINTS, BatchScorer
+
+    pair = synthetic_pair(np.random.default_rng(4), 600, 0.5, calibrated=False)
+    rng = np.random.default_rng(1)
+    F = np.stack([pair["F"]] + [pair["F"] + s * rng.normal(size=(3, 3)) * np.abs(pair["F"])
+                                for s in np.geomspace(1e-4, 1.0, 63)])
+    scorer = BatchScorer(pair["kpts0"], pair["kpts1"], 3.0, 1.0)
+    full, support = scorer.score(F)
+    bailed, support_b = scorer.score(F, bail_quality=full[0])
+    kept = np.isfinite(bailed)
+    assert kept[0] and 10 < (~kept).sum() < 63  # the true model stays; the far ones bail
+    np.testing.assert_array_equal(bailed[kept], full[kept])
+    np.testing.assert_array_equal(support_b[kept], support[kept])
+    assert np.all(full[~kept] < full[0])
+    # Too few correspondences: no bail-out at all.
+    small = BatchScorer(pair["kpts0"][: BAIL_MIN_POINTS - 1], pair["kpts1"][: BAIL_MIN_POINTS - 1],
+                        3.0)
+    assert np.all(np.isfinite(small.score(F, bail_quality=1e9)[0]))
+    # The estimator gives the same pose with and without it.
+    p = synthetic_pair(np.random.default_rng([0, 0, 500, 50, 0]), 500, 0.5)
+    a = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"], bail_out=True)
+    b = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"], bail_out=False)
+    assert _pose_error(a, p) < 1.0 and abs(_pose_error(a, p) - _pose_error(b, p)) < 0.1

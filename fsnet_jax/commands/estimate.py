@@ -33,7 +33,9 @@ def register(subparsers) -> None:
     p.add_argument("--threshold", type=float, default=1.0,
                    help="inlier threshold on the Sampson distance, pixels (default 1)")
     p.add_argument("--confidence", type=float, default=0.9999, help="RANSAC confidence")
-    p.add_argument("--max-iterations", type=int, default=10000, help="most minimal samples")
+    p.add_argument("--max-iterations", type=int,
+                   help="most minimal samples (default: the estimator's, "
+                   "fsnet_jax.estimation.estimator.DEFAULT_MAX_ITERATIONS)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     p.add_argument("--no-prosac", action="store_true",
                    help="sample uniformly even when the matches have scores")
@@ -54,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         sift_correspondences_rgb,
     )
     from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+    from fsnet_jax.estimation.estimator import DEFAULT_MIN_ITERATIONS
     from fsnet_jax.preprocessing import read_image
 
     if (args.K_a is None) != (args.K_b is None):
@@ -62,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--method {args.method} needs --weights (an FSNet checkpoint)")
     if args.plot and Path(args.plot).suffix.lower() not in (".jpg", ".jpeg", ".png"):
         raise InputError(f"--plot {args.plot}: expected a .jpg or .png file name")
-    if args.max_iterations < 1:
+    if args.max_iterations is not None and args.max_iterations < 1:
         raise InputError(f"--max-iterations: expected >= 1, got {args.max_iterations}")
     K0 = read_matrix(args.K_a, (3, 3), "intrinsics") if args.K_a else None
     K1 = read_matrix(args.K_b, (3, 3), "intrinsics") if args.K_b else None
@@ -85,8 +88,10 @@ def run(args: argparse.Namespace) -> int:
         scorer = FSNetScorer(config, variables)
     kwargs = dict(image0=image_a, image1=image_b, scorer=scorer, method=args.method,
                   match_scores=None if args.no_prosac else scores, threshold_px=args.threshold,
-                  confidence=args.confidence, max_iterations=args.max_iterations,
-                  min_iterations=min(50, args.max_iterations), seed=args.seed)
+                  confidence=args.confidence, seed=args.seed)
+    if args.max_iterations is not None:
+        kwargs.update(max_iterations=args.max_iterations,
+                      min_iterations=min(DEFAULT_MIN_ITERATIONS, args.max_iterations))
     try:
         if K0 is not None:
             result = estimate_relative_pose(kpts0, kpts1, K0, K1, **kwargs)

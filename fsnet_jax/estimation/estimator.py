@@ -1,18 +1,19 @@
 """Two-view estimation from matches: `estimate_relative_pose` (E) and `estimate_fundamental` (F).
 
-The loop (one pair per call, NumPy + the jitted MAGSAC++ kernel):
+The loop (one pair per call, NumPy + compiled numba kernels):
 1. Minimal samples are drawn in vectorised batches (uniform, or PROSAC order when match scores
    are given) and solved by the batched 5-point / 7-point solvers (`estimation.solvers`).
-2. Every solution is scored with MAGSAC++ (`estimation.scoring`, the jitted kernel) on the pixel
-   Sampson distance; each time a batch holds a model better than the best so far, local
-   optimisation (a few MAGSAC++-weighted IRLS / Levenberg-Marquardt steps over all
-   correspondences, sigma-consensus++ style; `estimation.refinement`) polishes it.
+2. Every solution is scored with MAGSAC++ (`estimation.scoring`) on the pixel Sampson distance,
+   with a bail-out test against the best model so far from 256 correspondences on; each time a
+   batch holds a model better than the best so far, local optimisation (a few MAGSAC++-weighted
+   IRLS / Levenberg-Marquardt steps over all correspondences, sigma-consensus++ style;
+   `estimation.refinement`) polishes it.
 3. Sampling stops when the standard confidence criterion is met,
-   1 - (1 - w^s)^k >= confidence, with w the share of correspondences within tau_max of the best
-   model (as MAGSAC++ does; within threshold_px, as poselib does, with
-   stopping_inliers="threshold") and k the minimal samples drawn, within [min_iterations,
-   max_iterations]. With PROSAC, w may also be the share among the top-scored points that the
-   draws come from (at least 20 s of them).
+   1 - (1 - w^s)^k >= confidence, with w the share of correspondences within threshold_px of
+   the best model (as poselib counts; within tau_max, as MAGSAC++ does, with
+   stopping_inliers="tau") and k the minimal samples drawn (times trials_factor), within
+   [min_iterations, max_iterations]. With PROSAC, w may also be the share among the top-scored
+   points that the draws come from (at least 20 s of them).
 4. The best model gets a final robust Levenberg-Marquardt over all correspondences; the
    reported inliers are those within `threshold_px` (Sampson, pixels), and for E the pose is the
    decomposition whose triangulated *inliers* lie in front of both cameras.
@@ -58,6 +59,10 @@ DEFAULT_CANDIDATES = {"F": 10, "E": 20}
 # The paper's correspondence filter hands pairs with 0-100 correspondences to FSNet.
 CORRESP_FILTER_MAX = 100
 STOPPING_INLIERS = ("tau", "threshold")
+# The sampling budget (BENCHMARKS.md, issue 10: chosen by measurement against poselib, whose
+# defaults are 1000 / 100000 samples).
+DEFAULT_MIN_ITERATIONS = 50
+DEFAULT_MAX_ITERATIONS = 100_000
 
 
 @dataclasses.dataclass
@@ -276,7 +281,7 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
                       confidence: float, min_iterations: int, max_iterations: int,
                       batch_size: int, lo_iterations: int, local_optimization: str,
                       keep_candidates: int, keep_sampled: int,
-                      trials_factor: float = 1.0) -> _LoopResult:
+                      trials_factor: float = 1.0, bail_out: bool = True) -> _LoopResult:
     m = len(prob.x0)
     s = prob.sample_size
     schedule = prosac_schedule(m, s) if order is not None else None
@@ -307,7 +312,10 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
         if n_sampled < keep_sampled:
             sampled.append(models[: keep_sampled - n_sampled])
             n_sampled += len(sampled[-1])
-        scores, supports = prob.scorer.score(prob.pixel(models))
+        # The bail-out test only for plain MAGSAC++: FSNet's candidates need every score.
+        scores, supports = prob.scorer.score(
+            prob.pixel(models), bail_quality=best_q if (bail_out and keep_candidates <= 1)
+            else None)
         if keep_candidates > 1:
             top = np.argsort(-scores, kind="stable")[:keep_candidates]
         else:
@@ -380,7 +388,8 @@ def _failure(kind, method, m, reason, iterations, threshold_px, seed, timings, r
 def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method, match_scores,
               threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
               batch_size, lo_iterations, local_optimization, final_iterations, num_candidates,
-              fsnet_max_hypotheses, stopping_inliers, trials_factor) -> TwoViewEstimate:
+              fsnet_max_hypotheses, stopping_inliers, trials_factor,
+              bail_out) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
     x1 = _points(kpts1, "kpts1")
@@ -432,9 +441,6 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         x1n=normalize_points(x1, K1) if kind == "E" else None,
         tau_px=float(tau_factor * threshold_px), threshold_px=float(threshold_px),
         scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px), support_px),
-        # "threshold" (poselib's count) draws 4-8x more samples at 50 % outliers: E AUC@10
-        # 60/50 % 0.711 -> 0.860 but 25/50 % 0.721 -> 0.632 and the median time 3.6x poselib's
-        # (BENCHMARKS.md), so "tau" stays the default until the 5-point solver is faster.
         support_px=support_px)
     rng = np.random.default_rng(seed)
     order = None if scores is None else np.argsort(-scores, kind="stable")
@@ -444,7 +450,7 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         int(lo_iterations), local_optimization,
         keep_candidates=k_candidates if use_fsnet else 1,
         keep_sampled=int(fsnet_max_hypotheses) if (use_fsnet and method == "fsnet") else 0,
-        trials_factor=float(trials_factor))
+        trials_factor=float(trials_factor), bail_out=bool(bail_out))
     timings.update(loop.timings)
     if loop.best is None:
         timings["total"] = time.perf_counter() - t_start
@@ -514,14 +520,17 @@ _DOC_ARGS = """
       confidence: stop once an all-inlier sample was drawn with this probability.
       min_iterations, max_iterations: bounds on the number of minimal samples.
       seed: the random generator's seed; the same seed gives the same result.
-      tau_factor: MAGSAC++ tau_max = tau_factor * threshold_px (also the support threshold of
-        the stopping criterion by default).
+      tau_factor: MAGSAC++ tau_max = tau_factor * threshold_px.
       stopping_inliers: which correspondences are the inlier share w of the stopping criterion:
-        "tau" (within tau_max, MAGSAC++'s count; the default) or "threshold" (within
-        threshold_px, poselib's: many more samples where inliers are few, BENCHMARKS.md).
+        "threshold" (within threshold_px, poselib's count; the default) or "tau" (within
+        tau_max, MAGSAC++'s: it over-states the share of accurate inliers with 1 px noise and
+        stops several times earlier where inliers are few, BENCHMARKS.md).
       trials_factor: the confidence criterion's sample count is multiplied by this (poselib's
         dyn_num_trials_mult): the inlier share of the best model so far over-states that of
         an all-inlier sample accurate enough to find it.
+      bail_out: abandon scoring a sampled model once a random subset of the correspondences
+        shows it is unlikely to beat the best so far (Capel's bail-out test; from 256
+        correspondences on, method "magsac" only; `estimation.scoring`).
       batch_size: minimal samples solved per vectorised batch.
       lo_iterations: LM steps of each local optimisation (0: none).
       local_optimization: "irls" (sigma-consensus++ style MAGSAC++-weighted LM over all
@@ -544,11 +553,12 @@ _DOC_ARGS = """
 def estimate_relative_pose(
     kpts0: Any, kpts1: Any, K0: Any, K1: Any, *, image0: Any = None, image1: Any = None,
     scorer: Any = None, method: str = "magsac", match_scores: Any = None,
-    threshold_px: float = 1.0, confidence: float = 0.9999, min_iterations: int = 50,
-    max_iterations: int = 10000, seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
+    threshold_px: float = 1.0, confidence: float = 0.9999,
+    min_iterations: int = DEFAULT_MIN_ITERATIONS, max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
-    stopping_inliers: str = "tau", trials_factor: float = 1.0,
+    stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -562,17 +572,18 @@ def estimate_relative_pose(
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
-        trials_factor=trials_factor)
+        trials_factor=trials_factor, bail_out=bail_out)
 
 
 def estimate_fundamental(
     kpts0: Any, kpts1: Any, *, image0: Any = None, image1: Any = None, scorer: Any = None,
     method: str = "magsac", match_scores: Any = None, threshold_px: float = 1.0,
-    confidence: float = 0.9999, min_iterations: int = 50, max_iterations: int = 10000,
+    confidence: float = 0.9999, min_iterations: int = DEFAULT_MIN_ITERATIONS,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
     seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
     local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
-    stopping_inliers: str = "tau", trials_factor: float = 1.0,
+    stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -583,7 +594,7 @@ def estimate_fundamental(
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
-        trials_factor=trials_factor)
+        trials_factor=trials_factor, bail_out=bail_out)
 
 
 estimate_relative_pose.__doc__ += _DOC_ARGS

@@ -50,22 +50,41 @@ def quality_tables(k: float = MAGSAC_K, n: int = MAGSAC_DOF,
     return q, w
 
 
+BAIL_BLOCK = 64
+BAIL_SIGMAS = 3.0
+# Bail-out pays from this many correspondences on (measured on 2000-point pairs; below, the
+# check is most of the work).
+BAIL_MIN_POINTS = 256
+
+
 # No nnan / ninf: a non-finite residual must stay non-finite (and then count nowhere).
 @numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "arcp", "afn"})
-def _quality_kernel(F, x0, x1, inv_tau2, table_sq, support2, quality, support):  # pragma: no cover
+def _quality_kernel(F, x0, x1, inv_tau2, table_sq, support2, bail_quality,
+                    quality, support):  # pragma: no cover - compiled
     """quality[h] = sum_m q(r_hm^2 / tau^2), support[h] = #{m : r_hm^2 < support2}.
 
     On squared Sampson distances (no square root; table_sq is q on a grid of u^2), which with
     fastmath reductions halves the time per (model, correspondence) (measured: 24 -> 12 ns).
+    With bail_quality > 0 (the best quality so far; the points in random order), a model is
+    abandoned (quality -inf) after a block of BAIL_BLOCK points once its partial sum falls
+    BAIL_SIGMAS standard deviations below the share a model of bail_quality would have
+    there (Capel's bail-out test; each q is in [0, 1], so the partial sum's variance is at most
+    its mean).
     """
     last = table_sq.shape[0] - 1
+    n = x0.shape[0]
     for h in range(F.shape[0]):
         f00, f01, f02 = F[h, 0, 0], F[h, 0, 1], F[h, 0, 2]
         f10, f11, f12 = F[h, 1, 0], F[h, 1, 1], F[h, 1, 2]
         f20, f21, f22 = F[h, 2, 0], F[h, 2, 1], F[h, 2, 2]
         total = 0.0
         count = 0
-        for m in range(x0.shape[0]):
+        for m in range(n):
+            if bail_quality > 0.0 and m >= 2 * BAIL_BLOCK and m % BAIL_BLOCK == 0:
+                expected = bail_quality * m / n
+                if total < expected - BAIL_SIGMAS * np.sqrt(expected):
+                    total = -np.inf
+                    break
             u0, v0, u1, v1 = x0[m, 0], x0[m, 1], x1[m, 0], x1[m, 1]
             l0 = f00 * u0 + f01 * v0 + f02  # F x0
             l1 = f10 * u0 + f11 * v0 + f12
@@ -91,20 +110,30 @@ class BatchScorer:
                  support_px: float | None = None):
         """kpts0, kpts1: [M, 2] pixels; tau_px: MAGSAC++ tau_max; support_px: the threshold of
         the support count (default tau_px)."""
-        self.x0 = np.ascontiguousarray(kpts0, np.float64)
-        self.x1 = np.ascontiguousarray(kpts1, np.float64)
+        # A fixed random order (qualities and counts do not depend on it): the bail-out test
+        # sees a random subset first.
+        order = np.random.default_rng(0).permutation(len(kpts0))
+        self.x0 = np.ascontiguousarray(np.asarray(kpts0, np.float64)[order])
+        self.x1 = np.ascontiguousarray(np.asarray(kpts1, np.float64)[order])
         self.tau = float(tau_px)
         self.support_px = float(tau_px if support_px is None else support_px)
         self.table_sq = np.ascontiguousarray(quality_tables(squared=True)[0], np.float64)
 
-    def score(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def score(self, F: np.ndarray, bail_quality: float | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
         """[H, 3, 3] models (any scale; the Sampson distance is scale-free) -> quality [H]
-        (higher is better) and support [H] (int: correspondences within support_px)."""
+        (higher is better) and support [H] (int: correspondences within support_px).
+
+        bail_quality: the best quality so far; models that a bail-out test finds unlikely to
+        reach it get quality -inf (only from BAIL_MIN_POINTS correspondences on).
+        """
         F = np.ascontiguousarray(F, np.float64).reshape(-1, 3, 3)
         quality = np.empty(len(F))
         support = np.empty(len(F), np.int64)
+        bail = (float(bail_quality) if bail_quality is not None and len(self.x0) >= BAIL_MIN_POINTS
+                and np.isfinite(bail_quality) else 0.0)
         _quality_kernel(F, self.x0, self.x1, 1.0 / self.tau**2, self.table_sq,
-                        self.support_px**2, quality, support)
+                        self.support_px**2, bail, quality, support)
         return quality, support
 
     def __call__(self, F: np.ndarray) -> np.ndarray:
