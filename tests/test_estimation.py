@@ -19,6 +19,7 @@ from fsnet_jax.estimation.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
 from fsnet_jax.geometry.two_view import (
     normalize_points,
+    pose_errors_of_fundamentals,
     rotation_error_deg,
     translation_error_deg,
 )
@@ -190,6 +191,8 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, stopping_inliers="all")
     with pytest.raises(InputError, match="trials_factor"):
         estimate_fundamental(x, x, trials_factor=0.0)
+    with pytest.raises(InputError, match="final_starts"):
+        estimate_fundamental(x, x, final_starts=0)
 
 
 def test_magsac_tables_match_the_jax_kernel():
@@ -277,3 +280,20 @@ def test_bail_out_abandons_only_models_below_the_best_quality():
     a = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"], bail_out=True)
     b = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"], bail_out=False)
     assert _pose_error(a, p) < 1.0 and abs(_pose_error(a, p) - _pose_error(b, p)) < 0.1
+
+
+def test_final_refinement_from_earlier_bests_keeps_the_better_optimum():
+    # The last best of this pair polishes into a worse local optimum (2.4 degrees) than one 64
+    # samples earlier (0.2): the final LM from the last three bests keeps the better one.
+    pair = synthetic_pair(np.random.default_rng([0, 1, 2000, 20, 3]), 2000, 0.2,
+                          calibrated=False)
+    one = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_starts=1)
+    three = estimate_fundamental(pair["kpts0"], pair["kpts1"])
+    assert three.model_score >= one.model_score
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
+    inl = pair["is_inlier"]
+    errors = [max(e[0] for e in pose_errors_of_fundamentals(
+        r.F, pair["K0"], pair["K1"], pair["kpts0"][inl], pair["kpts1"][inl], T))
+        for r in (one, three)]
+    assert errors[1] < 1.0 < errors[0]

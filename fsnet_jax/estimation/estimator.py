@@ -275,6 +275,7 @@ class _LoopResult:
     candidates: list  # [(quality, model)] best of each batch, for the FSNet candidate filter
     sampled: list  # [H, 3, 3] arrays of the first sampled hypotheses (method "fsnet")
     timings: dict
+    previous_bests: list  # the models that were best before `best` (oldest first)
 
 
 def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarray | None,
@@ -287,6 +288,7 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
     schedule = prosac_schedule(m, s) if order is not None else None
     timings = {"sampling": 0.0, "solving": 0.0, "scoring": 0.0, "local_optimization": 0.0}
     best, best_q, best_support = None, -np.inf, 0
+    previous_bests: list = []
     drawn, refinements = 0, 0
     candidates: list = []
     sampled: list = []
@@ -327,6 +329,8 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
         q, support = float(scores[top[0]]), int(supports[top[0]])
         candidates.append((q, models[top[0]]))
         if q > best_q:
+            if best is not None:
+                previous_bests.append(best)
             best, best_q, best_support = models[top[0]], q, support
             if lo_iterations > 0:
                 refined = _local_optimization(prob, best, local_optimization, lo_iterations,
@@ -345,7 +349,8 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
                 needed = min(needed, trials_factor * _required_samples(
                     float(np.mean(r_top < prob.support_px)), s, confidence))
         timings["local_optimization"] += time.perf_counter() - t3
-    return _LoopResult(best, best_q, drawn, refinements, candidates, sampled, timings)
+    return _LoopResult(best, best_q, drawn, refinements, candidates, sampled, timings,
+                       previous_bests)
 
 
 def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations: int,
@@ -389,7 +394,7 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
               threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
               batch_size, lo_iterations, local_optimization, final_iterations, num_candidates,
               fsnet_max_hypotheses, stopping_inliers, trials_factor,
-              bail_out) -> TwoViewEstimate:
+              bail_out, final_starts) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
     x1 = _points(kpts1, "kpts1")
@@ -397,6 +402,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         raise InputError(f"kpts0 and kpts1: expected the same number of correspondences, got "
                          f"{len(x0)} and {len(x1)}")
     m = len(x0)
+    if int(final_starts) < 1:
+        raise InputError(f"final_starts: expected >= 1, got {final_starts}")
     if not (np.isfinite(trials_factor) and trials_factor > 0):
         raise InputError(f"trials_factor: expected a positive number, got {trials_factor}")
     if stopping_inliers not in STOPPING_INLIERS:
@@ -471,17 +478,24 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         timings["fsnet"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    # F's 7-parameter Sampson cost is flat along directions that still move the pose: its final
-    # LM runs to a tight tolerance (measured on 200/20 % F pairs: pose errors 2.8 -> 1.6 and
-    # 3.2 -> 1.6 degrees); E converges in the default steps.
-    model, _ = robust_lm(start, prob.x0h, prob.x1h, kind, prob.tau_px, K0, K1,
-                         iterations=int(final_iterations) * (1 if kind == "E" else 3),
-                         rel_tol=REL_TOL if kind == "E" else 1e-10)
-    # The final LM only moves downhill from its start; keep the start if it scores better.
-    q_model, _ = prob.quality(model)
-    q_start, _ = prob.quality(start)
-    if q_start > q_model:
-        model, q_model = start, q_start
+    # The final LM from the best model and (MAGSAC++ alone) the ones that were best before it:
+    # a later sample with a higher score can polish into a worse local optimum than an earlier
+    # best (measured: one 2000/20 % F pair, 2.39 degrees from the last best against 0.20 from
+    # the best of 64 samples earlier).
+    starts = [start] if use_fsnet else [start] + loop.previous_bests[::-1][: final_starts - 1]
+    model, q_model = start, -np.inf
+    for begin in starts:
+        # F's 7-parameter Sampson cost is flat along directions that still move the pose: its
+        # final LM runs to a tight tolerance (measured on 200/20 % F pairs: pose errors 2.8 ->
+        # 1.6 and 3.2 -> 1.6 degrees); E converges in the default steps.
+        fit, _ = robust_lm(begin, prob.x0h, prob.x1h, kind, prob.tau_px, K0, K1,
+                           iterations=int(final_iterations) * (1 if kind == "E" else 3),
+                           rel_tol=REL_TOL if kind == "E" else 1e-10)
+        # The final LM only moves downhill from its start; keep the start if it scores better.
+        for cand in (fit, begin):
+            q_cand, _ = prob.quality(cand)
+            if q_cand > q_model:
+                model, q_model = cand, q_cand
     r = prob.residuals(model)
     inliers = r < threshold_px
     n_in = int(inliers.sum())
@@ -538,6 +552,9 @@ _DOC_ARGS = """
         (inner RANSAC on non-minimal samples of the inliers).
       final_iterations: LM steps of the final refinement over all correspondences (three times
         as many, to a tighter tolerance, for F).
+      final_starts: the final refinement starts from the best model and the final_starts - 1
+        models that were best before it (method "magsac"), and keeps the highest MAGSAC++
+        quality.
       num_candidates: models FSNet rescores ("fsnet_candidates"; default 20 for E, 10 for F).
       fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
 
@@ -559,6 +576,7 @@ def estimate_relative_pose(
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
+    final_starts: int = 3,
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -572,7 +590,7 @@ def estimate_relative_pose(
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
-        trials_factor=trials_factor, bail_out=bail_out)
+        trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts)
 
 
 def estimate_fundamental(
@@ -584,6 +602,7 @@ def estimate_fundamental(
     local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
+    final_starts: int = 3,
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -594,7 +613,7 @@ def estimate_fundamental(
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
-        trials_factor=trials_factor, bail_out=bail_out)
+        trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts)
 
 
 estimate_relative_pose.__doc__ += _DOC_ARGS
