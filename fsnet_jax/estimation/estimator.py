@@ -355,7 +355,8 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
 
 def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations: int,
                          local_optimization: str, rng: np.random.Generator) -> list[np.ndarray]:
-    """The k best distinct models after local optimisation (distinct: different inlier sets)."""
+    """The k best distinct models after local optimisation (distinct: inlier sets that share
+    less than 80 % of the smaller one)."""
     out: list[np.ndarray] = []
     masks: list[np.ndarray] = []
     for _, model in sorted(candidates, key=lambda c: -c[0]):
@@ -363,8 +364,12 @@ def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations
             break
         mask = prob.residuals(model) < prob.threshold_px
         # Models explaining (almost) the same inliers are one model to FSNet; polishing them
-        # would converge to the same local optimum.
-        if any(np.sum(mask & m0) >= 0.9 * max(np.sum(mask | m0), 1) for m0 in masks):
+        # would converge to the same local optimum. The overlap is measured on the smaller set:
+        # with the longer sampling of the threshold stopping count, 20 partial fits of one
+        # motion (Jaccard overlaps < 0.9 with each other) filled the k slots and left the
+        # second motion out (the two-motion pair of tests/test_estimation_fsnet.py).
+        if any(np.sum(mask & m0) >= 0.8 * max(min(np.sum(mask), np.sum(m0)), 1)
+               for m0 in masks):
             continue
         out.append(_local_optimization(prob, model, local_optimization, lo_iterations, rng))
         masks.append(mask)
