@@ -195,7 +195,7 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, final_starts=0)
 
 
-def test_magsac_tables_match_the_jax_kernel():
+def test_magsac_tables_and_batch_scorer_match_the_jax_loss():
     import jax
     import jax.numpy as jnp
     from jax.scipy.special import gamma, gammaincc
@@ -222,7 +222,7 @@ def test_magsac_tables_match_the_jax_kernel():
                                       magsac_weight(u, 1.0)))(u)
     np.testing.assert_allclose(q[::97], 1.0 - np.asarray(loss), atol=1e-5)
     np.testing.assert_allclose(w[::97][:-1], np.asarray(weight)[:-1], rtol=1e-4, atol=1e-4)
-    # The jitted batch kernel sums the same per-correspondence quality as the NumPy lookup.
+    # The compiled batch scorer sums the same per-correspondence quality as the NumPy lookup.
     pair = synthetic_pair(np.random.default_rng(0), 100, 0.3, calibrated=False)
     F = np.stack([pair["F"], pair["F"] + 1e-4])
     ours = BatchScorer(pair["kpts0"], pair["kpts1"], 3.0)(F)
