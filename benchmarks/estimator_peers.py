@@ -185,6 +185,20 @@ def paired_bootstrap(ours: np.ndarray, peer: np.ndarray, rng, draws: int = 2000)
     return float(np.percentile(diffs, 2.5)), float(np.percentile(diffs, 97.5))
 
 
+def _parse_options(spec: str) -> dict:
+    """'a=1,b=x' -> {'a': 1, 'b': 'x'} (ints, then floats, else strings)."""
+    out = {}
+    for item in filter(None, spec.split(",")):
+        key, _, value = item.partition("=")
+        for cast in (int, float, str):
+            try:
+                out[key.strip()] = cast(value)
+                break
+            except ValueError:
+                continue
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", default="25,60,200,500,2000")
@@ -193,9 +207,15 @@ def main(argv=None) -> int:
     p.add_argument("--f-cases", type=int, default=5, help="F pairs per regime (0: no F variant)")
     p.add_argument("--peers", default=",".join(PEERS))
     p.add_argument("--ours", default="irls", help="comma list of our variants: irls, lo-ransac")
-    p.add_argument("--max-iterations", type=int, default=10000)
-    p.add_argument("--stopping-inliers", default="tau", choices=("tau", "threshold"),
-                   help="our stopping criterion's inlier count (estimate_* stopping_inliers)")
+    p.add_argument("--max-iterations", type=int,
+                   help="our most minimal samples (default: the estimator's)")
+    p.add_argument("--stopping-inliers", choices=("tau", "threshold"),
+                   help="our stopping criterion's inlier count (estimate_* stopping_inliers; "
+                   "default: the estimator's)")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                   help="an extra variant of ours, ours_NAME, with these estimate_* keyword "
+                   "arguments over the defaults (numbers or strings), e.g. "
+                   "'thr:stopping_inliers=threshold,min_iterations=1000'; repeatable")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fsnet-weights", help="also time method fsnet_candidates with these FSNet "
                    "weights on --fsnet-cases pairs per E regime (random images: with weights not "
@@ -212,9 +232,12 @@ def main(argv=None) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     outliers = [float(s) for s in args.outliers.split(",")]
     peers = [s for s in args.peers.split(",") if s]
-    ours = {f"ours_{v}": dict(local_optimization=v, max_iterations=args.max_iterations,
-                                   stopping_inliers=args.stopping_inliers)
-            for v in args.ours.split(",")}
+    common = {k: v for k, v in (("max_iterations", args.max_iterations),
+                                ("stopping_inliers", args.stopping_inliers)) if v is not None}
+    ours = {f"ours_{v}": dict(common, local_optimization=v) for v in args.ours.split(",") if v}
+    for spec in args.variant:
+        name, _, kv = spec.partition(":")
+        ours[f"ours_{name}"] = dict(common, **_parse_options(kv))
     methods = list(ours) + peers
     reused = [s for s in args.reuse_peers.split(",") if s]
     previous = {}
@@ -233,7 +256,7 @@ def main(argv=None) -> int:
     for n in sizes:
         for kind in ("E", "F") if args.f_cases else ("E",):
             run_ours(synthetic_pair(warm, n, 0.5, calibrated=kind == "E"), kind,
-                     max_iterations=600)
+                     max_iterations=600, min_iterations=50)
     compile_s = time.perf_counter() - t0
     print(f"warm-up (compilation) {compile_s:.1f} s", file=sys.stderr, flush=True)
 

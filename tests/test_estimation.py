@@ -19,6 +19,7 @@ from fsnet_jax.estimation.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
 from fsnet_jax.geometry.two_view import (
     normalize_points,
+    pose_errors_of_fundamentals,
     rotation_error_deg,
     translation_error_deg,
 )
@@ -188,9 +189,13 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, threshold_px=-1)
     with pytest.raises(InputError, match="stopping_inliers"):
         estimate_fundamental(x, x, stopping_inliers="all")
+    with pytest.raises(InputError, match="trials_factor"):
+        estimate_fundamental(x, x, trials_factor=0.0)
+    with pytest.raises(InputError, match="final_starts"):
+        estimate_fundamental(x, x, final_starts=0)
 
 
-def test_magsac_tables_match_the_jax_kernel():
+def test_magsac_tables_and_batch_scorer_match_the_jax_loss():
     import jax
     import jax.numpy as jnp
     from jax.scipy.special import gamma, gammaincc
@@ -217,7 +222,7 @@ def test_magsac_tables_match_the_jax_kernel():
                                       magsac_weight(u, 1.0)))(u)
     np.testing.assert_allclose(q[::97], 1.0 - np.asarray(loss), atol=1e-5)
     np.testing.assert_allclose(w[::97][:-1], np.asarray(weight)[:-1], rtol=1e-4, atol=1e-4)
-    # The jitted batch kernel sums the same per-correspondence quality as the NumPy lookup.
+    # The compiled batch scorer sums the same per-correspondence quality as the NumPy lookup.
     pair = synthetic_pair(np.random.default_rng(0), 100, 0.3, calibrated=False)
     F = np.stack([pair["F"], pair["F"] + 1e-4])
     ours = BatchScorer(pair["kpts0"], pair["kpts1"], 3.0)(F)
@@ -249,3 +254,46 @@ def test_estimator_rows_in_evaluation_beside_the_pool_rows():
     assert again.index == pool_row.index and again.err_R == pool_row.err_R
     with pytest.raises(InputError, match="weights"):
         ctx.run("estimator_fsnet_candidates")
+
+
+def test_bail_out_abandons_only_models_below_the_best_quality():
+    from fsnet_jax.estimation.scoring import BAIL_MIN_POINTS, BatchScorer
+
+    pair = synthetic_pair(np.random.default_rng(4), 600, 0.5, calibrated=False)
+    rng = np.random.default_rng(1)
+    F = np.stack([pair["F"]] + [pair["F"] + s * rng.normal(size=(3, 3)) * np.abs(pair["F"])
+                                for s in np.geomspace(1e-4, 1.0, 63)])
+    scorer = BatchScorer(pair["kpts0"], pair["kpts1"], 3.0, 1.0)
+    full, support = scorer.score(F)
+    bailed, support_b = scorer.score(F, bail_quality=full[0])
+    kept = np.isfinite(bailed)
+    assert kept[0] and 10 < (~kept).sum() < 63  # the true model stays; the far ones bail
+    np.testing.assert_array_equal(bailed[kept], full[kept])
+    np.testing.assert_array_equal(support_b[kept], support[kept])
+    assert np.all(full[~kept] < full[0])
+    # Too few correspondences: no bail-out at all.
+    small = BatchScorer(pair["kpts0"][: BAIL_MIN_POINTS - 1], pair["kpts1"][: BAIL_MIN_POINTS - 1],
+                        3.0)
+    assert np.all(np.isfinite(small.score(F, bail_quality=1e9)[0]))
+    # The estimator gives the same pose with and without it.
+    p = synthetic_pair(np.random.default_rng([0, 0, 500, 50, 0]), 500, 0.5)
+    a = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"], bail_out=True)
+    b = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"], bail_out=False)
+    assert _pose_error(a, p) < 1.0 and abs(_pose_error(a, p) - _pose_error(b, p)) < 0.1
+
+
+def test_final_refinement_from_earlier_bests_keeps_the_better_optimum():
+    # The last best of this pair polishes into a worse local optimum (2.4 degrees) than one 64
+    # samples earlier (0.2): the final LM from the last three bests keeps the better one.
+    pair = synthetic_pair(np.random.default_rng([0, 1, 2000, 20, 3]), 2000, 0.2,
+                          calibrated=False)
+    one = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_starts=1)
+    three = estimate_fundamental(pair["kpts0"], pair["kpts1"])
+    assert three.model_score >= one.model_score
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
+    inl = pair["is_inlier"]
+    errors = [max(e[0] for e in pose_errors_of_fundamentals(
+        r.F, pair["K0"], pair["K1"], pair["kpts0"][inl], pair["kpts1"][inl], T))
+        for r in (one, three)]
+    assert errors[1] < 1.0 < errors[0]

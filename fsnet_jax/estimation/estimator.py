@@ -1,18 +1,19 @@
 """Two-view estimation from matches: `estimate_relative_pose` (E) and `estimate_fundamental` (F).
 
-The loop (one pair per call, NumPy + the jitted MAGSAC++ kernel):
+The loop (one pair per call, NumPy + compiled numba kernels):
 1. Minimal samples are drawn in vectorised batches (uniform, or PROSAC order when match scores
    are given) and solved by the batched 5-point / 7-point solvers (`estimation.solvers`).
-2. Every solution is scored with MAGSAC++ (`estimation.scoring`, the jitted kernel) on the pixel
-   Sampson distance; each time a batch holds a model better than the best so far, local
-   optimisation (a few MAGSAC++-weighted IRLS / Levenberg-Marquardt steps over all
-   correspondences, sigma-consensus++ style; `estimation.refinement`) polishes it.
+2. Every solution is scored with MAGSAC++ (`estimation.scoring`) on the pixel Sampson distance,
+   with a bail-out test against the best model so far from 256 correspondences on; each time a
+   batch holds a model better than the best so far, local optimisation (a few MAGSAC++-weighted
+   IRLS / Levenberg-Marquardt steps over all correspondences, sigma-consensus++ style;
+   `estimation.refinement`) polishes it.
 3. Sampling stops when the standard confidence criterion is met,
-   1 - (1 - w^s)^k >= confidence, with w the share of correspondences within tau_max of the best
-   model (as MAGSAC++ does; within threshold_px, as poselib does, with
-   stopping_inliers="threshold") and k the minimal samples drawn, within [min_iterations,
-   max_iterations]. With PROSAC, w may also be the share among the top-scored points that the
-   draws come from (at least 20 s of them).
+   1 - (1 - w^s)^k >= confidence, with w the share of correspondences within threshold_px of
+   the best model (as poselib counts; within tau_max, as MAGSAC++ does, with
+   stopping_inliers="tau") and k the minimal samples drawn (times trials_factor), within
+   [min_iterations, max_iterations]. With PROSAC, w may also be the share among the top-scored
+   points that the draws come from (at least 20 s of them).
 4. The best model gets a final robust Levenberg-Marquardt over all correspondences; the
    reported inliers are those within `threshold_px` (Sampson, pixels), and for E the pose is the
    decomposition whose triangulated *inliers* lie in front of both cameras.
@@ -39,7 +40,6 @@ from fsnet_jax.errors import InputError
 from fsnet_jax.estimation.refinement import (
     REL_TOL,
     homogeneous,
-    magsac_loss_np,
     robust_lm,
     sampson_signed_batch,
 )
@@ -59,6 +59,10 @@ DEFAULT_CANDIDATES = {"F": 10, "E": 20}
 # The paper's correspondence filter hands pairs with 0-100 correspondences to FSNet.
 CORRESP_FILTER_MAX = 100
 STOPPING_INLIERS = ("tau", "threshold")
+# The sampling budget (BENCHMARKS.md, issue 10: chosen by measurement against poselib, whose
+# defaults are 1000 / 100000 samples).
+DEFAULT_MIN_ITERATIONS = 50
+DEFAULT_MAX_ITERATIONS = 100_000
 
 
 @dataclasses.dataclass
@@ -215,9 +219,8 @@ class _Problem:
 
     def quality(self, model: np.ndarray) -> tuple[float, int]:
         """MAGSAC++ quality (float64, pixels) and the count within support_px of one model."""
-        r = np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
-        return (float(np.sum(1.0 - magsac_loss_np(r, self.tau_px))),
-                int(np.sum(r < self.support_px)))
+        q, support = self.scorer.score(self.pixel(model)[None])
+        return float(q[0]), int(support[0])
 
     def residuals(self, model: np.ndarray) -> np.ndarray:
         return np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
@@ -272,18 +275,20 @@ class _LoopResult:
     candidates: list  # [(quality, model)] best of each batch, for the FSNet candidate filter
     sampled: list  # [H, 3, 3] arrays of the first sampled hypotheses (method "fsnet")
     timings: dict
+    previous_bests: list  # the models that were best before `best` (oldest first)
 
 
 def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarray | None,
                       confidence: float, min_iterations: int, max_iterations: int,
                       batch_size: int, lo_iterations: int, local_optimization: str,
-                      keep_candidates: int,
-                      keep_sampled: int) -> _LoopResult:
+                      keep_candidates: int, keep_sampled: int,
+                      trials_factor: float = 1.0, bail_out: bool = True) -> _LoopResult:
     m = len(prob.x0)
     s = prob.sample_size
     schedule = prosac_schedule(m, s) if order is not None else None
     timings = {"sampling": 0.0, "solving": 0.0, "scoring": 0.0, "local_optimization": 0.0}
     best, best_q, best_support = None, -np.inf, 0
+    previous_bests: list = []
     drawn, refinements = 0, 0
     candidates: list = []
     sampled: list = []
@@ -309,15 +314,23 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
         if n_sampled < keep_sampled:
             sampled.append(models[: keep_sampled - n_sampled])
             n_sampled += len(sampled[-1])
-        scores = prob.scorer(prob.pixel(models))
-        top = np.argsort(-scores, kind="stable")[: max(1, keep_candidates)]
+        # The bail-out test only for plain MAGSAC++: FSNet's candidates need every score.
+        scores, supports = prob.scorer.score(
+            prob.pixel(models), bail_quality=best_q if (bail_out and keep_candidates <= 1)
+            else None)
+        if keep_candidates > 1:
+            top = np.argsort(-scores, kind="stable")[:keep_candidates]
+        else:
+            top = np.array([int(np.argmax(scores))])
         t3 = time.perf_counter()
         timings["scoring"] += t3 - t2
         for i in top[1:]:
             candidates.append((float(scores[i]), models[i]))
-        q, support = prob.quality(models[top[0]])
-        candidates.append((float(scores[top[0]]), models[top[0]]))
+        q, support = float(scores[top[0]]), int(supports[top[0]])
+        candidates.append((q, models[top[0]]))
         if q > best_q:
+            if best is not None:
+                previous_bests.append(best)
             best, best_q, best_support = models[top[0]], q, support
             if lo_iterations > 0:
                 refined = _local_optimization(prob, best, local_optimization, lo_iterations,
@@ -326,22 +339,24 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
                 q_lo, support_lo = prob.quality(refined)
                 if q_lo > best_q:
                     best, best_q, best_support = refined, q_lo, support_lo
-            needed = _required_samples(best_support / m, s, confidence)
+            needed = trials_factor * _required_samples(best_support / m, s, confidence)
             if order is not None:
                 # PROSAC draws from the top of the score order: an all-inlier sample is as
                 # likely as the best model's inlier share there (over at least 20 s points, so
                 # that a model never vouches for its own sample).
                 top = order[: min(m, max(20 * s, int(schedule_size(schedule, drawn, s))))]
                 r_top = prob.residuals(best)[top]
-                needed = min(needed, _required_samples(float(np.mean(r_top < prob.support_px)), s,
-                                                       confidence))
+                needed = min(needed, trials_factor * _required_samples(
+                    float(np.mean(r_top < prob.support_px)), s, confidence))
         timings["local_optimization"] += time.perf_counter() - t3
-    return _LoopResult(best, best_q, drawn, refinements, candidates, sampled, timings)
+    return _LoopResult(best, best_q, drawn, refinements, candidates, sampled, timings,
+                       previous_bests)
 
 
 def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations: int,
                          local_optimization: str, rng: np.random.Generator) -> list[np.ndarray]:
-    """The k best distinct models after local optimisation (distinct: different inlier sets)."""
+    """The k best distinct models after local optimisation (distinct: inlier sets that share
+    less than 80 % of the smaller one)."""
     out: list[np.ndarray] = []
     masks: list[np.ndarray] = []
     for _, model in sorted(candidates, key=lambda c: -c[0]):
@@ -349,8 +364,12 @@ def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations
             break
         mask = prob.residuals(model) < prob.threshold_px
         # Models explaining (almost) the same inliers are one model to FSNet; polishing them
-        # would converge to the same local optimum.
-        if any(np.sum(mask & m0) >= 0.9 * max(np.sum(mask | m0), 1) for m0 in masks):
+        # would converge to the same local optimum. The overlap is measured on the smaller set:
+        # with the longer sampling of the threshold stopping count, 20 partial fits of one
+        # motion (Jaccard overlaps < 0.9 with each other) filled the k slots and left the
+        # second motion out (the two-motion pair of tests/test_estimation_fsnet.py).
+        if any(np.sum(mask & m0) >= 0.8 * max(min(np.sum(mask), np.sum(m0)), 1)
+               for m0 in masks):
             continue
         out.append(_local_optimization(prob, model, local_optimization, lo_iterations, rng))
         masks.append(mask)
@@ -379,7 +398,8 @@ def _failure(kind, method, m, reason, iterations, threshold_px, seed, timings, r
 def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method, match_scores,
               threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
               batch_size, lo_iterations, local_optimization, final_iterations, num_candidates,
-              fsnet_max_hypotheses, stopping_inliers) -> TwoViewEstimate:
+              fsnet_max_hypotheses, stopping_inliers, trials_factor,
+              bail_out, final_starts) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
     x1 = _points(kpts1, "kpts1")
@@ -387,6 +407,10 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         raise InputError(f"kpts0 and kpts1: expected the same number of correspondences, got "
                          f"{len(x0)} and {len(x1)}")
     m = len(x0)
+    if int(final_starts) < 1:
+        raise InputError(f"final_starts: expected >= 1, got {final_starts}")
+    if not (np.isfinite(trials_factor) and trials_factor > 0):
+        raise InputError(f"trials_factor: expected a positive number, got {trials_factor}")
     if stopping_inliers not in STOPPING_INLIERS:
         raise InputError(f"stopping_inliers: expected one of {', '.join(STOPPING_INLIERS)}, got "
                          f"{stopping_inliers!r}")
@@ -421,17 +445,15 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
             timings["total"] = time.perf_counter() - t_start
             return _failure(kind, method, m, reason, 0, threshold_px, seed, timings)
 
+    support_px = float(threshold_px if stopping_inliers == "threshold"
+                       else tau_factor * threshold_px)
     prob = _Problem(
         kind=kind, x0=x0, x1=x1, x0h=homogeneous(x0), x1h=homogeneous(x1), K0=K0, K1=K1,
         x0n=normalize_points(x0, K0) if kind == "E" else None,
         x1n=normalize_points(x1, K1) if kind == "E" else None,
         tau_px=float(tau_factor * threshold_px), threshold_px=float(threshold_px),
-        scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px)),
-        # "threshold" (poselib's count) draws 4-8x more samples at 50 % outliers: E AUC@10
-        # 60/50 % 0.711 -> 0.860 but 25/50 % 0.721 -> 0.632 and the median time 3.6x poselib's
-        # (BENCHMARKS.md), so "tau" stays the default until the 5-point solver is faster.
-        support_px=float(threshold_px if stopping_inliers == "threshold"
-                         else tau_factor * threshold_px))
+        scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px), support_px),
+        support_px=support_px)
     rng = np.random.default_rng(seed)
     order = None if scores is None else np.argsort(-scores, kind="stable")
     k_candidates = int(num_candidates or DEFAULT_CANDIDATES[kind])
@@ -439,7 +461,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         prob, rng, order, confidence, int(min_iterations), int(max_iterations), int(batch_size),
         int(lo_iterations), local_optimization,
         keep_candidates=k_candidates if use_fsnet else 1,
-        keep_sampled=int(fsnet_max_hypotheses) if (use_fsnet and method == "fsnet") else 0)
+        keep_sampled=int(fsnet_max_hypotheses) if (use_fsnet and method == "fsnet") else 0,
+        trials_factor=float(trials_factor), bail_out=bool(bail_out))
     timings.update(loop.timings)
     if loop.best is None:
         timings["total"] = time.perf_counter() - t_start
@@ -460,17 +483,24 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         timings["fsnet"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    # F's 7-parameter Sampson cost is flat along directions that still move the pose: its final
-    # LM runs to a tight tolerance (measured on 200/20 % F pairs: pose errors 2.8 -> 1.6 and
-    # 3.2 -> 1.6 degrees); E converges in the default steps.
-    model, _ = robust_lm(start, prob.x0h, prob.x1h, kind, prob.tau_px, K0, K1,
-                         iterations=int(final_iterations) * (1 if kind == "E" else 3),
-                         rel_tol=REL_TOL if kind == "E" else 1e-10)
-    # The final LM only moves downhill from its start; keep the start if it scores better.
-    q_model, _ = prob.quality(model)
-    q_start, _ = prob.quality(start)
-    if q_start > q_model:
-        model, q_model = start, q_start
+    # The final LM from the best model and (MAGSAC++ alone) the ones that were best before it:
+    # a later sample with a higher score can polish into a worse local optimum than an earlier
+    # best (measured: one 2000/20 % F pair, 2.39 degrees from the last best against 0.20 from
+    # the best of 64 samples earlier).
+    starts = [start] if use_fsnet else [start] + loop.previous_bests[::-1][: final_starts - 1]
+    model, q_model = start, -np.inf
+    for begin in starts:
+        # F's 7-parameter Sampson cost is flat along directions that still move the pose: its
+        # final LM runs to a tight tolerance (measured on 200/20 % F pairs: pose errors 2.8 ->
+        # 1.6 and 3.2 -> 1.6 degrees); E converges in the default steps.
+        fit, _ = robust_lm(begin, prob.x0h, prob.x1h, kind, prob.tau_px, K0, K1,
+                           iterations=int(final_iterations) * (1 if kind == "E" else 3),
+                           rel_tol=REL_TOL if kind == "E" else 1e-10)
+        # The final LM only moves downhill from its start; keep the start if it scores better.
+        for cand in (fit, begin):
+            q_cand, _ = prob.quality(cand)
+            if q_cand > q_model:
+                model, q_model = cand, q_cand
     r = prob.residuals(model)
     inliers = r < threshold_px
     n_in = int(inliers.sum())
@@ -509,11 +539,17 @@ _DOC_ARGS = """
       confidence: stop once an all-inlier sample was drawn with this probability.
       min_iterations, max_iterations: bounds on the number of minimal samples.
       seed: the random generator's seed; the same seed gives the same result.
-      tau_factor: MAGSAC++ tau_max = tau_factor * threshold_px (also the support threshold of
-        the stopping criterion by default).
+      tau_factor: MAGSAC++ tau_max = tau_factor * threshold_px.
       stopping_inliers: which correspondences are the inlier share w of the stopping criterion:
-        "tau" (within tau_max, MAGSAC++'s count; the default) or "threshold" (within
-        threshold_px, poselib's: many more samples where inliers are few, BENCHMARKS.md).
+        "threshold" (within threshold_px, poselib's count; the default) or "tau" (within
+        tau_max, MAGSAC++'s: it over-states the share of accurate inliers with 1 px noise and
+        stops several times earlier where inliers are few, BENCHMARKS.md).
+      trials_factor: the confidence criterion's sample count is multiplied by this (poselib's
+        dyn_num_trials_mult): the inlier share of the best model so far over-states that of
+        an all-inlier sample accurate enough to find it.
+      bail_out: abandon scoring a sampled model once a random subset of the correspondences
+        shows it is unlikely to beat the best so far (Capel's bail-out test; from 256
+        correspondences on, method "magsac" only; `estimation.scoring`).
       batch_size: minimal samples solved per vectorised batch.
       lo_iterations: LM steps of each local optimisation (0: none).
       local_optimization: "irls" (sigma-consensus++ style MAGSAC++-weighted LM over all
@@ -521,6 +557,9 @@ _DOC_ARGS = """
         (inner RANSAC on non-minimal samples of the inliers).
       final_iterations: LM steps of the final refinement over all correspondences (three times
         as many, to a tighter tolerance, for F).
+      final_starts: the final refinement starts from the best model and the final_starts - 1
+        models that were best before it (method "magsac"), and keeps the highest MAGSAC++
+        quality.
       num_candidates: models FSNet rescores ("fsnet_candidates"; default 20 for E, 10 for F).
       fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
 
@@ -536,11 +575,13 @@ _DOC_ARGS = """
 def estimate_relative_pose(
     kpts0: Any, kpts1: Any, K0: Any, K1: Any, *, image0: Any = None, image1: Any = None,
     scorer: Any = None, method: str = "magsac", match_scores: Any = None,
-    threshold_px: float = 1.0, confidence: float = 0.9999, min_iterations: int = 50,
-    max_iterations: int = 10000, seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
+    threshold_px: float = 1.0, confidence: float = 0.9999,
+    min_iterations: int = DEFAULT_MIN_ITERATIONS, max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
-    stopping_inliers: str = "tau",
+    stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
+    final_starts: int = 3,
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -553,17 +594,20 @@ def estimate_relative_pose(
         tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
-        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers)
+        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
+        trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts)
 
 
 def estimate_fundamental(
     kpts0: Any, kpts1: Any, *, image0: Any = None, image1: Any = None, scorer: Any = None,
     method: str = "magsac", match_scores: Any = None, threshold_px: float = 1.0,
-    confidence: float = 0.9999, min_iterations: int = 50, max_iterations: int = 10000,
+    confidence: float = 0.9999, min_iterations: int = DEFAULT_MIN_ITERATIONS,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
     seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
     local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
-    stopping_inliers: str = "tau",
+    stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
+    final_starts: int = 3,
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -573,7 +617,8 @@ def estimate_fundamental(
         seed=seed, tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
-        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers)
+        fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
+        trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts)
 
 
 estimate_relative_pose.__doc__ += _DOC_ARGS
