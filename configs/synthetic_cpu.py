@@ -90,6 +90,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         c.evals.validation.final_methods = ()  # RANSAC / MAGSAC++ do not depend on the loss
         d.max_val_pairs = 40
         d.val_loss_batches = 1
+        # Batches built in the trainer's process: with runs side by side (--parallel) an idle
+        # grain worker per run holds ~0.9 GB and imports JAX at start-up for little gain at
+        # this batch size (the batches do not depend on the number of workers).
+        d.workers = 0
         s.train_scenes = 30
         s.val_scenes = 16
         s.num_hypotheses = 64

@@ -79,6 +79,32 @@ def test_paired_difference_on_known_errors():
     assert same["diff"] == same["lo"] == same["hi"] == 0.0
 
 
+def test_first_run_starts_alone_until_it_has_trained_a_step(tmp_path):
+    # The run's metrics.jsonl appears, empty, before its first step: that must not release the
+    # other runs (they would compile the same programs side by side instead of reading the XLA
+    # cache). The first run holds its empty file for up to 3 s, watching for the second.
+    first = sweep.Run("a", (), 0, tmp_path / "runs" / "a__seed0", "")
+    second = sweep.Run("b", (), 0, tmp_path / "runs" / "b__seed0", "")
+    marker = second.workdir / "started"
+    script = textwrap.dedent(f"""
+        import json, pathlib, time
+        work, marker = pathlib.Path({str(first.workdir)!r}), pathlib.Path({str(marker)!r})
+        (work / "metrics.jsonl").write_text("")
+        deadline = time.time() + 3
+        while time.time() < deadline and not marker.exists():
+            time.sleep(0.05)
+        (work / "second_started_early.txt").write_text(str(marker.exists()))
+        (work / "metrics.jsonl").write_text(json.dumps({{"step": 1, "loss": 0.5}}) + "\\n")
+    """)
+    commands = {first.name: [sys.executable, "-c", script],
+                second.name: [sys.executable, "-c",
+                              f"import pathlib; pathlib.Path({str(marker)!r}).write_text('1')"]}
+    assert sweep.run_all([first, second], commands, parallel=2, gpus=[]) == {
+        first.name: 0, second.name: 0}
+    assert (first.workdir / "second_started_early.txt").read_text() == "False"
+    assert marker.is_file() and sweep.last_trained_step(first.workdir) == 1
+
+
 def test_bad_loss_in_a_sweep_fails_before_any_run(tmp_path):
     config = tmp_path / "cfg.py"
     config.write_text("from fsnet_jax.training.defaults import base_config\n"

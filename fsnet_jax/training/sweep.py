@@ -38,7 +38,6 @@ import signal
 import subprocess
 import sys
 import time
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,7 +48,7 @@ import numpy as np
 
 from fsnet_jax.atomic_io import write_json, write_npz
 from fsnet_jax.errors import InputError
-from fsnet_jax.metrics import mean_average_accuracy, pose_auc, split_masks
+from fsnet_jax.metrics import FAILURE_ERROR_DEG, mean_average_accuracy, pose_auc, split_masks
 
 log = logging.getLogger(__name__)
 SPLITS = ("0-100", "100-inf", "all")
@@ -269,6 +268,18 @@ def visible_gpus() -> list[str]:
     return [str(i) for i, line in enumerate(out.stdout.splitlines()) if line.startswith("GPU")]
 
 
+def last_trained_step(workdir: Path) -> int:
+    """The largest step with a training record in WORKDIR/metrics.jsonl; -1 when there is none
+    yet (or a line is being written). The file itself appears, empty, before the first step."""
+    from fsnet_jax.training.metrics_log import read_metrics
+
+    try:
+        rows = read_metrics(workdir)
+    except (OSError, ValueError):
+        return -1
+    return max((int(r["step"]) for r in rows if "loss" in r), default=-1)
+
+
 def run_all(runs: Sequence[Run], commands: dict[str, list[str]], parallel: int,
             gpus: Sequence[str]) -> dict[str, int]:
     """Runs the commands, `parallel` at a time (each pinned to one of `gpus` when given).
@@ -288,11 +299,7 @@ def run_all(runs: Sequence[Run], commands: dict[str, list[str]], parallel: int,
     env0.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(runs[0].workdir).parents[1]
                                                      / "xla_cache") if runs else "")
     env0.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
-    first: tuple[Run, int] | None = None  # the first run, its metrics.jsonl size at start
-
-    def metrics_size(run: Run) -> int:
-        path = run.workdir / "metrics.jsonl"
-        return path.stat().st_size if path.is_file() else -1
+    first: tuple[Run, int] | None = None  # the first run, its last trained step at start
 
     try:
         while pending or active:
@@ -300,11 +307,11 @@ def run_all(runs: Sequence[Run], commands: dict[str, list[str]], parallel: int,
             # others then find its compiled programs in the shared XLA cache instead of
             # compiling the same ones side by side.
             warming = (first is not None and first[0].name in active
-                       and metrics_size(first[0]) == first[1])
+                       and last_trained_step(first[0].workdir) <= first[1])
             while pending and free and not warming:
                 run, slot = pending.pop(0), free.pop(0)
                 if first is None:
-                    first = (run, metrics_size(run))
+                    first = (run, last_trained_step(run.workdir))
                     warming = parallel > 1
                 run.workdir.mkdir(parents=True, exist_ok=True)
                 (run.workdir / "command.txt").write_text(
@@ -367,26 +374,37 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float((ra * rb).sum() / den) if den > 0 else float("nan")
 
 
+def _rank_corr_hook(ctx, selections, ref) -> dict[str, float] | None:
+    """Analysis hook: Spearman correlation of FSNet's selection cost and max(e_R, e_t) over the
+    pair's hypotheses (the cost is -`PairContext.fsnet_scores`, the loss's selection cost)."""
+    if "err_R" not in ctx.pool or not ctx.num_hypotheses:
+        return None
+    true_err = np.maximum(np.asarray(ctx.pool["err_R"], np.float64),
+                          np.asarray(ctx.pool["err_t"], np.float64))
+    return {"rank_corr": spearman(-ctx.fsnet_scores(), true_err)}
+
+
 def heldout_errors(workdir: str | os.PathLike, chunk_size: int = 100,
                    scorer_cache: dict | None = None) -> dict[str, np.ndarray]:
     """Per held-out pair: the errors of the hypothesis the run's final model prefers.
 
-    Reads WORKDIR/config.json (the val pools, the loss) and WORKDIR/model_last; ranks each
-    pool's hypotheses with the loss's selection cost, as validation does, on every pair of the
-    val pools (`config.data.max_val_pairs` limits only the validation during training). Cached in
-    WORKDIR/heldout_errors.npz (recomputed when model_last is newer).
+    Reads WORKDIR/config.json (the val pools, the loss) and WORKDIR/model_last, and scores every
+    pair of the val pools (`config.data.max_val_pairs` limits only the validation during
+    training) with `training.validation.held_out_errors`: the `fsnet` method of the evaluation
+    runner, unrefined, ranking hypotheses with the loss's selection cost, as validation does.
+    Cached in WORKDIR/heldout_errors.npz (recomputed when model_last is newer).
 
     Returns:
-      {"pair": [P] pool file names, "err_R", "err_t": [P] degrees (180 for a pair that could
-       not be scored), "num_correspondences": [P], "rank_corr": [P] Spearman correlation of the
-       selection cost and max(e_R, e_t) over the pool's hypotheses (NaN when undefined)}.
+      {"pair": [P] pool file names, "err_R", "err_t": [P] degrees (180 for a pair the runner
+       skipped: unreadable pool or image), "num_correspondences": [P], "rank_corr": [P] Spearman
+       correlation of the selection cost and max(e_R, e_t) over the pool's hypotheses (NaN when
+       undefined)}.
     """
     from fsnet_jax.checkpoint.io import load_checkpoint
-    from fsnet_jax.hypotheses import load_pool
-    from fsnet_jax.preprocessing import read_image
     from fsnet_jax.scoring import FSNetScorer
     from fsnet_jax.training.input_pipeline import list_pools
-    from fsnet_jax.training.losses import resolve_loss, selection_cost
+    from fsnet_jax.training.losses import resolve_loss
+    from fsnet_jax.training.validation import held_out_errors
 
     workdir = Path(workdir)
     cache = workdir / HELDOUT_NAME
@@ -412,31 +430,28 @@ def heldout_errors(workdir: str | os.PathLike, chunk_size: int = 100,
             scorer_cache[key] = scorer
     entries, _ = list_pools(list(run["data"]["val_pools"]), 1,
                             run["data"].get("image_root") or None)
-    names, eR, et, counts, corr = [], [], [], [], []
-    for entry in entries:
-        names.append(os.path.realpath(entry.pool_file))  # runs link one shared data folder
-        counts.append(entry.num_correspondences)
-        try:
-            pool = load_pool(entry.pool_file)
-            err_R = np.asarray(pool["err_R"], np.float64)
-            err_t = np.asarray(pool["err_t"], np.float64)
-            pred = scorer.score_images(read_image(entry.image0), read_image(entry.image1),
-                                       pool["fundamentals"])
-            cost = np.asarray(selection_cost(np.asarray(pred), spec), np.float64)
-            i = int(np.argmin(np.where(np.isfinite(cost), cost, np.inf)))
-        except (InputError, OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-            # An unreadable pool or image counts as a failed pair; anything else is a bug.
-            eR.append(180.0)
-            et.append(180.0)
-            corr.append(np.nan)
+    held = held_out_errors(scorer, entries, ("fsnet",), spec, refine=False,
+                           hooks={"rank_corr": _rank_corr_hook})
+    fsnet = held["errors"]["fsnet"]
+    if len(fsnet["err_R"]) != len(held["pairs"]):
+        raise InputError(f"{workdir}: some val pools have no ground-truth errors (err_R / "
+                         "err_t); the sweep's report needs them on every pair")
+    # Every run reports on the same pairs: one the runner skipped counts as a failed pair.
+    row = {name: i for i, name in enumerate(held["pairs"])}
+    eR = np.full(len(entries), FAILURE_ERROR_DEG)
+    et = np.full(len(entries), FAILURE_ERROR_DEG)
+    corr = np.full(len(entries), np.nan)
+    for j, entry in enumerate(entries):
+        i = row.get(str(entry.pool_file))
+        if i is None:
             continue
-        eR.append(err_R[i])
-        et.append(err_t[i])
-        corr.append(spearman(cost, np.maximum(err_R, err_t)))
-    out = {"pair": np.asarray(names), "err_R": np.asarray(eR, np.float64),
-           "err_t": np.asarray(et, np.float64),
-           "num_correspondences": np.asarray(counts, np.int64),
-           "rank_corr": np.asarray(corr, np.float64)}
+        eR[j], et[j] = fsnet["err_R"][i], fsnet["err_t"][i]
+        corr[j] = held["analyses"][i].get("rank_corr", {}).get("rank_corr", np.nan)
+    # Real paths: the runs link one shared data folder, so their pairs compare equal.
+    out = {"pair": np.asarray([os.path.realpath(e.pool_file) for e in entries]),
+           "err_R": eR, "err_t": et,
+           "num_correspondences": np.asarray([e.num_correspondences for e in entries], np.int64),
+           "rank_corr": corr}
     write_npz(cache, **out)
     return out
 

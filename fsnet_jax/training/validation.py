@@ -125,7 +125,7 @@ def evaluate_entries(scorer: Any, entries: Sequence[PoolEntry], methods: Sequenc
 
 def held_out_errors(scorer: Any, entries: Sequence[PoolEntry], methods: Sequence[str],
                     loss: str | LossSpec = "soft_l1", refine: bool = False, progress: bool = False,
-                    ) -> dict[str, Any]:
+                    hooks: dict[str, Any] | None = None) -> dict[str, Any]:
     """Per-pair held-out pose errors of each method's selection (for sweeps and ablations).
 
     Args: as `evaluate_entries`.
@@ -133,10 +133,11 @@ def held_out_errors(scorer: Any, entries: Sequence[PoolEntry], methods: Sequence
     Returns:
       {"pairs": [P] pair names (pool files), "num_correspondences": [P] int,
        "errors": {method: {"err_R": [P], "err_t": [P]}} in degrees (180 for a failed pair),
+       "analyses": [P] {hook name: its result} per pair (`hooks`),
        "skipped": {pair: {'reason', 'detail'}}}; the P pairs are the same for every method.
     """
     records, skipped = evaluate_entries(scorer, entries, methods, loss, refine,
-                                        progress=progress)
+                                        progress=progress, hooks=hooks)
     errors = {}
     for m in methods:
         eR, et, _ = method_errors(records, m)
@@ -144,7 +145,7 @@ def held_out_errors(scorer: Any, entries: Sequence[PoolEntry], methods: Sequence
     return {"pairs": [r["name"] for r in records],
             "num_correspondences": np.array([r["num_correspondences"] for r in records],
                                             np.int64),
-            "errors": errors, "skipped": skipped}
+            "errors": errors, "analyses": [r["analyses"] for r in records], "skipped": skipped}
 
 
 def _float(value: float | None) -> float:
