@@ -14,9 +14,9 @@ A smoke run of the same pipeline (about 3 minutes): add `--config.total_steps=20
 
 `configs/synthetic_cpu.py:ablation` is the variant the loss ablation sweep runs (BENCHMARKS.md,
 "Loss ablation"): 46 scenes and 100 steps. Measured on 2 cores shared with other jobs (load
-average ~25): ~20 min to generate the data, then under 2 hours for 4 losses x 2 seeds (1 h 50 min including
-a relaunch; start-up and compilation are a large part of it), then 2-9 min per run to score
-the held-out pairs:
+average ~25): ~20 min to generate the data, then under 2 hours for 4 losses x 2 seeds (1 h 50
+min including a relaunch; start-up and compilation are a large part of it), then 2-9 min per
+run to score the held-out pairs:
 
     python -m fsnet_jax.training.sweep --config configs/synthetic_cpu.py:ablation \
         --workdir runs/loss_ablation --sweep loss=soft_l1,l1,ce,re1 --seeds 0,1 --parallel 4
