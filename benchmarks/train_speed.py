@@ -32,11 +32,12 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _synthetic_cpu_config():
+def _synthetic_cpu_config(repo: str | Path = REPO):
+    """`repo`'s own configs/synthetic_cpu.py (a "before" revision runs with its own config)."""
     import importlib.util
 
     loader = importlib.util.spec_from_file_location("synthetic_cpu",
-                                                    REPO / "configs" / "synthetic_cpu.py")
+                                                    Path(repo) / "configs" / "synthetic_cpu.py")
     module = importlib.util.module_from_spec(loader)
     loader.loader.exec_module(module)
     return module.get_config()
@@ -48,7 +49,7 @@ def _input_case(args: argparse.Namespace) -> dict:
     sys.path.insert(0, args.repo)
     from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
 
-    config = _synthetic_cpu_config()
+    config = _synthetic_cpu_config(args.repo)
     kinds = tuple(config.data.synthetic.kinds)
     pools = [str(Path(args.data) / "data" / "train_pools" / k) for k in kinds]
     entries, _ = list_pools(pools, int(config.data.min_hypotheses))
@@ -84,7 +85,7 @@ def _case(args: argparse.Namespace) -> dict:
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
 
-    config = _synthetic_cpu_config()
+    config = _synthetic_cpu_config(args.repo)
     data = Path(args.data)
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp) / "run"
@@ -100,7 +101,8 @@ def _case(args: argparse.Namespace) -> dict:
         config.checkpoint_every = 10**9
         config.tensorboard = False
         config.progress = False
-        config.evals.validation.final_methods = ()
+        if "evals" in config:  # revisions before the evaluator config have no final methods
+            config.evals.validation.final_methods = ()
         config.log_every = args.window
         if args.case == "paper":
             config.model = official_model_config()

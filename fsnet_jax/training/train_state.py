@@ -79,9 +79,27 @@ def dummy_inputs(image_size: int, batch: int = 1) -> tuple:
     return img, img, f, Geometry(z, o, z, o)
 
 
+def _rngs(seed: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(initialisation key, training key) of a run's seed."""
+    init_rng, train_rng = jax.random.split(jax.random.PRNGKey(seed))
+    return init_rng, train_rng
+
+
+def initial_variables(model: FSNet, seed: int) -> dict[str, Any]:
+    """{'params', 'batch_stats'} of a fresh model: the random initialisation from `seed`.
+
+    Jitted, on the default device: op-by-op initialisation of the whole network is many times
+    slower than compiling it, and the program (large on the CPU: one threefry per parameter)
+    does not depend on the device mesh, so one persistent-cache entry serves every topology.
+    """
+    return jax.jit(model.init)(_rngs(seed)[0], *dummy_inputs(model.image_size))
+
+
 def create_train_state(model: FSNet, tx: optax.GradientTransformation, seed: int,
                        variables: dict[str, Any] | None = None) -> TrainState:
-    """A fresh state: `variables` (fine-tuning) or a random initialisation from `seed`.
+    """A fresh state: `variables` (fine-tuning, or `initial_variables`) or a random
+    initialisation from `seed`. Jit it with the state's sharding as `out_shardings` to make it
+    in place (one small program) when `variables` are given.
 
     Args:
       model: the FSNet module.
@@ -89,11 +107,11 @@ def create_train_state(model: FSNet, tx: optax.GradientTransformation, seed: int
       seed: initialisation and training RNG seed.
       variables: optional {'params', 'batch_stats'} to start from (shapes must match `model`).
     """
-    init_rng, train_rng = jax.random.split(jax.random.PRNGKey(seed))
-    # Jitted: op-by-op initialisation of the whole network is many times slower than compiling it.
-    fresh = jax.jit(model.init)(init_rng, *dummy_inputs(model.image_size))
-    if variables is not None:
-        want = jax.tree.map(lambda x: x.shape, fresh)
+    if variables is None:
+        fresh = initial_variables(model, seed)
+    else:
+        want = jax.tree.map(lambda x: x.shape, jax.eval_shape(
+            model.init, _rngs(seed)[0], *dummy_inputs(model.image_size)))
         got = jax.tree.map(lambda x: tuple(np.shape(x)), dict(variables))
         if jax.tree.structure(want) != jax.tree.structure(got) or want != got:
             raise ValueError("config.init_from: its variables do not match config.model "
@@ -102,4 +120,4 @@ def create_train_state(model: FSNet, tx: optax.GradientTransformation, seed: int
     params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), fresh["params"])
     batch_stats = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), fresh["batch_stats"])
     return TrainState(step=jnp.zeros((), jnp.int32), params=params, batch_stats=batch_stats,
-                      opt_state=tx.init(params), rng=train_rng)
+                      opt_state=tx.init(params), rng=_rngs(seed)[1])

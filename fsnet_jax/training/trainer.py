@@ -19,6 +19,7 @@ with a `TrainLog` for the per-window metrics.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import os
 import signal
@@ -32,7 +33,6 @@ import jax
 import ml_collections
 import numpy as np
 import orbax.checkpoint as ocp
-from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm import tqdm
 
@@ -51,7 +51,11 @@ from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
 from fsnet_jax.training.losses import resolve_loss
 from fsnet_jax.training.metrics_log import MetricsWriter, jsonable, plot_curves
 from fsnet_jax.training.steps import make_eval_step, make_train_step
-from fsnet_jax.training.train_state import create_train_state, make_optimizer
+from fsnet_jax.training.train_state import (
+    create_train_state,
+    initial_variables,
+    make_optimizer,
+)
 from fsnet_jax.training.validation import run_evals
 
 log = logging.getLogger(__name__)
@@ -83,6 +87,25 @@ def maybe_initialize_distributed() -> bool:
         jax.distributed.initialize()
         return True
     return False
+
+
+# A process of a multi-process job may wait this long for the others at a barrier, seconds: the
+# chief may be generating the synthetic data set meanwhile.
+BARRIER_TIMEOUT_S = 24 * 3600
+
+
+def wait_for_every_process(name: str, timeout_s: float = BARRIER_TIMEOUT_S) -> None:
+    """Blocks until every process of the job has called this with the same (unique) `name`; a
+    no-op in a single-process run.
+
+    A barrier of the coordination service (`jax.distributed`'s client), not a device
+    collective: the first collective between a set of devices waits only 30 s for every process
+    to join it (gloo's rendezvous on the CPU), so a collective must never be the first thing
+    one process reaches after the others did something long (compiling, generating data).
+    """
+    if jax.process_count() > 1:
+        ocp.multihost.get_barrier_sync_fn()(key=f"fsnet_jax:{name}",
+                                            timeout_ms=int(timeout_s * 1000))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -123,9 +146,7 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
                                            workers=int(s.workers),
                                            progress=bool(config.progress))
         write_json(ready, summaries)
-    if jax.process_count() > 1:
-
-        multihost_utils.sync_global_devices("synthetic data ready")
+    wait_for_every_process("synthetic data ready")
     config.data.train_pools = tuple(str(root / "train_pools" / k) for k in kinds)
     config.data.val_pools = tuple(str(root / "val_pools" / k) for k in kinds)
 
@@ -218,11 +239,33 @@ class StateSetup:
     train_step: Callable  # jit: (state, global batch) -> (state, metrics)
     eval_step: Callable  # jit: (state, global batch) -> metrics
     ckpt: Any  # Checkpointer
+    _any_flag: Callable | None = None  # compiled by `compile` (several processes)
 
     def to_global(self, batch: dict[str, np.ndarray]) -> dict[str, jax.Array]:
         """This process' slice of a batch -> the global batch, sharded along 'data'."""
         return {k: jax.make_array_from_process_local_data(self.sharded, v)
                 for k, v in batch.items()}
+
+    def compile(self, state, global_batch: dict[str, jax.Array]) -> None:
+        """Compiles `train_step` (and the stop-flag reduction) for these shapes on every process,
+        then waits for all of them, so that no process reaches the first step's collectives
+        while another is still compiling (a skew of minutes under load)."""
+        self.train_step = self.train_step.lower(state, global_batch).compile()
+        if jax.process_count() > 1:
+            flags = jax.ShapeDtypeStruct((self.mesh.devices.size,), np.int32,
+                                         sharding=self.sharded)
+            self._any_flag = jax.jit(lambda f: f.max(), out_shardings=self.replicated).lower(
+                flags).compile()
+        wait_for_every_process("train step compiled")
+
+    def any_process(self, flag: bool) -> bool:
+        """Whether `flag` is True on any process (a collective over every device when there
+        are several processes: each process contributes it on each of its devices)."""
+        if jax.process_count() == 1:
+            return bool(flag)
+        local = np.full(len(self.mesh.local_devices), int(flag), np.int32)
+        out = self._any_flag(jax.make_array_from_process_local_data(self.sharded, local))
+        return bool(np.asarray(out.addressable_data(0)))
 
 
 def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> StateSetup:
@@ -240,17 +283,31 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
     model = FSNet.from_config(config.model, score_maps=False)
     tx = make_optimizer(config)
     loss_fn = loss.fn  # the resolved training loss (training.losses.LossSpec)
+    # Creating the checkpoint managers is the first collective (orbax's barrier): every process
+    # must reach it within gloo's rendezvous time, whatever they did before at their own pace.
+    wait_for_every_process("setup")
     ckpt = Checkpointer(workdir, int(config.keep_checkpoints))
     resume_step = ckpt.latest_step()
     init_vars = None
     if resume_step is None and config.init_from:
         init_vars = load_init_variables(config.init_from, config.model)
-    state = create_train_state(model, tx, int(config.seed), init_vars)
-    state = jax.device_put(state, replicated)
-    data_state = {"next_batch": 0}
-    if resume_step is not None:
+    # The state is made in place, replicated, by one program: made op by op and then placed,
+    # it takes a small program per leaf shape (~70), compiled by each process. The random
+    # initialisation (the large part to compile) is a program of its own in a single process,
+    # shared by every device layout; with several processes it is part of the replicated
+    # program, whose cache entry serves all of them (a single-device program's names its
+    # device, which differs from process to process).
+    make_state = jax.jit(functools.partial(create_train_state, model, tx, int(config.seed)),
+                         in_shardings=replicated, out_shardings=replicated)
+    if resume_step is None:
+        variables = init_vars
+        if variables is None and jax.process_count() == 1:
+            variables = initial_variables(model, int(config.seed))
+        state, data_state = make_state(variables), {"next_batch": 0}
+    else:  # only the shapes: nothing to compute
         abstract = jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated), state)
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated),
+            jax.eval_shape(make_state, None))
         state, data_state = ckpt.restore(abstract)
     train_step = jax.jit(make_train_step(model, tx, loss_fn),
                          in_shardings=(replicated, sharded), out_shardings=(replicated, replicated),
@@ -325,16 +382,26 @@ class PreemptionRequest:
 
     Within the `with` block the first SIGTERM or SIGINT only sets a flag (the current step
     finishes); a second one stops at once (KeyboardInterrupt, or death by SIGTERM) for a user who
-    does not want to wait. `agreed(step)` is True on every process at the same step once any
-    process has been signalled: one process alone reads its flag; several gather every flag
-    (`multihost_utils.process_allgather`, one scalar per step).
+    does not want to wait. `agreed()` is True on every process at the same step once any
+    process has been signalled before it: one process alone reads its flag; several reduce
+    their flags with `any_process` (`StateSetup.any_process`: one compiled max over every
+    device, called by every process after every step).
 
-    JAX's own `multihost_utils.reached_preemption_sync_point` listens for SIGTERM in C++ and knows
-    nothing of SIGINT or of a Python handler, so the flag is gathered here instead.
+    The handler only records the signal, whatever the main thread is doing (waiting in a
+    collective, compiling, writing a checkpoint): the decision is taken at the next
+    `agreed()`, so every process reaches the same collectives in the same order.
+    JAX's own `multihost_utils.reached_preemption_sync_point` listens for SIGTERM in C++ (a
+    handler that `jax.distributed.initialize` installs and this one replaces while active) and
+    knows nothing of SIGINT or of a Python handler, so the flag is reduced here instead.
+
+    Args:
+      any_process: flag -> whether any process' flag is set (a collective); default: this
+        process' flag alone.
     """
 
-    def __init__(self):
+    def __init__(self, any_process: Callable[[bool], bool] = bool):
         self.signal: str | None = None
+        self.any_process = any_process
         self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> PreemptionRequest:
@@ -358,13 +425,9 @@ class PreemptionRequest:
         log.warning("%s received: finishing the current step, then saving a checkpoint",
                     self.signal)
 
-    def agreed(self, step: int) -> bool:
-        """Whether every process stops after `step` (a collective when there are several)."""
-        local = self.signal is not None
-        if jax.process_count() == 1:
-            return local
-
-        return bool(np.any(multihost_utils.process_allgather(np.int32(local))))
+    def agreed(self) -> bool:
+        """Whether every process stops now (a collective when there are several)."""
+        return self.any_process(self.signal is not None)
 
 
 def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
@@ -397,65 +460,76 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
     data = setup_data(config, workdir)
     if chief:
         write_json(workdir / CONFIG_NAME, _config_json(config))
-    run = setup_state(config, workdir, loss)
-    ckpt, start = run.ckpt, run.start
-    d = config.data
-    common = dict(global_batch_size=int(config.batch_size), image_size=int(config.model.image_size),
-                  loss=config.loss, bin_edges=tuple(d.bin_edges),
-                  hypotheses_per_pair=int(d.get("hypotheses_per_pair", 1)))
-    val_batches = []
-    if data.val_entries and int(d.val_loss_batches) > 0:
-        val_data = BatchIterator(data.val_entries, seed=int(d.seed) + 1, workers=0, **common)
-        val_batches = [val_data.dataset[i] for i in range(int(d.val_loss_batches))]
-        for b in val_batches:
-            b.pop("skip_messages")
-    perturbation = (float(d.get("perturbed_fraction", 0.0)),
-                    float(d.get("perturbed_max_rotation", 0.0)),
-                    float(d.get("perturbed_max_translation", 0.0)))
-    batches = BatchIterator(data.train_entries, seed=int(d.seed), workers=int(d.workers),
-                            prefetch=int(d.prefetch), start_batch=int(run.data_state["next_batch"]),
-                            perturbation=perturbation, **common)
-    scorer = None
-    if data.val_entries:
-        scorer = FSNetScorer(config.model, _host_variables(run.state),
-                             chunk_size=int(d.val_chunk_size))
-    writer = MetricsWriter(workdir, resume_step=start, tensorboard=bool(config.tensorboard),
-                           enabled=chief)
-    logger = TrainLog(writer, int(config.batch_size))
-    if chief:
-        log.info("training %d pairs (%d left out: < %d hypotheses), %d val pairs, %d devices, "
-                 "from step %d", len(data.train_entries), data.left_out, d.min_hypotheses,
-                 len(data.val_entries), run.mesh.devices.size, start)
+    # From here on a SIGTERM / SIGINT is recorded, not fatal: one that arrives while the state
+    # is restored or the step compiled stops the run after its first step (with several
+    # processes it would otherwise be swallowed by JAX's own SIGTERM handler).
+    with PreemptionRequest() as preemption:
+        run = setup_state(config, workdir, loss)
+        preemption.any_process = run.any_process
+        ckpt, start = run.ckpt, run.start
+        d = config.data
+        common = dict(global_batch_size=int(config.batch_size),
+                      image_size=int(config.model.image_size), loss=config.loss,
+                      bin_edges=tuple(d.bin_edges),
+                      hypotheses_per_pair=int(d.get("hypotheses_per_pair", 1)))
+        val_batches = []
+        if data.val_entries and int(d.val_loss_batches) > 0:
+            val_data = BatchIterator(data.val_entries, seed=int(d.seed) + 1, workers=0, **common)
+            val_batches = [val_data.dataset[i] for i in range(int(d.val_loss_batches))]
+            for b in val_batches:
+                b.pop("skip_messages")
+        perturbation = (float(d.get("perturbed_fraction", 0.0)),
+                        float(d.get("perturbed_max_rotation", 0.0)),
+                        float(d.get("perturbed_max_translation", 0.0)))
+        batches = BatchIterator(data.train_entries, seed=int(d.seed), workers=int(d.workers),
+                                prefetch=int(d.prefetch),
+                                start_batch=int(run.data_state["next_batch"]),
+                                perturbation=perturbation, **common)
+        scorer = None
+        if data.val_entries:
+            scorer = FSNetScorer(config.model, _host_variables(run.state),
+                                 chunk_size=int(d.val_chunk_size))
+        writer = MetricsWriter(workdir, resume_step=start, tensorboard=bool(config.tensorboard),
+                               enabled=chief)
+        logger = TrainLog(writer, int(config.batch_size))
+        if chief:
+            log.info("training %d pairs (%d left out: < %d hypotheses), %d val pairs, %d "
+                     "devices, %d processes, from step %d", len(data.train_entries),
+                     data.left_out, d.min_hypotheses, len(data.val_entries),
+                     run.mesh.devices.size, jax.process_count(), start)
 
-    def run_validation(state, final: bool) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        if val_batches:
-            losses = [np.asarray(jax.device_get(run.eval_step(state, run.to_global(b))["loss"]))
-                      for b in val_batches]
-            out["val_loss"] = float(np.mean(np.concatenate(losses)))
-        if scorer is not None:
-            scorer.variables = _host_variables(state)
-            out.update(run_evals(scorer, data.val_entries, config, final=final, loss=loss,
-                                 progress=bool(config.progress) and chief))
-        return out
+        def run_validation(state, final: bool) -> dict[str, Any]:
+            out: dict[str, Any] = {}
+            if val_batches:
+                losses = [np.asarray(jax.device_get(
+                    run.eval_step(state, run.to_global(b))["loss"])) for b in val_batches]
+                out["val_loss"] = float(np.mean(np.concatenate(losses)))
+            if scorer is not None:
+                scorer.variables = _host_variables(state)
+                out.update(run_evals(scorer, data.val_entries, config, final=final, loss=loss,
+                                     progress=bool(config.progress) and chief))
+            return out
 
-    def flush_log(step: int) -> None:
-        loss = logger.flush(step, batches.skipped, ckpt.latest_step(), workdir / "checkpoints")
-        if loss is not None:
-            bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+        def flush_log(step: int) -> None:
+            loss = logger.flush(step, batches.skipped, ckpt.latest_step(),
+                                workdir / "checkpoints")
+            if loss is not None:
+                bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
 
-    total = int(config.total_steps)
-    bar = tqdm(total=total, initial=start, desc="train", unit="step", dynamic_ncols=True,
-               disable=not (config.progress and chief), smoothing=0.05)
-    best_value = ckpt.best_value()
-    state, step, last_val, preempted = run.state, start, {}, False
-    try:
-        with PreemptionRequest() as preemption:
+        total = int(config.total_steps)
+        bar = tqdm(total=total, initial=start, desc="train", unit="step", dynamic_ncols=True,
+                   disable=not (config.progress and chief), smoothing=0.05)
+        best_value = ckpt.best_value()
+        state, step, last_val, preempted = run.state, start, {}, False
+        try:
             while step < total:
                 t0 = time.perf_counter()
                 batch = next(batches)
                 wait = time.perf_counter() - t0
-                state, metrics = run.train_step(state, run.to_global(batch))
+                global_batch = run.to_global(batch)
+                if step == start:
+                    run.compile(state, global_batch)
+                state, metrics = run.train_step(state, global_batch)
                 step += 1
                 logger.step(step, metrics, wait)
                 bar.update()
@@ -478,7 +552,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
                     logger.restart_window()
                 if after_step is not None:
                     after_step(step)
-                if step < total and preemption.agreed(step):
+                if step < total and preemption.agreed():
                     flush_log(step)
                     ckpt.save(state, batches.state())
                     preempted = True
@@ -487,11 +561,11 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
                                     step)
                     break
             flush_log(step)
-    finally:
-        bar.close()
-        batches.close()
-        writer.close()
-        ckpt.close()
+        finally:
+            bar.close()
+            batches.close()
+            writer.close()
+            ckpt.close()
 
     summary = {"step": step, "total_steps": total, "train_pairs": len(data.train_entries),
                "val_pairs": len(data.val_entries), "devices": int(run.mesh.devices.size),
