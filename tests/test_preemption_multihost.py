@@ -3,9 +3,11 @@ as on a multi-host cluster: the 2-process x 2-device step against 1 process x 4 
 device, and a SIGTERM to one process that must stop every process at the same step.
 
 Every run is a fresh `python` process (a process can initialise `jax.distributed` once), so the
-cost is process start-up and compilation: one smallest model (one attention layer), three steps,
-and one persistent XLA compilation cache for the whole module, so the 2 x 2 train step is
-compiled once and then loaded by the five other processes that run it.
+cost is process start-up and compilation: the smallest model (one attention layer), three steps,
+less XLA optimisation (`FAST_COMPILE`), one persistent compilation cache for the module. The
+cache helps process 0 only: JAX writes entries from process 0 alone, and process 1's cache keys
+differ from process 0's, so process 1 of each 2-process job compiles the initialisation and the
+step again (about 50 CPU seconds). Measured durations: BENCHMARKS.md (issue 12).
 """
 
 from __future__ import annotations
@@ -31,10 +33,19 @@ TESTS = REPO / "tests"
 sys.path.insert(0, str(TESTS))
 from fsnet_testing import random_fundamentals, random_images, tiny_config  # noqa: E402
 
+# Opt-in (`python -m pytest -m cluster`): far above the default run's budget on 2 cores; see the
+# module docstring for the measured duration.
+pytestmark = pytest.mark.cluster
+
 TOTAL_STEPS = 3
-# One subprocess' limit, seconds: far above a run's duration on a loaded 2-core machine; a run
-# that gets there has hung, and its Python stacks are in the failure message.
-RUN_TIMEOUT_S = 900
+# Every run's XLA compiles with less optimisation: half the CPU time of compiling the step and
+# the initialisation (48 + 52 -> 19 + 29 s on this machine), the same step time for this tiny
+# model; all runs compared here use it, so their arithmetic is the same program's.
+FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+# A job's limit, seconds: far above a job's duration on a 2-core machine shared with other work
+# (a 2 x 2 job took 15 minutes at load average 25-60, process 1 compiling everything); a job
+# that gets there has hung, and its processes' Python stacks are in the failure message.
+RUN_TIMEOUT_S = 2400
 
 
 def write_pools(folder: Path, num_pairs: int = 4, hypotheses: int = 4, seed: int = 0) -> Path:
@@ -137,9 +148,7 @@ class Job:
         self.logs = workdir.parent / f"{workdir.name}_logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         env = dict(os.environ, JAX_PLATFORMS="cpu", **cache)
-        env.pop("XLA_FLAGS", None)
-        if devices > 1:
-            env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices} {FAST_COMPILE}"
         if distributed:
             with socket.socket() as s:
                 s.bind(("localhost", 0))
@@ -166,7 +175,8 @@ class Job:
         deadline = time.monotonic() + timeout_s
         while not (self.logs / name).exists():
             if any(p.poll() is not None for p in self.procs) or time.monotonic() > deadline:
-                self.finish()
+                with contextlib.suppress(AssertionError):
+                    self.finish(timeout_s=0)  # stops every process, with a stack dump
                 pytest.fail(f"{name} never appeared; {self.report()}")
             time.sleep(0.05)
 

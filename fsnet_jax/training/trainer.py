@@ -293,15 +293,15 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
         init_vars = load_init_variables(config.init_from, config.model)
     # The state is made in place, replicated, by one program: made op by op and then placed,
     # it takes a small program per leaf shape (~70), compiled by each process. The random
-    # initialisation (the large part to compile) is a program of its own in a single process,
-    # shared by every device layout; with several processes it is part of the replicated
-    # program, whose cache entry serves all of them (a single-device program's names its
-    # device, which differs from process to process).
+    # initialisation (the large part to compile) is a program of its own in a plain run,
+    # shared by every device layout; in a `jax.distributed` job it is part of the replicated
+    # program (a single-device program is a different one on every process: it names its
+    # device), so that jobs of any number of processes run the same initialisation.
     make_state = jax.jit(functools.partial(create_train_state, model, tx, int(config.seed)),
                          in_shardings=replicated, out_shardings=replicated)
     if resume_step is None:
         variables = init_vars
-        if variables is None and jax.process_count() == 1:
+        if variables is None and not jax.distributed.is_initialized():
             variables = initial_variables(model, int(config.seed))
         state, data_state = make_state(variables), {"next_batch": 0}
     else:  # only the shapes: nothing to compute
