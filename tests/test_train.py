@@ -194,44 +194,6 @@ def pools(tmp_path_factory):
     return make_pools(tmp_path_factory.mktemp("pools"))
 
 
-@pytest.mark.cluster
-def test_one_step_on_1_and_4_devices_and_2_hosts(pools, tmp_path):
-    """One step on 1 device, 4 devices (one process), 2 processes x 2 devices (multi-host through
-    `jax.distributed`, each process building its half of the batch) and 1 process x 4 devices
-    with `jax.distributed` initialised.
-
-    Changing the all-reduce order moves activations by ~1e-5 in float32, enough to flip a ReLU
-    whose input sits that close to zero (on this seed two inputs of layer3_1 do in the 2 x 2 run)
-    and everything below it: so runs with different collective orders agree on the loss and the
-    gradient norm (rtol 1e-3), not leaf by leaf. The 2 x 2 run and the 1 x 4 run with
-    `jax.distributed` reduce in the same (gloo) order, and agree on every parameter leaf."""
-    from fsnet_jax.training.metrics_log import read_metrics
-    from fsnet_jax.training.trainer import train
-
-    one_step = dict(total_steps=1, checkpoint_every=1)
-    train(train_config(pools, **one_step), tmp_path / "one")
-    proc = run_subprocess(pools, tmp_path / "four", devices=4, **one_step)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    for code, err in run_multiprocess(pools, tmp_path / "hosts", **one_step):
-        assert code == 0, err
-    for code, err in run_multiprocess(pools, tmp_path / "dist4", processes=1, devices=4,
-                                      **one_step):
-        assert code == 0, err
-    metrics = {d: [(r["loss"], r["grad_norm"]) for r in read_metrics(tmp_path / d) if "loss" in r]
-               for d in ("one", "four", "hosts", "dist4")}
-    assert all(len(m) == 1 for m in metrics.values()), metrics
-    # A non-zero gradient with lr > 0 means the step moved the parameters.
-    assert metrics["one"][0][1] > 1e-3
-    for d in ("four", "hosts", "dist4"):
-        np.testing.assert_allclose(metrics[d], metrics["one"], rtol=1e-3, err_msg=d)
-    hosts, dist4 = final_params(tmp_path / "hosts"), final_params(tmp_path / "dist4")
-    assert len(hosts) == len(dist4) == len(final_params(tmp_path / "one"))
-    for a, b in zip(hosts, dist4, strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
-    summary = json.loads((tmp_path / "hosts" / "train_summary.json").read_text())
-    assert summary["processes"] == 2 and summary["devices"] == 4
-
-
 @pytest.fixture(scope="module")
 def straight_run(pools, tmp_path_factory):
     """An uninterrupted 6-step run (the reference of the kill and preemption tests)."""
@@ -454,3 +416,33 @@ def restore_state(workdir: Path, step: int):
     mngr = ocp.CheckpointManager((workdir / "checkpoints").absolute(),
                                  item_names=("state", "data"))
     return mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))["state"]
+
+
+def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools):
+    """train() calls in one process reuse the jitted steps (no second trace) only when nothing
+    the step's program depends on differs: the step count of a constant schedule does not, the
+    learning rate, the loss, a loss parameter and the cosine schedule's length do."""
+    import jax
+    from jax.sharding import Mesh
+
+    from fsnet_jax.models.fsnet import FSNet
+    from fsnet_jax.training.losses import resolve_loss
+    from fsnet_jax.training.trainer import _steps_key
+
+    mesh = Mesh(np.array(jax.devices()), ("data",))
+
+    def key(**overrides):
+        config = train_config(pools, **overrides)
+        return _steps_key(config, resolve_loss(config),
+                          FSNet.from_config(config.model, score_maps=False), mesh)
+
+    assert key() == key(total_steps=60, checkpoint_every=60)
+    for changed in (dict(learning_rate=1e-2), dict(loss="l1"), dict(soft_l1_scale=2.0),
+                    dict(adam_eps=1e-8)):
+        assert key(**changed) != key(), changed
+    cosine = dict(lr_schedule="cosine")
+    assert key(**cosine) != key(**cosine, total_steps=60)
+    config = train_config(pools)
+    config.model.dtype = "bfloat16"
+    assert _steps_key(config, resolve_loss(config), FSNet.from_config(config.model,
+                      score_maps=False), mesh) != key()

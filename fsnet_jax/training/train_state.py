@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import flax.struct
@@ -92,7 +94,14 @@ def initial_variables(model: FSNet, seed: int) -> dict[str, Any]:
     slower than compiling it, and the program (large on the CPU: one threefry per parameter)
     does not depend on the device mesh, so one persistent-cache entry serves every topology.
     """
-    return jax.jit(model.init)(_rngs(seed)[0], *dummy_inputs(model.image_size))
+    return _jitted_init(model)(_rngs(seed)[0], *dummy_inputs(model.image_size))
+
+
+@functools.lru_cache(maxsize=4)
+def _jitted_init(model: FSNet) -> Callable:
+    """`jax.jit(model.init)`, once per model configuration and process (Flax modules hash by
+    their fields), so that repeated train() calls do not trace the network again."""
+    return jax.jit(model.init)
 
 
 def create_train_state(model: FSNet, tx: optax.GradientTransformation, seed: int,

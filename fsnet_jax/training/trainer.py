@@ -18,8 +18,10 @@ with a `TrainLog` for the per-window metrics.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
+import json
 import logging
 import os
 import signal
@@ -48,7 +50,7 @@ from fsnet_jax.models.fsnet import FSNet
 from fsnet_jax.scoring import FSNetScorer
 from fsnet_jax.training.checkpointing import Checkpointer
 from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
-from fsnet_jax.training.losses import resolve_loss
+from fsnet_jax.training.losses import BUILTIN_PARAMS, resolve_loss
 from fsnet_jax.training.metrics_log import MetricsWriter, jsonable, plot_curves
 from fsnet_jax.training.steps import make_eval_step, make_train_step
 from fsnet_jax.training.train_state import (
@@ -268,6 +270,30 @@ class StateSetup:
         return bool(np.asarray(out.addressable_data(0)))
 
 
+# train() calls in one process whose steps are the same program (a notebook's reruns, a resumed
+# run, the test suite) share one pair of jitted steps: tracing the model's forward and backward
+# pass takes seconds to minutes per call, even when XLA's persistent cache holds the compiled
+# program. Keyed on everything the steps' programs depend on; the oldest pairs are dropped.
+_JITTED_STEPS: collections.OrderedDict[tuple, tuple[Callable, Callable]] = \
+    collections.OrderedDict()
+_JITTED_STEPS_KEPT = 4
+_OPTIMIZER_KEYS = ("learning_rate", "lr_schedule", "lr_final_fraction", "warmup_steps",
+                   "grad_clip_norm", "adam_b1", "adam_b2", "adam_eps")
+
+
+def _steps_key(config: ml_collections.ConfigDict, loss: Any, model: FSNet, mesh: Mesh) -> tuple:
+    """What `make_train_step` / `make_eval_step`'s programs depend on: the model (a hashable
+    Flax module), the optimizer's settings (total_steps only for the cosine schedule), the loss
+    and its parameters, the mesh."""
+    optimizer = {k: config.get(k) for k in _OPTIMIZER_KEYS}
+    if optimizer["lr_schedule"] == "cosine":
+        optimizer["total_steps"] = config.total_steps
+    loss_settings = {"loss": loss.name, "loss_params": dict(config.get("loss_params") or {}),
+                     **{k: config.get(k) for k in BUILTIN_PARAMS.get(loss.name, ())}}
+    return (model, json.dumps(optimizer, sort_keys=True, default=str),
+            json.dumps(loss_settings, sort_keys=True, default=str), mesh)
+
+
 def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> StateSetup:
     """Mesh over every device, model, optimizer, loss, compiled steps; resumes from the newest
     checkpoint in `workdir` (else starts fresh, from `config.init_from` if set)."""
@@ -309,11 +335,17 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
             lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated),
             jax.eval_shape(make_state, None))
         state, data_state = ckpt.restore(abstract)
-    train_step = jax.jit(make_train_step(model, tx, loss_fn),
-                         in_shardings=(replicated, sharded), out_shardings=(replicated, replicated),
-                         donate_argnums=0)
-    eval_step = jax.jit(make_eval_step(model, loss_fn), in_shardings=(replicated, sharded),
-                        out_shardings=replicated)
+    key = _steps_key(config, loss, model, mesh)
+    if key not in _JITTED_STEPS:
+        _JITTED_STEPS[key] = (
+            jax.jit(make_train_step(model, tx, loss_fn), in_shardings=(replicated, sharded),
+                    out_shardings=(replicated, replicated), donate_argnums=0),
+            jax.jit(make_eval_step(model, loss_fn), in_shardings=(replicated, sharded),
+                    out_shardings=replicated))
+        while len(_JITTED_STEPS) > _JITTED_STEPS_KEPT:
+            _JITTED_STEPS.popitem(last=False)
+    _JITTED_STEPS.move_to_end(key)
+    train_step, eval_step = _JITTED_STEPS[key]
     return StateSetup(mesh, replicated, sharded, state, data_state,
                       int(jax.device_get(state.step)), train_step, eval_step, ckpt)
 
