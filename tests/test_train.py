@@ -159,36 +159,6 @@ def run_subprocess(pools: Path, workdir: Path, devices: int = 1,
         env=_env(devices), cwd=REPO, capture_output=True, text=True, timeout=600)
 
 
-def run_multiprocess(pools: Path, workdir: Path, processes: int = 2, devices: int = 2,
-                     signal_at: tuple[int, str] | None = None,
-                     **overrides) -> list[tuple[int, str]]:
-    """One training job as `processes` JAX processes on this machine (`devices` CPU devices
-    each), coordinated through `jax.distributed` as on a multi-host cluster; returns each
-    process' (return code, stderr tail)."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        port = s.getsockname()[1]
-    procs = []
-    for i in range(processes):
-        env = dict(_env(devices), JAX_COORDINATOR_ADDRESS=f"localhost:{port}",
-                   JAX_NUM_PROCESSES=str(processes), JAX_PROCESS_ID=str(i))
-        procs.append(subprocess.Popen(
-            [sys.executable, "-c", _code(pools, workdir, devices, overrides, signal_at)],
-            env=env, cwd=REPO,
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
-    out = []
-    for p in procs:
-        try:
-            _, err = p.communicate(timeout=600)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            _, err = p.communicate()
-        out.append((p.returncode, err[-3000:]))
-    return out
-
-
 @pytest.fixture(scope="module")
 def pools(tmp_path_factory):
     return make_pools(tmp_path_factory.mktemp("pools"))
