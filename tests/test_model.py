@@ -186,3 +186,19 @@ def test_full_attention_config(images):
     full = FSNetScorer(cfg, VARIABLES).score_images(a, b, fs)
     linear = FSNetScorer(CONFIG, VARIABLES).score_images(a, b, fs)
     assert np.all(np.isfinite(full)) and not np.allclose(full, linear, atol=1e-3)
+
+
+def test_host_kernel_exp_is_accurate_and_flushes_only_negligible_terms():
+    # The kernel's vectorisable exp: within a few ulp of libm's on the softmax's range, and
+    # exactly 0 below -60 (terms under 1e-26 of the largest, which is 1).
+    from fsnet_jax.models import epipolar_cpu_kernel
+
+    x = np.concatenate([-np.logspace(-8, np.log10(60.0), 4000), [0.0, -59.999, -60.0, -61.0,
+                                                                 -200.0]]).astype(np.float32)
+    got = x.copy()
+    epipolar_cpu_kernel._exp_jit(got, np.empty(x.size, np.int32))
+    ref = np.exp(x.astype(np.float64))
+    kept = x > -60.0
+    np.testing.assert_allclose(got[kept], ref[kept], rtol=4 * np.finfo(np.float32).eps, atol=0)
+    assert np.all(got[~kept] == 0.0)
+    assert got[x == 0.0][0] == 1.0

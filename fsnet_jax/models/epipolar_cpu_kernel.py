@@ -20,20 +20,50 @@ except ImportError:  # pragma: no cover - numba is a dependency; keep the module
     numba = None
 
 
-def _attend_one(slab, values, pos, out, tidx, tw, logits, acc, map_h, map_w):  # pragma: no cover
-    # One (hypothesis, query): slab [P, H] the query's score map, values [P, C], pos [D, 2],
-    # out [C]; tidx, tw [D, 4], logits [D, H] and acc [C] are scratch. A function of its own (not
-    # inlined into the parallel loop's body) so that LLVM vectorises the head and channel loops.
-    nd = pos.shape[0]
-    nh = slab.shape[1]
-    nc = values.shape[1]
-    hd = nc // nh
+# float32 exp(y) for y <= 0 as Cephes' expf (range reduction by ln 2 in two parts, a degree-5
+# polynomial, 2^n from the exponent bits): within 2 ulp of the correctly rounded value. A loop of
+# these vectorises where a loop of np.exp calls (libm's expf, one call per element) does not: that
+# was a third of the kernel's time. Arguments below -60 give exactly 0: e^-60 is 1e-26 of the
+# softmax's largest term (which is 1), so it cannot change a float32 sum, and the products of such
+# weights with the values would otherwise be denormals, which cost the CPU 100 cycles each.
+_EXP_LO = np.float32(-60.0)
+_LOG2E = np.float32(1.44269504088896341)
+_LN2_HI = np.float32(0.693359375)
+_LN2_LO = np.float32(-2.12194440e-4)
+_EXP_POLY = tuple(np.float32(c) for c in (
+    1.9875691500e-4, 1.3981999507e-3, 8.3334519073e-3, 4.1665795894e-2, 1.6666665459e-1,
+    5.0000001201e-1))
+
+
+def _exp_nonpositive(x, bits):  # pragma: no cover
+    # x [n] float32 <= 0 -> exp(x), in place (one array, so that LLVM sees no aliasing and
+    # vectorises); bits [n] int32 scratch (its float32 view holds the 2^k factors).
     one = np.float32(1.0)
-    # The same clamp as `epipolar_sampling.bilinear_taps` (grid_sample's [-2, 2] range).
+    half = np.float32(0.5)
+    c5, c4, c3, c2, c1, c0 = _EXP_POLY
+    for i in range(x.shape[0]):
+        v = max(x[i], _EXP_LO)
+        k = np.floor(v * _LOG2E + half)
+        r = (v - k * _LN2_HI) - k * _LN2_LO
+        p = c5 * r + c4
+        p = p * r + c3
+        p = p * r + c2
+        p = p * r + c1
+        p = p * r + c0
+        x[i] = (p * r) * r + r + one
+        bits[i] = ((np.int32(k) + np.int32(127)) << np.int32(23)) if v > _EXP_LO else np.int32(0)
+    scale = bits.view(np.float32)
+    for i in range(x.shape[0]):
+        x[i] *= scale[i]
+
+
+def _taps(pos, tidx, tw, map_h, map_w):  # pragma: no cover
+    # Bilinear taps (align_corners=True, zero padding) of pos [D, 2] into tidx, tw [D, 4], as
+    # `epipolar_sampling.bilinear_taps` computes them, with grid_sample's [-2, 2] clamp.
+    one = np.float32(1.0)
     x_lo, x_hi = np.float32(-(map_w - 1) / 2.0), np.float32(1.5 * (map_w - 1))
     y_lo, y_hi = np.float32(-(map_h - 1) / 2.0), np.float32(1.5 * (map_h - 1))
-    # Bilinear taps (align_corners=True, zero padding), as `bilinear_taps` computes them.
-    for d in range(nd):
+    for d in range(pos.shape[0]):
         x = pos[d, 0]
         y = pos[d, 1]
         if x != x:
@@ -62,41 +92,57 @@ def _attend_one(slab, values, pos, out, tidx, tw, logits, acc, map_h, map_w):  #
                     tidx[d, t] = 0
                     tw[d, t] = 0.0
                 t += 1
+
+
+def _attend_one(slab, values, pos, out, tidx, tw, logits, mx, ssum, bits, map_h, map_w
+                ):  # pragma: no cover
+    # One (hypothesis, query): slab [P, H] the query's score map, values [P, C], pos [D, 2],
+    # out [C]; tidx, tw [D, 4], logits [D, H], mx, ssum [H] and bits [D * H] are scratch.
+    nd = pos.shape[0]
+    nh = slab.shape[1]
+    nc = values.shape[1]
+    hd = nc // nh
+    _taps_jit(pos, tidx, tw, map_h, map_w)
     for d in range(nd):
-        lg = logits[d]
         for h in range(nh):
-            lg[h] = 0.0
+            logits[d, h] = 0.0
         for t in range(4):
             wt = tw[d, t]
             if wt != 0.0:
-                row = slab[tidx[d, t]]
+                r = tidx[d, t]
                 for h in range(nh):
-                    lg[h] += wt * row[h]
+                    logits[d, h] += wt * slab[r, h]
+    # Softmax over the D samples, per head; the sums keep their order (d ascending).
     for h in range(nh):
-        m = logits[0, h]
-        for d in range(1, nd):
-            m = max(m, logits[d, h])
-        s = np.float32(0.0)
-        for d in range(nd):
-            e = np.exp(logits[d, h] - m)
-            logits[d, h] = e
-            s += e
-        for d in range(nd):
-            logits[d, h] /= s
+        mx[h] = logits[0, h]
+        ssum[h] = 0.0
+    for d in range(1, nd):
+        for h in range(nh):
+            mx[h] = max(mx[h], logits[d, h])
+    for d in range(nd):
+        for h in range(nh):
+            logits[d, h] = logits[d, h] - mx[h]
+    flat = logits.reshape(nd * nh)
+    _exp_jit(flat, bits)
+    for d in range(nd):
+        for h in range(nh):
+            ssum[h] += logits[d, h]
+    for d in range(nd):
+        for h in range(nh):
+            logits[d, h] /= ssum[h]
     for k in range(nc):
-        acc[k] = 0.0
+        out[k] = 0.0
     for d in range(nd):
         for t in range(4):
             wt = tw[d, t]
             if wt != 0.0:
-                row = values[tidx[d, t]]
+                r = tidx[d, t]
                 for h in range(nh):
                     c = logits[d, h] * wt
-                    o = h * hd
-                    for k in range(hd):
-                        acc[o + k] += c * row[o + k]
-    for k in range(nc):
-        out[k] = acc[k]
+                    if c != 0.0:
+                        o = h * hd
+                        for k in range(hd):
+                            out[o + k] += c * values[r, o + k]
 
 
 def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cover
@@ -107,24 +153,29 @@ def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cov
     # Per direction: scores [Q, P, H], values [P, C], positions [B, Q, D, 2], out [B, Q, C].
     nb, nq, nd = p0.shape[0], p0.shape[1], p0.shape[2]
     nh = s0.shape[2]
-    nc = v0.shape[1]
     for job in numba.prange(2 * nq):
         first = job < nq
         q = job % nq
         tidx = np.empty((nd, 4), np.int64)
         tw = np.empty((nd, 4), np.float32)
         logits = np.empty((nd, nh), np.float32)
-        acc = np.empty(nc, np.float32)
+        mx = np.empty(nh, np.float32)
+        ssum = np.empty(nh, np.float32)
+        bits = np.empty(nd * nh, np.int32)
         for b in range(nb):
             if first:
-                _attend(s0[q], v0, p0[b, q], out0[b, q], tidx, tw, logits, acc, map_h, map_w)
+                _attend(s0[q], v0, p0[b, q], out0[b, q], tidx, tw, logits, mx, ssum, bits,
+                        map_h, map_w)
             else:
-                _attend(s1[q], v1, p1[b, q], out1[b, q], tidx, tw, logits, acc, map_h, map_w)
+                _attend(s1[q], v1, p1[b, q], out1[b, q], tidx, tw, logits, mx, ssum, bits,
+                        map_h, map_w)
 
 
 # Only contraction into FMAs: no reassociation, so sums keep their order.
 _FLAGS = dict(fastmath={"contract"}, cache=True, nogil=True)
 # numba compiles lazily, on the first call.
+_exp_jit = numba.njit(**_FLAGS)(_exp_nonpositive) if numba is not None else None
+_taps_jit = numba.njit(**_FLAGS)(_taps) if numba is not None else None
 _attend = numba.njit(**_FLAGS)(_attend_one) if numba is not None else None
 _compiled = None
 
