@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
+from fsnet_jax.cpu_memory import keep_freed_memory_mapped
 from fsnet_jax.errors import InputError
 from fsnet_jax.models import epipolar_cpu_kernel
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures
@@ -87,6 +88,9 @@ class FSNetScorer:
             raise InputError(f"epipolar_kernel must be 'auto', 'host' or 'xla', got "
                              f"{epipolar_kernel!r}")
         self.config = config
+        if jax.default_backend() == "cpu":
+            # Without it every call page-faults its buffers in afresh (see fsnet_jax.cpu_memory).
+            keep_freed_memory_mapped()
         self.model = FSNet.from_config(config, score_maps=score_maps)
         self.variables = variables
         self.chunk_size = int(chunk_size)
