@@ -101,6 +101,11 @@ class FSNetScorer:
             raise InputError("epipolar_kernel='host' needs score_maps=True")
         self.epipolar_kernel = epipolar_kernel
         self._encode, self._score, self._samples, self._head = _compiled_functions(self.model)
+        if epipolar_kernel == "host":
+            # The host path makes the score maps itself (`epipolar_cpu_kernel.score_maps_cpu`),
+            # so XLA's encode leaves them out.
+            self._encode = _compiled_functions(
+                FSNet.from_config(config, score_maps=False))[0]
 
     @property
     def image_size(self) -> int:
@@ -115,8 +120,13 @@ class FSNetScorer:
             if tuple(np.shape(img)) != (1, s, s, 3):
                 raise InputError(f"{name}: expected a preprocessed [1, {s}, {s}, 3] float32 NHWC "
                                  f"image, got shape {tuple(np.shape(img))}")
-        return self._encode(self.variables, jnp.asarray(image_a, jnp.float32),
+        pair = self._encode(self.variables, jnp.asarray(image_a, jnp.float32),
                             jnp.asarray(image_b, jnp.float32))
+        if self.epipolar_kernel == "host":
+            pair = pair._replace(**{name: ctx._replace(
+                scores=epipolar_cpu_kernel.score_maps_cpu(np.asarray(ctx.q), np.asarray(ctx.keys)))
+                for name, ctx in (("ctx_ab", pair.ctx_ab), ("ctx_ba", pair.ctx_ba))})
+        return pair
 
     def score_encoded(self, pair: PairFeatures, fundamentals: Any, geometry: Geometry,
                       progress: bool = False) -> np.ndarray:
@@ -174,7 +184,10 @@ class FSNetScorer:
         msg_a, msg_b = epipolar_cpu_kernel.epipolar_attend_cpu(
             (np.asarray(ab.scores), np.asarray(ab.values), np.asarray(in_b)),
             (np.asarray(ba.scores), np.asarray(ba.values), np.asarray(in_a)), (s, s))
-        return self._head(self.variables, pair, jnp.asarray(msg_a), jnp.asarray(msg_b), finite)
+        # The head reads only the queries' parts of the context: leave the host score maps out
+        # of the call (they would be copied to the device on every chunk).
+        slim = pair._replace(ctx_ab=ab._replace(scores=None), ctx_ba=ba._replace(scores=None))
+        return self._head(self.variables, slim, jnp.asarray(msg_a), jnp.asarray(msg_b), finite)
 
     def score_preprocessed(self, image_a: Any, image_b: Any, fundamentals: Any, disp_a: Any,
                            scale_a: Any, disp_b: Any, scale_b: Any, progress: bool = False

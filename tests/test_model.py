@@ -202,3 +202,16 @@ def test_host_kernel_exp_is_accurate_and_flushes_only_negligible_terms():
     np.testing.assert_allclose(got[kept], ref[kept], rtol=4 * np.finfo(np.float32).eps, atol=0)
     assert np.all(got[~kept] == 0.0)
     assert got[x == 0.0][0] == 1.0
+
+
+def test_host_score_maps_match_the_einsum():
+    from fsnet_jax.models import epipolar_cpu_kernel
+    from fsnet_jax.models.epipolar_attention import make_context
+
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(12, 4, 8)).astype(np.float32)
+    keys = rng.normal(size=(30, 4, 8)).astype(np.float32)
+    want = make_context(q[:, 0], q, keys, keys[:, 0], q[:, 0], True).scores
+    got = epipolar_cpu_kernel.score_maps_cpu(q, keys)
+    assert got.shape == (12, 30, 4)
+    np.testing.assert_allclose(got, np.asarray(want), rtol=1e-5, atol=1e-6)

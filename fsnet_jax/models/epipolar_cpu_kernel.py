@@ -171,6 +171,30 @@ def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cov
                         map_h, map_w)
 
 
+def _score_maps_kernel(qs, keys_t, out):  # pragma: no cover
+    # qs [Q, H, Dh] scaled queries, keys_t [H, Dh, P] -> out [Q, P, H] = sum_d qs[q, h, d] *
+    # keys_t[h, d, p], d ascending. Per query, the H rows over P are accumulated in a scratch
+    # [H, P] (long loops over P vectorise) and transposed into the [P, H] slab the attention
+    # kernel reads: XLA's einsum to this layout spent most of its time in a transpose.
+    nq, nh, hd = qs.shape
+    npos = keys_t.shape[2]
+    for q in numba.prange(nq):
+        buf = np.empty((nh, npos), np.float32)
+        for h in range(nh):
+            row = buf[h]
+            for p in range(npos):
+                row[p] = 0.0
+            for d in range(hd):
+                c = qs[q, h, d]
+                kd = keys_t[h, d]
+                for p in range(npos):
+                    row[p] += c * kd[p]
+        slab = out[q]
+        for p in range(npos):
+            for h in range(nh):
+                slab[p, h] = buf[h, p]
+
+
 # Only contraction into FMAs: no reassociation, so sums keep their order.
 _FLAGS = dict(fastmath={"contract"}, cache=True, nogil=True)
 # numba compiles lazily, on the first call.
@@ -178,10 +202,37 @@ _exp_jit = numba.njit(**_FLAGS)(_exp_nonpositive) if numba is not None else None
 _taps_jit = numba.njit(**_FLAGS)(_taps) if numba is not None else None
 _attend = numba.njit(**_FLAGS)(_attend_one) if numba is not None else None
 _compiled = None
+_compiled_maps = None
 
 
 def _compile():
     return numba.njit(parallel=True, **_FLAGS)(_kernel)
+
+
+def score_maps_cpu(q: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """Per-pair score maps S[query, position, head] = q_h . k_h(position) / sqrt(head_dim).
+
+    What `epipolar_attention.make_context` computes with an einsum, on the host (about 10x
+    faster there on this project's CPU; the same numbers up to float32 summation order).
+
+    Args:
+      q: [Q, H, Dh] float32 projected queries.
+      keys: [P, H, Dh] float32 projected keys of the sampled map.
+    Returns:
+      [Q, P, H] float32.
+    """
+    global _compiled_maps
+    if _compiled_maps is None:
+        _compiled_maps = numba.njit(parallel=True, **_FLAGS)(_score_maps_kernel)
+    q, keys = np.asarray(q, np.float32), np.asarray(keys, np.float32)
+    if q.ndim != 3 or keys.ndim != 3 or q.shape[1:] != keys.shape[1:]:
+        raise ValueError(f"bad score-map inputs: q {q.shape}, keys {keys.shape}")
+    # The same scaling as make_context: a float32 product before the sum.
+    scale = np.float32(1.0) / np.sqrt(np.float32(q.shape[-1]))
+    out = np.empty((q.shape[0], keys.shape[0], q.shape[1]), np.float32)
+    _compiled_maps(np.ascontiguousarray(q * scale), np.ascontiguousarray(keys.transpose(1, 2, 0)),
+                   out)
+    return out
 
 
 def available() -> bool:
