@@ -193,6 +193,8 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, trials_factor=0.0)
     with pytest.raises(InputError, match="final_starts"):
         estimate_fundamental(x, x, final_starts=0)
+    with pytest.raises(InputError, match="rival_models"):
+        estimate_fundamental(x, x, rival_models=-1)
 
 
 def test_magsac_tables_and_batch_scorer_match_the_jax_loss():
@@ -287,8 +289,8 @@ def test_final_refinement_from_earlier_bests_keeps_the_better_optimum():
     # samples earlier (0.2): the final LM from the last three bests keeps the better one.
     pair = synthetic_pair(np.random.default_rng([0, 1, 2000, 20, 3]), 2000, 0.2,
                           calibrated=False)
-    one = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_starts=1)
-    three = estimate_fundamental(pair["kpts0"], pair["kpts1"])
+    one = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_starts=1, rival_models=0)
+    three = estimate_fundamental(pair["kpts0"], pair["kpts1"], rival_models=0)
     assert three.model_score >= one.model_score
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
@@ -297,3 +299,26 @@ def test_final_refinement_from_earlier_bests_keeps_the_better_optimum():
         r.F, pair["K0"], pair["K1"], pair["kpts0"][inl], pair["kpts1"][inl], T))
         for r in (one, three)]
     assert errors[1] < 1.0 < errors[0]
+
+
+def test_rival_models_recover_the_basin_the_best_sample_missed():
+    # Benchmark pairs (estimator_peers, seed 0) where the loop's best model is in a wrong basin
+    # while a model it sampled, polished, scores higher by MAGSAC++ and lies near the true pose:
+    # E 60 / 75 % (15 inliers) 20.1 -> 1.2 degrees, F 200 / 50 % 7.6 -> 3.1 degrees.
+    pair = synthetic_pair(np.random.default_rng([0, 0, 60, 75, 6]), 60, 0.75)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    alone = estimate_relative_pose(*args, rival_models=0)
+    rivals = estimate_relative_pose(*args)
+    assert rivals.model_score > alone.model_score
+    assert _pose_error(rivals, pair) < 3.0 < 10.0 < _pose_error(alone, pair)
+
+    pair = synthetic_pair(np.random.default_rng([0, 1, 200, 50, 2]), 200, 0.5, calibrated=False)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
+    inl = pair["is_inlier"]
+    errors = []
+    for rival_models in (0, 6):
+        r = estimate_fundamental(pair["kpts0"], pair["kpts1"], rival_models=rival_models)
+        errors.append(max(e[0] for e in pose_errors_of_fundamentals(
+            r.F, pair["K0"], pair["K1"], pair["kpts0"][inl], pair["kpts1"][inl], T)))
+    assert errors[1] < 4.0 < 6.0 < errors[0]

@@ -14,9 +14,12 @@ The loop (one pair per call, NumPy + compiled numba kernels):
    stopping_inliers="tau") and k the minimal samples drawn (times trials_factor), within
    [min_iterations, max_iterations]. With PROSAC, w may also be the share among the top-scored
    points that the draws come from (at least 20 s of them).
-4. The best model gets a final robust Levenberg-Marquardt over all correspondences; the
-   reported inliers are those within `threshold_px` (Sampson, pixels), and for E the pose is the
-   decomposition whose triangulated *inliers* lie in front of both cameras.
+4. The best model gets a final robust Levenberg-Marquardt over all correspondences, and so do
+   the models that were best before it and a few distinct rivals (sampled models explaining
+   other inliers, locally optimised); the highest MAGSAC++ quality wins (for F, the winner is
+   then polished to a tight tolerance). The reported inliers are those within `threshold_px`
+   (Sampson, pixels), and for E the pose is the decomposition whose triangulated *inliers* lie
+   in front of both cameras.
 
 FSNet in the loop (`method`): "fsnet_candidates" rescores the k best distinct models after
 MAGSAC++ and local optimisation with FSNet; "fsnet_corresp_filter" does so only for pairs with at
@@ -63,6 +66,8 @@ STOPPING_INLIERS = ("tau", "threshold")
 # defaults are 1000 / 100000 samples).
 DEFAULT_MIN_ITERATIONS = 50
 DEFAULT_MAX_ITERATIONS = 100_000
+# Rivals (`rival_models`): the best few models of each batch are kept for the final comparison.
+RIVALS_PER_BATCH = 3
 
 
 @dataclasses.dataclass
@@ -272,7 +277,7 @@ class _LoopResult:
     best_quality: float
     iterations: int
     refinements: int
-    candidates: list  # [(quality, model)] best of each batch, for the FSNet candidate filter
+    candidates: list  # [(quality, model)] best of each batch: FSNet's candidates, the rivals
     sampled: list  # [H, 3, 3] arrays of the first sampled hypotheses (method "fsnet")
     timings: dict
     previous_bests: list  # the models that were best before `best` (oldest first)
@@ -282,7 +287,8 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
                       confidence: float, min_iterations: int, max_iterations: int,
                       batch_size: int, lo_iterations: int, local_optimization: str,
                       keep_candidates: int, keep_sampled: int,
-                      trials_factor: float = 1.0, bail_out: bool = True) -> _LoopResult:
+                      trials_factor: float = 1.0, bail_out: bool = True,
+                      keep_per_batch: int = 1) -> _LoopResult:
     m = len(prob.x0)
     s = prob.sample_size
     schedule = prosac_schedule(m, s) if order is not None else None
@@ -320,6 +326,11 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
             else None)
         if keep_candidates > 1:
             top = np.argsort(-scores, kind="stable")[:keep_candidates]
+        elif keep_per_batch > 1:
+            # Rivals for the final comparison (`_estimate`): the batch's best few that the
+            # bail-out test did not abandon.
+            top = np.argsort(-scores, kind="stable")[:keep_per_batch]
+            top = top[:max(1, int(np.sum(np.isfinite(scores[top]))))]
         else:
             top = np.array([int(np.argmax(scores))])
         t3 = time.perf_counter()
@@ -354,11 +365,12 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
 
 
 def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations: int,
-                         local_optimization: str, rng: np.random.Generator) -> list[np.ndarray]:
+                         local_optimization: str, rng: np.random.Generator,
+                         exclude: tuple[np.ndarray, ...] = ()) -> list[np.ndarray]:
     """The k best distinct models after local optimisation (distinct: inlier sets that share
-    less than 80 % of the smaller one)."""
+    less than 80 % of the smaller one, with each other and with the `exclude` models')."""
     out: list[np.ndarray] = []
-    masks: list[np.ndarray] = []
+    masks: list[np.ndarray] = [prob.residuals(model) < prob.threshold_px for model in exclude]
     for _, model in sorted(candidates, key=lambda c: -c[0]):
         if len(out) >= k:
             break
@@ -399,7 +411,7 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
               threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
               batch_size, lo_iterations, local_optimization, final_iterations, num_candidates,
               fsnet_max_hypotheses, stopping_inliers, trials_factor,
-              bail_out, final_starts) -> TwoViewEstimate:
+              bail_out, final_starts, rival_models) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
     x1 = _points(kpts1, "kpts1")
@@ -409,6 +421,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
     m = len(x0)
     if int(final_starts) < 1:
         raise InputError(f"final_starts: expected >= 1, got {final_starts}")
+    if int(rival_models) < 0:
+        raise InputError(f"rival_models: expected >= 0, got {rival_models}")
     if not (np.isfinite(trials_factor) and trials_factor > 0):
         raise InputError(f"trials_factor: expected a positive number, got {trials_factor}")
     if stopping_inliers not in STOPPING_INLIERS:
@@ -462,7 +476,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         int(lo_iterations), local_optimization,
         keep_candidates=k_candidates if use_fsnet else 1,
         keep_sampled=int(fsnet_max_hypotheses) if (use_fsnet and method == "fsnet") else 0,
-        trials_factor=float(trials_factor), bail_out=bool(bail_out))
+        trials_factor=float(trials_factor), bail_out=bool(bail_out),
+        keep_per_batch=RIVALS_PER_BATCH if int(rival_models) > 0 else 1)
     timings.update(loop.timings)
     if loop.best is None:
         timings["total"] = time.perf_counter() - t_start
@@ -488,19 +503,33 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
     # best (measured: one 2000/20 % F pair, 2.39 degrees from the last best against 0.20 from
     # the best of 64 samples earlier).
     starts = [start] if use_fsnet else [start] + loop.previous_bests[::-1][: final_starts - 1]
+    if not use_fsnet and int(rival_models) > 0:
+        starts += _distinct_candidates(prob, loop.candidates, int(rival_models),
+                                       int(lo_iterations), local_optimization, rng,
+                                       exclude=(start,))
     model, q_model = start, -np.inf
+    # F's 7-parameter Sampson cost is flat along directions that still move the pose: its
+    # final LM runs to a tight tolerance (measured on 200/20 % F pairs: pose errors 2.8 -> 1.6
+    # and 3.2 -> 1.6 degrees); E converges in the default steps. With several starts, F's are
+    # compared after the default steps and only the winner runs to the tight tolerance (the
+    # same accuracy on 22 development pairs at a fraction of the cost of polishing them all).
+    two_stage = kind == "F" and len(starts) > 1
     for begin in starts:
-        # F's 7-parameter Sampson cost is flat along directions that still move the pose: its
-        # final LM runs to a tight tolerance (measured on 200/20 % F pairs: pose errors 2.8 ->
-        # 1.6 and 3.2 -> 1.6 degrees); E converges in the default steps.
+        tight = kind == "F" and not two_stage
         fit, _ = robust_lm(begin, prob.x0h, prob.x1h, kind, prob.tau_px, K0, K1,
-                           iterations=int(final_iterations) * (1 if kind == "E" else 3),
-                           rel_tol=REL_TOL if kind == "E" else 1e-10)
+                           iterations=int(final_iterations) * (3 if tight else 1),
+                           rel_tol=1e-10 if tight else REL_TOL)
         # The final LM only moves downhill from its start; keep the start if it scores better.
         for cand in (fit, begin):
             q_cand, _ = prob.quality(cand)
             if q_cand > q_model:
                 model, q_model = cand, q_cand
+    if two_stage:
+        fit, _ = robust_lm(model, prob.x0h, prob.x1h, kind, prob.tau_px, K0, K1,
+                           iterations=3 * int(final_iterations), rel_tol=1e-10)
+        q_fit, _ = prob.quality(fit)
+        if q_fit > q_model:
+            model, q_model = fit, q_fit
     r = prob.residuals(model)
     inliers = r < threshold_px
     n_in = int(inliers.sum())
@@ -560,6 +589,12 @@ _DOC_ARGS = """
       final_starts: the final refinement starts from the best model and the final_starts - 1
         models that were best before it (method "magsac"), and keeps the highest MAGSAC++
         quality.
+      rival_models: the final refinement also starts from this many rivals (method "magsac"):
+        the best-scored sampled models (the RIVALS_PER_BATCH best of each batch) whose inliers
+        within threshold_px share less than 80 % with the best model's and with each other,
+        each locally optimised first. Where inliers are few, the best model can sit in a wrong
+        basin while a sample it outscored polishes into a higher-quality model near the true
+        pose (BENCHMARKS.md, issue 10). 0: none.
       num_candidates: models FSNet rescores ("fsnet_candidates"; default 20 for E, 10 for F).
       fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
 
@@ -581,7 +616,7 @@ def estimate_relative_pose(
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
-    final_starts: int = 3,
+    final_starts: int = 3, rival_models: int = 6,
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -595,7 +630,8 @@ def estimate_relative_pose(
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
-        trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts)
+        trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts,
+        rival_models=rival_models)
 
 
 def estimate_fundamental(
@@ -607,7 +643,7 @@ def estimate_fundamental(
     local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
-    final_starts: int = 3,
+    final_starts: int = 3, rival_models: int = 6,
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -618,7 +654,8 @@ def estimate_fundamental(
         local_optimization=local_optimization,
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
-        trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts)
+        trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts,
+        rival_models=rival_models)
 
 
 estimate_relative_pose.__doc__ += _DOC_ARGS

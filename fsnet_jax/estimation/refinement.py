@@ -18,6 +18,7 @@ implementations in `geometry.robust_scoring` (`estimation.scoring.quality_tables
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from fsnet_jax.estimation.scoring import TABLE_SIZE, quality_tables
@@ -110,6 +111,108 @@ class _Manifold:
         return self.A1 @ M @ self.A0 if self.kind == "E" else M
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _rodrigues_into(w0, w1, w2, R):  # pragma: no cover - compiled
+    """R = exp([w]_x) (`_rodrigues` for one vector, written into the [3, 3] array R)."""
+    theta = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if theta < 1e-12:
+        a, b = 1.0, 0.5
+    else:
+        a, b = np.sin(theta) / theta, (1.0 - np.cos(theta)) / (theta * theta)
+    W = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
+    WW = W @ W
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = a * W[i, j] + b * WW[i, j] + (1.0 if i == j else 0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _chart_residuals(U, V, A1, A0, is_e, params, x0h, x1h, out):  # pragma: no cover - compiled
+    """out[p] = signed pixel Sampson distances of the chart's model at params[p] ([P, M]).
+
+    The same model as `_Manifold.model` followed by `_Manifold.pixel` and
+    `sampson_signed_batch` (the Sampson distance does not depend on the model's scale, so the
+    normalisation is skipped), in one compiled pass.
+    """
+    R1 = np.empty((3, 3))
+    R2 = np.empty((3, 3))
+    for p in range(params.shape[0]):
+        _rodrigues_into(params[p, 0], params[p, 1], params[p, 2], R1)
+        if is_e:
+            _rodrigues_into(params[p, 3], params[p, 4], 0.0, R2)
+            s = 1.0
+        else:
+            _rodrigues_into(params[p, 3], params[p, 4], params[p, 5], R2)
+            s = params[p, 6]
+        L = U @ R1
+        Rv = V @ R2
+        M = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                M[i, j] = L[i, 0] * Rv[j, 0] + s * L[i, 1] * Rv[j, 1]
+        F = A1 @ M @ A0 if is_e else M
+        for m in range(x0h.shape[0]):
+            u0, v0, u1, v1 = x0h[m, 0], x0h[m, 1], x1h[m, 0], x1h[m, 1]
+            l0 = F[0, 0] * u0 + F[0, 1] * v0 + F[0, 2]
+            l1 = F[1, 0] * u0 + F[1, 1] * v0 + F[1, 2]
+            l2 = F[2, 0] * u0 + F[2, 1] * v0 + F[2, 2]
+            a = F[0, 0] * u1 + F[1, 0] * v1 + F[2, 0]
+            b = F[0, 1] * u1 + F[1, 1] * v1 + F[2, 1]
+            c = l0 * u1 + l1 * v1 + l2
+            den = l0 * l0 + l1 * l1 + a * a + b * b
+            out[p, m] = c / np.sqrt(max(den, 1e-300))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _table_at(table, u):  # pragma: no cover - compiled
+    """np.interp(u, linspace(0, 1, len(table)), table) for u in [0, 1]."""
+    last = table.shape[0] - 1
+    pos = u * last
+    i = int(pos)
+    if i >= last:
+        return table[last]
+    return table[i] + (pos - i) * (table[i + 1] - table[i])
+
+
+@numba.njit(cache=True, nogil=True)
+def _magsac_cost(r, inv_tau, q_table):  # pragma: no cover - compiled
+    """sum(magsac_loss_np(r, tau_max)) over [M] residuals (non-finite ones count 1)."""
+    total = 0.0
+    for m in range(r.shape[0]):
+        u = abs(r[m]) * inv_tau
+        total += 1.0 - _table_at(q_table, u) if u < 1.0 else 1.0
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_equations(r, rp, h, inv_tau, w_table, JtJ, g):  # pragma: no cover - compiled
+    """J^T W J and J^T W r of the MAGSAC++-weighted residuals, J by forward differences.
+
+    r: [M] residuals at p; rp: [dim, M] at p + h e_k. Correspondences with weight 0 (beyond
+    tau_max or non-finite) are left out. Returns how many had a positive weight.
+    """
+    dim = rp.shape[0]
+    JtJ[:] = 0.0
+    g[:] = 0.0
+    J = np.empty(dim)
+    active = 0
+    for m in range(r.shape[0]):
+        u = abs(r[m]) * inv_tau
+        if not u < 1.0:
+            continue
+        w = _table_at(w_table, u)
+        if w <= 0.0:
+            continue
+        active += 1
+        for k in range(dim):
+            J[k] = (rp[k, m] - r[m]) / h
+        for k in range(dim):
+            g[k] += w * J[k] * r[m]
+            for j in range(dim):
+                JtJ[k, j] += w * J[k] * J[j]
+    return active
+
+
 def robust_lm(
     model: np.ndarray,
     x0h: np.ndarray,
@@ -138,24 +241,32 @@ def robust_lm(
     p = chart.p0.copy()
     h = 1e-6
     steps = np.eye(chart.dim) * h
+    # The residuals, loss and normal equations in compiled kernels: the NumPy chain's per-call
+    # overhead was most of each step (measured: 2.6 ms per F step on 200 correspondences).
+    is_e = kind == "E"
+    A1 = np.ascontiguousarray(chart.A1 if is_e else np.eye(3))
+    A0 = np.ascontiguousarray(chart.A0 if is_e else np.eye(3))
+    U, V = np.ascontiguousarray(chart.U), np.ascontiguousarray(chart.V)
+    x0c, x1c = np.ascontiguousarray(x0h, np.float64), np.ascontiguousarray(x1h, np.float64)
+    q_table, w_table = (np.ascontiguousarray(t, np.float64) for t in quality_tables())
+    inv_tau = 1.0 / float(tau_px)
 
     def residuals(params: np.ndarray) -> np.ndarray:
-        return sampson_signed_batch(chart.pixel(chart.model(params)), x0h, x1h)
+        out = np.empty((len(params), len(x0c)))
+        _chart_residuals(U, V, A1, A0, is_e, np.ascontiguousarray(params, np.float64), x0c,
+                         x1c, out)
+        return out
 
     r = residuals(p[None])[0]
-    cost = float(np.sum(magsac_loss_np(r, tau_px)))
+    cost = _magsac_cost(r, inv_tau, q_table)
     lam = 1e-3
     accepted = 0
+    JtJ = np.empty((chart.dim, chart.dim))
+    g = np.empty(chart.dim)
     for _ in range(iterations):
-        w = magsac_weight_np(r, tau_px)
-        active = w > 0
-        if active.sum() < chart.dim:
+        rp = residuals(p[None] + steps)  # forward differences, [dim, M]
+        if _normal_equations(r, rp, h, inv_tau, w_table, JtJ, g) < chart.dim:
             break
-        rp = residuals(p[None] + steps)[:, active]  # forward differences, [dim, A]
-        J = ((rp - r[active][None]) / h).T  # [A, dim]
-        wa = w[active]
-        JtJ = J.T @ (J * wa[:, None])
-        g = J.T @ (wa * r[active])
         improved = False
         for _ in range(6):
             try:
@@ -163,7 +274,7 @@ def robust_lm(
             except np.linalg.LinAlgError:
                 break
             r_new = residuals((p + delta)[None])[0]
-            cost_new = float(np.sum(magsac_loss_np(r_new, tau_px)))
+            cost_new = _magsac_cost(r_new, inv_tau, q_table)
             if cost_new < cost:
                 p, r, improved = p + delta, r_new, True
                 small = cost - cost_new < rel_tol * max(cost, 1e-12)
