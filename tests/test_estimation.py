@@ -322,3 +322,30 @@ def test_rival_models_recover_the_basin_the_best_sample_missed():
         errors.append(max(e[0] for e in pose_errors_of_fundamentals(
             r.F, pair["K0"], pair["K1"], pair["kpts0"][inl], pair["kpts1"][inl], T)))
     assert errors[1] < 4.0 < 6.0 < errors[0]
+
+
+@pytest.mark.parametrize("kind", ["E", "F"])
+def test_compiled_lm_residuals_match_the_numpy_chart(kind):
+    # robust_lm evaluates its chart in a numba kernel; it must be the NumPy chain's model.
+    from fsnet_jax.estimation.refinement import (
+        _chart_residuals,
+        _Manifold,
+        homogeneous,
+        sampson_signed_batch,
+    )
+    from fsnet_jax.geometry.two_view import essential_from_pose
+
+    pair = synthetic_pair(np.random.default_rng(9), 50, 0.3, calibrated=kind == "E")
+    rng = np.random.default_rng(0)
+    start = pair["F"] if kind == "F" else np.asarray(essential_from_pose(pair["R"], pair["t"]))
+    chart = _Manifold(start + 1e-3 * rng.normal(size=(3, 3)), kind, pair["K0"], pair["K1"])
+    params = chart.p0 + rng.normal(scale=0.05, size=(6, chart.dim))
+    x0h, x1h = homogeneous(pair["kpts0"]), homogeneous(pair["kpts1"])
+    expected = sampson_signed_batch(chart.pixel(chart.model(params)), x0h, x1h)
+    out = np.empty_like(expected)
+    # C-ordered arrays, as robust_lm passes them (another layout compiles another signature).
+    A1, A0 = ((np.ascontiguousarray(chart.A1), np.ascontiguousarray(chart.A0)) if kind == "E"
+              else (np.eye(3), np.eye(3)))
+    _chart_residuals(np.ascontiguousarray(chart.U), np.ascontiguousarray(chart.V), A1, A0,
+                     kind == "E", params, x0h, x1h, out)
+    np.testing.assert_allclose(out, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
