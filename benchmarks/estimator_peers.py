@@ -226,6 +226,12 @@ def main(argv=None) -> int:
                    "are read from --reuse-from (an earlier --out of the same --seed: the pairs are "
                    "identical) instead of rerun; their times are then from that run")
     p.add_argument("--reuse-from", help="an earlier results .json for --reuse-peers")
+    p.add_argument("--first-case", type=int, default=0, help="index of each regime's first pair: "
+                   "with --cases N, pairs first..first+N-1 (the same pairs as a run that went "
+                   "that far; extends an earlier run with new pairs)")
+    p.add_argument("--merge-records", default="", help="comma list of earlier --out files (same "
+                   "--seed, other pairs) whose records join this run's in the report; every "
+                   "method of this run must be in them")
     args = p.parse_args(argv)
     if args.fsnet_weights:
         return fsnet_cost(args)
@@ -266,7 +272,7 @@ def main(argv=None) -> int:
             continue
         for n in sizes:
             for o in outliers:
-                for c in range(cases):
+                for c in range(args.first_case, args.first_case + cases):
                     seq = [args.seed, int(kind == "F"), n, int(round(o * 100)), c]
                     pair = synthetic_pair(np.random.default_rng(seq), n, o,
                                           calibrated=kind == "E")
@@ -300,6 +306,7 @@ def main(argv=None) -> int:
                     f"{m} {np.median([r[m]['error'] for r in records[-cases:]]):.2f}"
                     for m in methods), file=sys.stderr, flush=True)
 
+    records = _merge_records(records, [f for f in args.merge_records.split(",") if f], methods)
     rng = np.random.default_rng(0)
     report = {"compile_s": compile_s, "methods": methods, "regimes": [], "overall": {}}
     for kind in ("E", "F"):
@@ -330,6 +337,23 @@ def main(argv=None) -> int:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({"report": report, "records": records}, indent=1))
     return 0
+
+
+def _merge_records(records: list, files: list[str], methods: list[str]) -> list:
+    """This run's records and those of earlier --out files, each pair once."""
+    seen = {(r["kind"], r["num"], r["outliers"], r["case"]) for r in records}
+    out = list(records)
+    for f in files:
+        for r in json.loads(Path(f).read_text())["records"]:
+            key = (r["kind"], r["num"], r["outliers"], r["case"])
+            if key in seen:
+                sys.exit(f"--merge-records {f}: pair {key} is in two runs")
+            missing = [m for m in methods if m not in r]
+            if missing:
+                sys.exit(f"--merge-records {f}: no {missing} records for pair {key}")
+            seen.add(key)
+            out.append({k: r[k] for k in ("kind", "num", "outliers", "case", *methods)})
+    return out
 
 
 def fsnet_cost(args) -> int:
