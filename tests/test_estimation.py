@@ -193,6 +193,8 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, trials_factor=0.0)
     with pytest.raises(InputError, match="final_starts"):
         estimate_fundamental(x, x, final_starts=0)
+    with pytest.raises(InputError, match="rival_models"):
+        estimate_fundamental(x, x, rival_models=-1)
 
 
 def test_magsac_tables_and_batch_scorer_match_the_jax_loss():
@@ -287,8 +289,8 @@ def test_final_refinement_from_earlier_bests_keeps_the_better_optimum():
     # samples earlier (0.2): the final LM from the last three bests keeps the better one.
     pair = synthetic_pair(np.random.default_rng([0, 1, 2000, 20, 3]), 2000, 0.2,
                           calibrated=False)
-    one = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_starts=1)
-    three = estimate_fundamental(pair["kpts0"], pair["kpts1"])
+    one = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_starts=1, rival_models=0)
+    three = estimate_fundamental(pair["kpts0"], pair["kpts1"], rival_models=0)
     assert three.model_score >= one.model_score
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
@@ -297,3 +299,53 @@ def test_final_refinement_from_earlier_bests_keeps_the_better_optimum():
         r.F, pair["K0"], pair["K1"], pair["kpts0"][inl], pair["kpts1"][inl], T))
         for r in (one, three)]
     assert errors[1] < 1.0 < errors[0]
+
+
+def test_rival_models_recover_the_basin_the_best_sample_missed():
+    # Benchmark pairs (estimator_peers, seed 0) where the loop's best model is in a wrong basin
+    # while a model it sampled, polished, scores higher by MAGSAC++ and lies near the true pose:
+    # E 60 / 75 % (15 inliers) 20.1 -> 1.2 degrees, F 200 / 50 % 7.6 -> 3.1 degrees.
+    pair = synthetic_pair(np.random.default_rng([0, 0, 60, 75, 6]), 60, 0.75)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    alone = estimate_relative_pose(*args, rival_models=0)
+    rivals = estimate_relative_pose(*args)
+    assert rivals.model_score > alone.model_score
+    assert _pose_error(rivals, pair) < 3.0 < 10.0 < _pose_error(alone, pair)
+
+    pair = synthetic_pair(np.random.default_rng([0, 1, 200, 50, 2]), 200, 0.5, calibrated=False)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
+    inl = pair["is_inlier"]
+    errors = []
+    for rival_models in (0, 6):
+        r = estimate_fundamental(pair["kpts0"], pair["kpts1"], rival_models=rival_models)
+        errors.append(max(e[0] for e in pose_errors_of_fundamentals(
+            r.F, pair["K0"], pair["K1"], pair["kpts0"][inl], pair["kpts1"][inl], T)))
+    assert errors[1] < 4.0 < 6.0 < errors[0]
+
+
+@pytest.mark.parametrize("kind", ["E", "F"])
+def test_compiled_lm_residuals_match_the_numpy_chart(kind):
+    # robust_lm evaluates its chart in a numba kernel; it must be the NumPy chain's model.
+    from fsnet_jax.estimation.refinement import (
+        _chart_residuals,
+        _Manifold,
+        homogeneous,
+        sampson_signed_batch,
+    )
+    from fsnet_jax.geometry.two_view import essential_from_pose
+
+    pair = synthetic_pair(np.random.default_rng(9), 50, 0.3, calibrated=kind == "E")
+    rng = np.random.default_rng(0)
+    start = pair["F"] if kind == "F" else np.asarray(essential_from_pose(pair["R"], pair["t"]))
+    chart = _Manifold(start + 1e-3 * rng.normal(size=(3, 3)), kind, pair["K0"], pair["K1"])
+    params = chart.p0 + rng.normal(scale=0.05, size=(6, chart.dim))
+    x0h, x1h = homogeneous(pair["kpts0"]), homogeneous(pair["kpts1"])
+    expected = sampson_signed_batch(chart.pixel(chart.model(params)), x0h, x1h)
+    out = np.empty_like(expected)
+    # C-ordered arrays, as robust_lm passes them (another layout compiles another signature).
+    A1, A0 = ((np.ascontiguousarray(chart.A1), np.ascontiguousarray(chart.A0)) if kind == "E"
+              else (np.eye(3), np.eye(3)))
+    _chart_residuals(np.ascontiguousarray(chart.U), np.ascontiguousarray(chart.V), A1, A0,
+                     kind == "E", params, x0h, x1h, out)
+    np.testing.assert_allclose(out, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
