@@ -128,22 +128,27 @@ def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsy
 
         def get_config():
             return train_config({str(train_pools)!r}, total_steps=4, checkpoint_every=2,
-                                eval_every=2, **{{"data.val_pools": ({str(val_pools)!r},)}})
+                                eval_every=4, learning_rate=0.003,
+                                **{{"data.val_pools": ({str(val_pools)!r},)}})
     """))
     root = tmp_path / "sweep"
+    # The override gives the soft_l1 runs test_train's default training program (learning rate
+    # 1e-3), which the suite's XLA cache then holds once for both files.
     argv = ["--config", str(config), "--workdir", str(root), "--sweep", "loss=soft_l1,l1",
-            "--seeds", "0,1", "--resamples", "200", "--config.learning_rate=0.003"]
+            "--seeds", "0,1", "--resamples", "200", "--config.learning_rate=0.001"]
     runs, _ = sweep.plan_sweep(str(config), root, ["loss=soft_l1,l1"], [0, 1],
-                               ["--config.learning_rate=0.003"])
+                               ["--config.learning_rate=0.001"])
     assert [(r.cell, r.seed) for r in runs] == [("loss=soft_l1", 0), ("loss=soft_l1", 1),
                                                  ("loss=l1", 0), ("loss=l1", 1)]
     # An interrupted run: the sweep's own train.py command, killed right after step 3 (its
     # newest checkpoint is step 2).
     killed = runs[2]
-    cmd = sweep.train_command(str(config), killed, ["--config.learning_rate=0.003"])
-    # The sweep's XLA cache, so that its runs reuse what this one compiles.
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(root / "xla_cache"),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
+    cmd = sweep.train_command(str(config), killed, ["--config.learning_rate=0.001"])
+    # The XLA cache the sweep's runs will use (`run_all`: the caller's, here the suite's; else
+    # the sweep's own), so that they reuse what this one compiles.
+    env = dict(os.environ)
+    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(root / "xla_cache"))
+    env.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
     # train.py run unchanged, with the trainer's after_step callback SIGKILLing it after step 3.
     python, script, *args = cmd
     proc = subprocess.run([python, "-c", _KILL_AFTER_STEP_3, script, *args], capture_output=True,
@@ -156,6 +161,8 @@ def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsy
         summary = json.loads((run.workdir / "train_summary.json").read_text())
         assert summary["step"] == 4
         assert (run.workdir / "command.txt").is_file()
+        run_config = json.loads((run.workdir / "config.json").read_text())
+        assert (run_config["learning_rate"], run_config["loss"]) == (0.001, run.cell[5:])
     log_text = {r.name: (r.workdir / "train.log").read_text() for r in runs}
     assert "from step 2" in log_text[killed.name]
     assert all("from step 0" in t for n, t in log_text.items() if n != killed.name)

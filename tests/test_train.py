@@ -1,5 +1,11 @@
-"""Training end to end on tiny pools: 1 vs 4 devices, kill-and-resume, overfitting, NaN stop,
-and the input pipeline's determinism. Tiny model (64x64 input) so the file runs in ~2 minutes."""
+"""Training end to end on tiny pools: kill-and-resume, preemption, overfitting, NaN stop,
+validation, bfloat16, and the input pipeline's determinism. Tiny model (64x64 input).
+
+Most of this file's time is XLA compiling a training program (1-2 CPU minutes each, even this
+small), so tests share programs where what they pin allows: the same model, optimizer settings
+and loss (test_sweep's soft_l1 runs too) make the same program, compiled once per suite (the
+persistent cache, tests/conftest.py) and traced once per process (`trainer._JITTED_STEPS`);
+a run moves to a subprocess only where it needs a process boundary (SIGKILL)."""
 
 from __future__ import annotations
 
@@ -174,46 +180,55 @@ def straight_run(pools, tmp_path_factory):
     return workdir
 
 
-def test_kill_and_resume_equals_uninterrupted(pools, straight_run, tmp_path):
+def test_kill_then_sigterm_then_resume_equal_the_uninterrupted_run(pools, straight_run, tmp_path,
+                                                                  caplog):
+    """One run interrupted twice: SIGKILL after step 4 (in a process of its own, with an input
+    worker) leaves only the checkpoint of step 3 and no export; resumed, SIGTERM after step 5
+    (between the checkpoints at 3 and 6) lets the step finish, saves a checkpoint of step 5 and
+    returns `preempted` with the rerun hint, exporting nothing; rerun again, it ends with the
+    parameters and the loss curve of the uninterrupted run. The data order depends neither on
+    the input workers (1 in the first two legs, none in the last) nor on the restarts."""
+    import signal
+    import threading
+
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
 
-    straight = straight_run
-    resumed = tmp_path / "resumed"
-    # Workers in the killed run, none in the resumed one: the data order must not depend on it.
-    proc = run_subprocess(pools, resumed, signal_at=(4, "SIGKILL"), **{"data.workers": 1})
+    workdir = tmp_path / "interrupted"
+
+    def checkpoints():
+        return sorted(int(p.name) for p in (workdir / "checkpoints").iterdir() if p.name.isdigit())
+
+    proc = run_subprocess(pools, workdir, signal_at=(4, "SIGKILL"), **{"data.workers": 1})
     assert proc.returncode == -9, (proc.returncode, proc.stderr[-3000:])
-    assert sorted(int(p.name) for p in (resumed / "checkpoints").iterdir()
-                  if p.name.isdigit()) == [3]
-    assert not (resumed / "model_last").exists()
-    summary = train(train_config(pools), resumed)
-    assert summary["step"] == 6
-    for a, b in zip(final_params(straight), final_params(resumed), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
-    loss_a = [r["loss"] for r in read_metrics(straight) if "loss" in r]
-    loss_b = [r["loss"] for r in read_metrics(resumed) if "loss" in r]
-    assert [r["step"] for r in read_metrics(resumed) if "loss" in r] == list(range(1, 7))
-    np.testing.assert_allclose(loss_a, loss_b, rtol=1e-6)
-
-
-def test_sigterm_saves_and_resumes_to_the_uninterrupted_result(pools, straight_run, tmp_path):
-    """SIGTERM after step 4 (between the checkpoints at 3 and 6): the step finishes, a
-    checkpoint of step 4 is saved, the process exits 0 with the rerun hint, and rerunning gives
-    the parameters of the uninterrupted run."""
-    from fsnet_jax.training.trainer import train
-
-    workdir = tmp_path / "preempted"
-    proc = run_subprocess(pools, workdir, signal_at=(4, "SIGTERM"), **{"data.workers": 1})
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.strip().splitlines()[-1] == "true"
-    assert "preempted at step 4; rerun the same command to resume" in proc.stderr
-    assert sorted(int(p.name) for p in (workdir / "checkpoints").iterdir()
-                  if p.name.isdigit()) == [3, 4]
+    assert checkpoints() == [3]
     assert not (workdir / "model_last").exists()
+
+    def sigterm_after_5(step):
+        if step == 5:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    # In this process (a second training process would trace the model again): train()
+    # handles SIGTERM in the main thread only, where pytest and its xdist workers run tests.
+    assert threading.current_thread() is threading.main_thread()
+    before = signal.getsignal(signal.SIGTERM)
+    with caplog.at_level("WARNING", logger="fsnet_jax"):
+        summary = train(train_config(pools, **{"data.workers": 1}), workdir,
+                        after_step=sigterm_after_5)
+    assert signal.getsignal(signal.SIGTERM) is before
+    assert summary["preempted"] and summary["step"] == 5
+    assert "preempted at step 5; rerun the same command to resume" in caplog.text
+    assert checkpoints() == [3, 5]
+    assert not (workdir / "model_last").exists()
+
     summary = train(train_config(pools), workdir)
     assert summary["step"] == 6 and not summary["preempted"]
     for a, b in zip(final_params(straight_run), final_params(workdir), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    loss_a = [r["loss"] for r in read_metrics(straight_run) if "loss" in r]
+    loss_b = [r["loss"] for r in read_metrics(workdir) if "loss" in r]
+    assert [r["step"] for r in read_metrics(workdir) if "loss" in r] == list(range(1, 7))
+    np.testing.assert_allclose(loss_a, loss_b, rtol=1e-6)
 
 
 def test_overfits_a_handful_of_pairs(pools, tmp_path):
@@ -327,36 +342,36 @@ def test_init_from_an_official_pth():
         load_init_variables(str(pth.with_name("missing.pth")), config)
 
 
-def test_several_hypotheses_per_pair_equal_repeated_pairs(pools):
+def test_several_hypotheses_per_pair_equal_repeated_pairs(pools, tmp_path):
     """k hypotheses per pair are k one-hypothesis examples that share the pair's encoding: the
     step on a [B, k] batch equals the step on the B * k examples with the images repeated
     (BatchNorm statistics of repeated samples are those of the originals)."""
     import jax
 
-    from fsnet_jax.models.fsnet import FSNet
     from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
-    from fsnet_jax.training.losses import make_loss
-    from fsnet_jax.training.steps import flatten_hypotheses, make_train_step
-    from fsnet_jax.training.train_state import create_train_state, make_optimizer
+    from fsnet_jax.training.losses import resolve_loss
+    from fsnet_jax.training.steps import flatten_hypotheses
+    from fsnet_jax.training.trainer import setup_state
 
     entries, _ = list_pools([str(pools)], min_hypotheses=2)
     batch = next(BatchIterator(entries, global_batch_size=2, seed=1, image_size=64,
                                loss="soft_l1", bin_edges=(0, 5, 20, 180), workers=0,
-                               hypotheses_per_pair=3))
-    assert batch["fundamental"].shape == (2, 3, 3, 3) and batch["err_t"].shape == (2, 3)
+                               hypotheses_per_pair=2))
+    assert batch["fundamental"].shape == (2, 2, 3, 3) and batch["err_t"].shape == (2, 2)
     assert batch["image_a"].shape == (2, 64, 64, 3)
     flat = {k: np.asarray(v) for k, v in flatten_hypotheses(batch).items()}
-    assert flat["fundamental"].shape == (6, 3, 3) and flat["disp_a"].shape == (6, 2)
-    repeated = dict(flat, image_a=np.repeat(batch["image_a"], 3, axis=0),
-                    image_b=np.repeat(batch["image_b"], 3, axis=0))
+    assert flat["fundamental"].shape == (4, 3, 3) and flat["disp_a"].shape == (4, 2)
+    repeated = dict(flat, image_a=np.repeat(batch["image_a"], 2, axis=0),
+                    image_b=np.repeat(batch["image_b"], 2, axis=0))
+    # The trainer's own steps and fresh state: B * k = 4 flat examples make the step program
+    # of every default run of this file (compiled once per suite, in the shared XLA cache).
     config = train_config(pools)
-    model = FSNet.from_config(config.model, score_maps=False)
-    tx = make_optimizer(config)
-    step = jax.jit(make_train_step(model, tx, make_loss(config)))
-    state = create_train_state(model, tx, 0)
-    shared, m_shared = step(state, batch)
-    state = create_train_state(model, tx, 0)
-    plain, m_plain = step(state, repeated)
+    results = []
+    for name, b in (("shared", batch), ("plain", repeated)):
+        run = setup_state(config, tmp_path / name, resolve_loss(config))
+        results.append(run.train_step(run.state, run.to_global(b)))
+        run.ckpt.close()
+    (shared, m_shared), (plain, m_plain) = results
     np.testing.assert_allclose(float(m_shared["loss"]), float(m_plain["loss"]), rtol=1e-5)
     np.testing.assert_allclose(float(m_shared["grad_norm"]), float(m_plain["grad_norm"]),
                                rtol=1e-4)
@@ -364,13 +379,15 @@ def test_several_hypotheses_per_pair_equal_repeated_pairs(pools):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
 
 
-def test_bfloat16_compute_keeps_float32_parameters(pools, tmp_path):
+def test_bfloat16_compute_keeps_float32_parameters(pools, straight_run, tmp_path):
     import jax
 
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
 
-    config = train_config(pools, total_steps=2, checkpoint_every=2)
+    # Fine-tuned from the float32 run's weights: a fresh bfloat16 model would compile its own
+    # random initialisation (about a CPU minute); the training step is bfloat16 either way.
+    config = train_config(pools, total_steps=2, checkpoint_every=2, init_from=str(straight_run))
     config.model.dtype = "bfloat16"
     train(config, tmp_path / "bf16")
     losses = [r["loss"] for r in read_metrics(tmp_path / "bf16") if "loss" in r]
