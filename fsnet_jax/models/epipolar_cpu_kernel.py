@@ -21,7 +21,7 @@ except ImportError:  # pragma: no cover - numba is a dependency; keep the module
 
 
 # float32 exp(y) for y <= 0 as Cephes' expf (range reduction by ln 2 in two parts, a degree-5
-# polynomial, 2^n from the exponent bits): within 2 ulp of the correctly rounded value. A loop of
+# polynomial, 2^n from the exponent bits): within 4 ulp of libm's (tests/test_model.py). A loop of
 # these vectorises where a loop of np.exp calls (libm's expf, one call per element) does not: that
 # was a third of the kernel's time. Arguments below -60 give exactly 0: e^-60 is 1e-26 of the
 # softmax's largest term (which is 1), so it cannot change a float32 sum, and the products of such
@@ -212,8 +212,9 @@ def _compile():
 def score_maps_cpu(q: np.ndarray, keys: np.ndarray) -> np.ndarray:
     """Per-pair score maps S[query, position, head] = q_h . k_h(position) / sqrt(head_dim).
 
-    What `epipolar_attention.make_context` computes with an einsum, on the host (about 10x
-    faster there on this project's CPU; the same numbers up to float32 summation order).
+    What `epipolar_attention.make_context` computes with an einsum, on the host: XLA's CPU
+    einsum to this layout spends most of its time in a transpose (the pair's encode is 1.21x
+    faster this way, BENCHMARKS.md); the same numbers up to float32 summation order.
 
     Args:
       q: [Q, H, Dh] float32 projected queries.
