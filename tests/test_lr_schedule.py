@@ -1,15 +1,20 @@
-"""The learning-rate schedules of `train_state.learning_rate_schedule`, by hand."""
+"""The learning-rate schedules of `train_state.learning_rate_schedule`, by hand, and the
+optimizer with its learning rate as a runtime argument."""
 
+import jax
+import jax.numpy as jnp
 import ml_collections
 import numpy as np
 import pytest
 
-from fsnet_jax.training.train_state import learning_rate_schedule
+from fsnet_jax.training.train_state import learning_rate_schedule, make_optimizer
 
 
 def _config(**kw) -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict(dict(learning_rate=1e-3, total_steps=110, warmup_steps=0,
-                                       lr_schedule="constant", lr_final_fraction=0.0))
+                                       lr_schedule="constant", lr_final_fraction=0.0,
+                                       grad_clip_norm=0.0, adam_b1=0.9, adam_b2=0.999,
+                                       adam_eps=1e-8))
     c.update(kw)
     return c
 
@@ -35,3 +40,39 @@ def test_warmup_then_cosine_by_hand():
 def test_unknown_schedule_is_named():
     with pytest.raises(ValueError, match="config.lr_schedule"):
         learning_rate_schedule(_config(lr_schedule="step"))
+
+
+@pytest.mark.parametrize("schedule", [dict(), dict(lr_schedule="cosine", warmup_steps=3,
+                                                    lr_final_fraction=0.1, total_steps=8)])
+def test_learning_rate_as_an_argument_equals_the_constant_and_is_applied(schedule):
+    """The train step takes the learning rate as an argument (one program for every rate):
+    its updates are those of the optimizer with the rate as a constant (to float32 rounding:
+    one side is jitted, the other op by op), and another rate through the same compiled
+    function scales them by the ratio (Adam's update is linear in the rate)."""
+    config = _config(**schedule)
+    params = {"w": jnp.linspace(-1.0, 1.0, 12).reshape(3, 4), "b": jnp.ones(4)}
+    grads = [jax.tree.map(lambda x, i=i: jnp.sin(x * (i + 1.0)) + 0.1 * i, params)
+             for i in range(8)]
+
+    @jax.jit
+    def run(lr):  # the runtime rate, traced
+        tx = make_optimizer(config, lr)
+        state, out = tx.init(params), []
+        for g in grads:
+            updates, state = tx.update(g, state, params)
+            out.append(updates)
+        return out
+
+    tx, constant = make_optimizer(config), []
+    state = tx.init(params)
+    for g in grads:
+        updates, state = tx.update(g, state, params)
+        constant.append(updates)
+    assert jax.tree.structure(tx.init(params)) == jax.tree.structure(
+        make_optimizer(config, jnp.float32(0.5)).init(params))  # checkpoints stay compatible
+    for got, want in zip(run(jnp.float32(1e-3)), constant, strict=True):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=0)
+    for got, want in zip(run(jnp.float32(4e-3)), constant, strict=True):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_allclose(np.asarray(a), 4 * np.asarray(b), rtol=1e-5, atol=0)

@@ -369,7 +369,7 @@ def test_several_hypotheses_per_pair_equal_repeated_pairs(pools, tmp_path):
     results = []
     for name, b in (("shared", batch), ("plain", repeated)):
         run = setup_state(config, tmp_path / name, resolve_loss(config))
-        results.append(run.train_step(run.state, run.to_global(b)))
+        results.append(run.train_step(run.state, run.to_global(b), run.learning_rate))
         run.ckpt.close()
     (shared, m_shared), (plain, m_plain) = results
     np.testing.assert_allclose(float(m_shared["loss"]), float(m_plain["loss"]), rtol=1e-5)
@@ -407,8 +407,9 @@ def restore_state(workdir: Path, step: int):
 
 def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools):
     """train() calls in one process reuse the jitted steps (no second trace) only when nothing
-    the step's program depends on differs: the step count of a constant schedule does not, the
-    learning rate, the loss, a loss parameter and the cosine schedule's length do."""
+    the step's program depends on differs: the step count of a constant schedule and the
+    learning rate (an argument of the step) do not; the loss, a loss parameter, Adam's epsilon
+    and the cosine schedule's length do."""
     import jax
     from jax.sharding import Mesh
 
@@ -423,11 +424,11 @@ def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools)
         return _steps_key(config, resolve_loss(config),
                           FSNet.from_config(config.model, score_maps=False), mesh)
 
-    assert key() == key(total_steps=60, checkpoint_every=60)
-    for changed in (dict(learning_rate=1e-2), dict(loss="l1"), dict(soft_l1_scale=2.0),
-                    dict(adam_eps=1e-8)):
-        assert key(**changed) != key(), changed
+    assert key() == key(total_steps=60, checkpoint_every=60) == key(learning_rate=1e-2)
     cosine = dict(lr_schedule="cosine")
+    assert key(**cosine) == key(**cosine, learning_rate=1e-2)
+    for changed in (dict(loss="l1"), dict(soft_l1_scale=2.0), dict(adam_eps=1e-8)):
+        assert key(**changed) != key(), changed
     assert key(**cosine) != key(**cosine, total_steps=60)
     config = train_config(pools)
     config.model.dtype = "bfloat16"

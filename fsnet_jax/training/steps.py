@@ -39,9 +39,18 @@ def batch_geometry(batch: Batch) -> Geometry:
     return Geometry(batch["disp_a"], batch["scale_a"], batch["disp_b"], batch["scale_b"])
 
 
-def make_train_step(model: FSNet, tx: optax.GradientTransformation, loss_fn: LossFn
-                    ) -> Callable[[TrainState, Batch], tuple[TrainState, dict[str, jnp.ndarray]]]:
-    """`train_step(state, batch) -> (state, metrics)`: one Adam step on the batch's mean loss.
+def make_train_step(model: FSNet,
+                    optimizer: Callable[[jnp.ndarray], optax.GradientTransformation],
+                    loss_fn: LossFn
+                    ) -> Callable[[TrainState, Batch, jnp.ndarray],
+                                  tuple[TrainState, dict[str, jnp.ndarray]]]:
+    """`train_step(state, batch, learning_rate) -> (state, metrics)`: one Adam step on the
+    batch's mean loss.
+
+    `optimizer(learning_rate)` makes the optax transformation (`train_state.make_optimizer`
+    with the run's config); `learning_rate` ([] float32, the schedule's peak value) is an
+    argument of the step rather than a constant of its program, so that runs differing only in
+    the learning rate (a sweep, a rerun with another rate) share one compiled program.
 
     The batch holds B pairs (`input_pipeline.EXAMPLE_KEYS`, leading axis B) with one or k
     hypotheses each (`flatten_hypotheses`); the loss is the mean over all B * k hypotheses.
@@ -49,7 +58,8 @@ def make_train_step(model: FSNet, tx: optax.GradientTransformation, loss_fn: Los
     the batch is split over devices. Metrics: loss, grad_norm (before clipping), pred_t / pred_R
     (batch means, degrees), finite (1.0 when loss and gradients are finite).
     """
-    def train_step(state: TrainState, batch: Batch):
+    def train_step(state: TrainState, batch: Batch, learning_rate: jnp.ndarray):
+        tx = optimizer(learning_rate)
         batch = flatten_hypotheses(batch)
 
         def objective(params):

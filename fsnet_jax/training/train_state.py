@@ -39,11 +39,16 @@ class TrainState:
         return {"params": self.params, "batch_stats": self.batch_stats}
 
 
-def learning_rate_schedule(config: ml_collections.ConfigDict) -> optax.Schedule:
+def learning_rate_schedule(config: ml_collections.ConfigDict,
+                           learning_rate: float | jnp.ndarray | None = None) -> optax.Schedule:
     """The learning rate per step: the paper's constant `learning_rate`, or (`lr_schedule` =
     'cosine') a cosine decay to `learning_rate * lr_final_fraction` at `total_steps`; either
-    after an optional linear warm-up of `warmup_steps`."""
-    lr = float(config.learning_rate)
+    after an optional linear warm-up of `warmup_steps`.
+
+    `learning_rate` (default `config.learning_rate`) may be a traced [] float32: the train step
+    takes it as an argument, so that runs differing only in it share one compiled program.
+    """
+    lr = float(config.learning_rate) if learning_rate is None else learning_rate
     warmup = int(config.get("warmup_steps", 0))
     kind = str(config.get("lr_schedule", "constant"))
     if kind == "constant":
@@ -58,14 +63,19 @@ def learning_rate_schedule(config: ml_collections.ConfigDict) -> optax.Schedule:
     return main
 
 
-def make_optimizer(config: ml_collections.ConfigDict) -> optax.GradientTransformation:
+def make_optimizer(config: ml_collections.ConfigDict,
+                   learning_rate: float | jnp.ndarray | None = None
+                   ) -> optax.GradientTransformation:
     """Adam (the paper: lr 1e-4, constant) with the `learning_rate_schedule` and optional
-    global-norm clipping.
+    global-norm clipping. The state's structure does not depend on the learning rate, so
+    `tx.init` of any `learning_rate` makes the state that the train step's `tx` updates.
 
-    Config fields: learning_rate, lr_schedule, lr_final_fraction, warmup_steps (0 = none),
-    total_steps, grad_clip_norm (0 = none), adam_b1, adam_b2, adam_eps.
+    Config fields: learning_rate (unless `learning_rate` is given, possibly traced), lr_schedule,
+    lr_final_fraction, warmup_steps (0 = none), total_steps, grad_clip_norm (0 = none), adam_b1,
+    adam_b2, adam_eps.
     """
-    adam = optax.adam(learning_rate_schedule(config), b1=float(config.get("adam_b1", 0.9)),
+    adam = optax.adam(learning_rate_schedule(config, learning_rate),
+                      b1=float(config.get("adam_b1", 0.9)),
                       b2=float(config.get("adam_b2", 0.999)),
                       eps=float(config.get("adam_eps", 1e-8)))
     clip = float(config.get("grad_clip_norm", 0.0))

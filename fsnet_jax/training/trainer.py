@@ -238,9 +238,10 @@ class StateSetup:
     state: Any  # TrainState, replicated (restored from the newest checkpoint if any)
     data_state: dict[str, int]  # the input pipeline's state that goes with `state`
     start: int  # the step `state` is at
-    train_step: Callable  # jit: (state, global batch) -> (state, metrics)
+    train_step: Callable  # jit: (state, global batch, learning_rate) -> (state, metrics)
     eval_step: Callable  # jit: (state, global batch) -> metrics
     ckpt: Any  # Checkpointer
+    learning_rate: jax.Array  # [] float32, replicated: train_step's third argument
     _any_flag: Callable | None = None  # compiled by `compile` (several processes)
 
     def to_global(self, batch: dict[str, np.ndarray]) -> dict[str, jax.Array]:
@@ -252,7 +253,8 @@ class StateSetup:
         """Compiles `train_step` (and the stop-flag reduction) for these shapes on every process,
         then waits for all of them, so that no process reaches the first step's collectives
         while another is still compiling (a skew of minutes under load)."""
-        self.train_step = self.train_step.lower(state, global_batch).compile()
+        self.train_step = self.train_step.lower(state, global_batch,
+                                                self.learning_rate).compile()
         if jax.process_count() > 1:
             flags = jax.ShapeDtypeStruct((self.mesh.devices.size,), np.int32,
                                          sharding=self.sharded)
@@ -277,17 +279,25 @@ class StateSetup:
 _JITTED_STEPS: collections.OrderedDict[tuple, tuple[Callable, Callable]] = \
     collections.OrderedDict()
 _JITTED_STEPS_KEPT = 4
-_OPTIMIZER_KEYS = ("learning_rate", "lr_schedule", "lr_final_fraction", "warmup_steps",
-                   "grad_clip_norm", "adam_b1", "adam_b2", "adam_eps")
+# The optimizer's settings that its program depends on; not the learning rate, which is the
+# train step's argument.
+_OPTIMIZER_KEYS = ("lr_schedule", "lr_final_fraction", "warmup_steps", "grad_clip_norm",
+                   "adam_b1", "adam_b2", "adam_eps")
+
+
+def _optimizer_settings(config: ml_collections.ConfigDict) -> dict[str, Any]:
+    """The `_OPTIMIZER_KEYS` of `config`, and total_steps for the cosine schedule (its length)."""
+    optimizer = {k: config.get(k) for k in _OPTIMIZER_KEYS}
+    if optimizer["lr_schedule"] == "cosine":
+        optimizer["total_steps"] = config.total_steps
+    return optimizer
 
 
 def _steps_key(config: ml_collections.ConfigDict, loss: Any, model: FSNet, mesh: Mesh) -> tuple:
     """What `make_train_step` / `make_eval_step`'s programs depend on: the model (a hashable
-    Flax module), the optimizer's settings (total_steps only for the cosine schedule), the loss
-    and its parameters, the mesh."""
-    optimizer = {k: config.get(k) for k in _OPTIMIZER_KEYS}
-    if optimizer["lr_schedule"] == "cosine":
-        optimizer["total_steps"] = config.total_steps
+    Flax module), the optimizer's settings (total_steps only for the cosine schedule; not the
+    learning rate, an argument of the step), the loss and its parameters, the mesh."""
+    optimizer = _optimizer_settings(config)
     loss_settings = {"loss": loss.name, "loss_params": dict(config.get("loss_params") or {}),
                      **{k: config.get(k) for k in BUILTIN_PARAMS.get(loss.name, ())}}
     return (model, json.dumps(optimizer, sort_keys=True, default=str),
@@ -338,7 +348,14 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
     key = _steps_key(config, loss, model, mesh)
     if key not in _JITTED_STEPS:
         _JITTED_STEPS[key] = (
-            jax.jit(make_train_step(model, tx, loss_fn), in_shardings=(replicated, sharded),
+            # The step's optimizer from a copy of the settings in its key (not from `config`,
+            # which a later run sharing these steps may change).
+            jax.jit(make_train_step(model, functools.partial(
+                        make_optimizer, ml_collections.ConfigDict(
+                            {k: v for k, v in _optimizer_settings(config).items()
+                             if v is not None})),
+                        loss_fn),
+                    in_shardings=(replicated, sharded, replicated),
                     out_shardings=(replicated, replicated), donate_argnums=0),
             jax.jit(make_eval_step(model, loss_fn), in_shardings=(replicated, sharded),
                     out_shardings=replicated))
@@ -346,8 +363,10 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
             _JITTED_STEPS.popitem(last=False)
     _JITTED_STEPS.move_to_end(key)
     train_step, eval_step = _JITTED_STEPS[key]
+    learning_rate = jax.make_array_from_callback(
+        (), replicated, lambda _: np.asarray(config.learning_rate, np.float32))
     return StateSetup(mesh, replicated, sharded, state, data_state,
-                      int(jax.device_get(state.step)), train_step, eval_step, ckpt)
+                      int(jax.device_get(state.step)), train_step, eval_step, ckpt, learning_rate)
 
 
 class TrainLog:
@@ -561,7 +580,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
                 global_batch = run.to_global(batch)
                 if step == start:
                     run.compile(state, global_batch)
-                state, metrics = run.train_step(state, global_batch)
+                state, metrics = run.train_step(state, global_batch, run.learning_rate)
                 step += 1
                 logger.step(step, metrics, wait)
                 bar.update()
