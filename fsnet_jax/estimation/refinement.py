@@ -21,7 +21,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from fsnet_jax.estimation.scoring import TABLE_SIZE, quality_tables
+from fsnet_jax.estimation.scoring import TABLE_SIZE, quality_tables, sampson_terms, table_at
 from fsnet_jax.geometry.refinement import svd_rotations
 
 _GRID = np.linspace(0.0, 1.0, TABLE_SIZE)
@@ -151,27 +151,10 @@ def _chart_residuals(U, V, A1, A0, is_e, params, x0h, x1h, out):  # pragma: no c
             for j in range(3):
                 M[i, j] = L[i, 0] * Rv[j, 0] + s * L[i, 1] * Rv[j, 1]
         F = A1 @ M @ A0 if is_e else M
+        f = (F[0, 0], F[0, 1], F[0, 2], F[1, 0], F[1, 1], F[1, 2], F[2, 0], F[2, 1], F[2, 2])
         for m in range(x0h.shape[0]):
-            u0, v0, u1, v1 = x0h[m, 0], x0h[m, 1], x1h[m, 0], x1h[m, 1]
-            l0 = F[0, 0] * u0 + F[0, 1] * v0 + F[0, 2]
-            l1 = F[1, 0] * u0 + F[1, 1] * v0 + F[1, 2]
-            l2 = F[2, 0] * u0 + F[2, 1] * v0 + F[2, 2]
-            a = F[0, 0] * u1 + F[1, 0] * v1 + F[2, 0]
-            b = F[0, 1] * u1 + F[1, 1] * v1 + F[2, 1]
-            c = l0 * u1 + l1 * v1 + l2
-            den = l0 * l0 + l1 * l1 + a * a + b * b
+            c, den = sampson_terms(f, x0h[m, 0], x0h[m, 1], x1h[m, 0], x1h[m, 1])
             out[p, m] = c / np.sqrt(max(den, 1e-300))
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _table_at(table, u):  # pragma: no cover - compiled
-    """np.interp(u, linspace(0, 1, len(table)), table) for u in [0, 1]."""
-    last = table.shape[0] - 1
-    pos = u * last
-    i = int(pos)
-    if i >= last:
-        return table[last]
-    return table[i] + (pos - i) * (table[i + 1] - table[i])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -180,7 +163,7 @@ def _magsac_cost(r, inv_tau, q_table):  # pragma: no cover - compiled
     total = 0.0
     for m in range(r.shape[0]):
         u = abs(r[m]) * inv_tau
-        total += 1.0 - _table_at(q_table, u) if u < 1.0 else 1.0
+        total += 1.0 - table_at(q_table, u) if u < 1.0 else 1.0
     return total
 
 
@@ -200,7 +183,7 @@ def _normal_equations(r, rp, h, inv_tau, w_table, JtJ, g):  # pragma: no cover -
         u = abs(r[m]) * inv_tau
         if not u < 1.0:
             continue
-        w = _table_at(w_table, u)
+        w = table_at(w_table, u)
         if w <= 0.0:
             continue
         active += 1

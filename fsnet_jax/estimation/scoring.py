@@ -57,6 +57,35 @@ BAIL_SIGMAS = 3.0
 BAIL_MIN_POINTS = 256
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def sampson_terms(f, u0, v0, u1, v1):  # pragma: no cover - compiled
+    """(c, den) of one correspondence: the Sampson distance is c / sqrt(den).
+
+    f: the 9 entries of a pixel fundamental matrix F, row-major (a tuple of floats); (u0, v0),
+    (u1, v1): the points in pixels. c = x1^T F x0, den = |(F x0)_12|^2 + |(F^T x1)_12|^2.
+    Shared by the scorer and the LM's residuals (`estimation.refinement`).
+    """
+    f00, f01, f02, f10, f11, f12, f20, f21, f22 = f
+    l0 = f00 * u0 + f01 * v0 + f02  # F x0
+    l1 = f10 * u0 + f11 * v0 + f12
+    l2 = f20 * u0 + f21 * v0 + f22
+    a = f00 * u1 + f10 * v1 + f20  # F^T x1
+    b = f01 * u1 + f11 * v1 + f21
+    return l0 * u1 + l1 * v1 + l2, l0 * l0 + l1 * l1 + a * a + b * b
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def table_at(table, u):  # pragma: no cover - compiled
+    """np.interp(u, linspace(0, 1, len(table)), table) for u in [0, 1] (a `quality_tables`
+    table; u = r / tau_max, or (r / tau_max)^2 for the squared tables)."""
+    last = table.shape[0] - 1
+    pos = u * last
+    i = int(pos)
+    if i >= last:
+        return table[last]
+    return table[i] + (pos - i) * (table[i + 1] - table[i])
+
+
 # No nnan / ninf: a non-finite residual must stay non-finite (and then count nowhere).
 @numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "arcp", "afn"})
 def _quality_kernel(F, x0, x1, inv_tau2, table_sq, support2, bail_quality,
@@ -71,12 +100,10 @@ def _quality_kernel(F, x0, x1, inv_tau2, table_sq, support2, bail_quality,
     there (Capel's bail-out test; each q is in [0, 1], so the partial sum's variance is at most
     its mean).
     """
-    last = table_sq.shape[0] - 1
     n = x0.shape[0]
     for h in range(F.shape[0]):
-        f00, f01, f02 = F[h, 0, 0], F[h, 0, 1], F[h, 0, 2]
-        f10, f11, f12 = F[h, 1, 0], F[h, 1, 1], F[h, 1, 2]
-        f20, f21, f22 = F[h, 2, 0], F[h, 2, 1], F[h, 2, 2]
+        f = (F[h, 0, 0], F[h, 0, 1], F[h, 0, 2], F[h, 1, 0], F[h, 1, 1], F[h, 1, 2],
+             F[h, 2, 0], F[h, 2, 1], F[h, 2, 2])
         total = 0.0
         count = 0
         for m in range(n):
@@ -85,20 +112,12 @@ def _quality_kernel(F, x0, x1, inv_tau2, table_sq, support2, bail_quality,
                 if total < expected - BAIL_SIGMAS * np.sqrt(expected):
                     total = -np.inf
                     break
-            u0, v0, u1, v1 = x0[m, 0], x0[m, 1], x1[m, 0], x1[m, 1]
-            l0 = f00 * u0 + f01 * v0 + f02  # F x0
-            l1 = f10 * u0 + f11 * v0 + f12
-            l2 = f20 * u0 + f21 * v0 + f22
-            a = f00 * u1 + f10 * v1 + f20  # F^T x1
-            b = f01 * u1 + f11 * v1 + f21
-            c = l0 * u1 + l1 * v1 + l2
-            r2 = c * c / (l0 * l0 + l1 * l1 + a * a + b * b)
+            c, den = sampson_terms(f, x0[m, 0], x0[m, 1], x1[m, 0], x1[m, 1])
+            r2 = c * c / den
             count += r2 < support2
             u = r2 * inv_tau2
             if u < 1.0:
-                pos = u * last
-                i = int(pos)
-                total += table_sq[i] + (pos - i) * (table_sq[i + 1] - table_sq[i])
+                total += table_at(table_sq, u)
         quality[h] = total
         support[h] = count
 
