@@ -216,6 +216,9 @@ def main(argv=None) -> int:
                    help="an extra variant of ours, ours_NAME, with these estimate_* keyword "
                    "arguments over the defaults (numbers or strings), e.g. "
                    "'thr:stopping_inliers=threshold,min_iterations=1000'; repeatable")
+    p.add_argument("--regimes", default="", help="comma list of KIND:N/OUTLIERS (e.g. "
+                   "'E:25/0.5,F:200/0.5'): run only these regimes of the --sizes x --outliers "
+                   "grid (default: all)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--fsnet-weights", help="also time method fsnet_candidates with these FSNet "
                    "weights on --fsnet-cases pairs per E regime (random images: with weights not "
@@ -245,6 +248,7 @@ def main(argv=None) -> int:
         name, _, kv = spec.partition(":")
         ours[f"ours_{name}"] = dict(common, **_parse_options(kv))
     methods = list(ours) + peers
+    only = _parse_regimes(p, args.regimes)
     reused = [s for s in args.reuse_peers.split(",") if s]
     previous = {}
     if reused:
@@ -272,6 +276,8 @@ def main(argv=None) -> int:
             continue
         for n in sizes:
             for o in outliers:
+                if only and (kind, n, o) not in only:
+                    continue
                 for c in range(args.first_case, args.first_case + cases):
                     seq = [args.seed, int(kind == "F"), n, int(round(o * 100)), c]
                     pair = synthetic_pair(np.random.default_rng(seq), n, o,
@@ -315,6 +321,7 @@ def main(argv=None) -> int:
             continue
         groups = [((n, o), [r for r in rows if r["num"] == n and r["outliers"] == o])
                   for n in sizes for o in outliers] + [(("all", "all"), rows)]
+        groups = [(key, rs) for key, rs in groups if rs]  # regimes left out by --regimes
         for (n, o), rs in groups:
             entry = {"kind": kind, "num": n, "outliers": o}
             for m in methods:
@@ -337,6 +344,22 @@ def main(argv=None) -> int:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({"report": report, "records": records}, indent=1))
     return 0
+
+
+def _parse_regimes(parser, spec: str) -> set:
+    """'E:25/0.5,F:200/0.5' -> {('E', 25, 0.5), ('F', 200, 0.5)} (empty: every regime)."""
+    out = set()
+    for item in filter(None, (x.strip() for x in spec.split(","))):
+        kind, _, rest = item.partition(":")
+        n, _, o = rest.partition("/")
+        try:
+            key = (kind.strip().upper(), int(n), float(o))
+        except ValueError:
+            parser.error(f"--regimes: expected KIND:N/OUTLIERS like E:25/0.5, got {item!r}")
+        if key[0] not in ("E", "F"):
+            parser.error(f"--regimes: KIND must be E or F, got {item!r}")
+        out.add(key)
+    return out
 
 
 def _merge_records(records: list, files: list[str], methods: list[str]) -> list:

@@ -195,6 +195,8 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, final_starts=0)
     with pytest.raises(InputError, match="rival_models"):
         estimate_fundamental(x, x, rival_models=-1)
+    with pytest.raises(InputError, match="final_tau_factor"):
+        estimate_fundamental(x, x, final_tau_factor=0.5)
 
 
 def test_magsac_tables_and_batch_scorer_match_the_jax_loss():
@@ -322,6 +324,28 @@ def test_rival_models_recover_the_basin_the_best_sample_missed():
         errors.append(max(e[0] for e in pose_errors_of_fundamentals(
             r.F, pair["K0"], pair["K1"], pair["kpts0"][inl], pair["kpts1"][inl], T)))
     assert errors[1] < 4.0 < 6.0 < errors[0]
+
+
+def test_final_model_minimises_the_wide_loss_on_its_support():
+    # The chosen model's last polish: the MAGSAC++ loss with tau_max = final_tau_factor *
+    # threshold_px over the correspondences within the loop's tau_max (3 px). The returned F is
+    # that loss's optimum (a further LM moves it by nothing measurable) and not the loop loss's
+    # (final_tau_factor = tau_factor, the behaviour before).
+    from fsnet_jax.estimation.refinement import homogeneous, robust_lm, sampson_signed_batch
+
+    pair = synthetic_pair(np.random.default_rng([1, 1, 60, 20, 0]), 60, 0.2, calibrated=False)
+    x0h, x1h = homogeneous(pair["kpts0"]), homogeneous(pair["kpts1"])
+    wide = estimate_fundamental(pair["kpts0"], pair["kpts1"])
+    loop = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_tau_factor=3.0)
+    support = np.abs(sampson_signed_batch(wide.F[None], x0h, x1h)[0]) < 3.0
+    again, _ = robust_lm(wide.F, x0h[support], x1h[support], "F", 4.5, iterations=90,
+                         rel_tol=1e-10)
+
+    def residuals(F):  # signed Sampson distances of the support, pixels (sign fixed by F's)
+        return sampson_signed_batch(F[None] * np.sign(F[2, 2]), x0h[support], x1h[support])[0]
+
+    assert np.abs(residuals(again) - residuals(wide.F)).max() < 1e-4
+    assert np.abs(residuals(loop.F) - residuals(wide.F)).max() > 1e-2
 
 
 @pytest.mark.parametrize("kind", ["E", "F"])

@@ -68,6 +68,9 @@ DEFAULT_MIN_ITERATIONS = 50
 DEFAULT_MAX_ITERATIONS = 100_000
 # Rivals (`rival_models`): the best few models of each batch are kept for the final comparison.
 RIVALS_PER_BATCH = 3
+# The last polish's MAGSAC++ tau_max in threshold_px (`final_tau_factor`; chosen on development
+# pairs, BENCHMARKS.md, issue 10).
+FINAL_TAU_FACTOR = 4.5
 
 
 @dataclasses.dataclass
@@ -411,7 +414,7 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
               threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
               batch_size, lo_iterations, local_optimization, final_iterations, num_candidates,
               fsnet_max_hypotheses, stopping_inliers, trials_factor,
-              bail_out, final_starts, rival_models) -> TwoViewEstimate:
+              bail_out, final_starts, rival_models, final_tau_factor) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
     x1 = _points(kpts1, "kpts1")
@@ -423,6 +426,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         raise InputError(f"final_starts: expected >= 1, got {final_starts}")
     if int(rival_models) < 0:
         raise InputError(f"rival_models: expected >= 0, got {rival_models}")
+    if not (np.isfinite(final_tau_factor) and final_tau_factor >= 1.0):
+        raise InputError(f"final_tau_factor: expected a number >= 1, got {final_tau_factor}")
     if not (np.isfinite(trials_factor) and trials_factor > 0):
         raise InputError(f"trials_factor: expected a positive number, got {trials_factor}")
     if stopping_inliers not in STOPPING_INLIERS:
@@ -524,7 +529,24 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
             q_cand, _ = prob.quality(cand)
             if q_cand > q_model:
                 model, q_model = cand, q_cand
-    if two_stage:
+    final_tau = float(final_tau_factor * threshold_px)
+    if final_tau != prob.tau_px:
+        # The chosen model's last polish minimises a wider MAGSAC++ loss (sigma_max = final_tau
+        # / k): the loop's tau_max (sigma_max 0.82 px at the default 3 px) is right for telling
+        # models apart but down-weights the many inliers of 1 px noise whose Sampson distance
+        # exceeds 1 px, which costs accuracy (measured on development pairs, BENCHMARKS.md).
+        # It runs on the model's support within the loop's tau_max only: over all
+        # correspondences the wide loss lets outliers just beyond tau_max pull the model
+        # (measured at 75 % outliers). Its optimum is what the user gets, whatever its quality
+        # at tau_max.
+        support = prob.residuals(model) < prob.tau_px
+        if int(support.sum()) > s + 2:
+            tight = kind == "F"
+            model, _ = robust_lm(model, prob.x0h[support], prob.x1h[support], kind, final_tau,
+                                 K0, K1, iterations=int(final_iterations) * (3 if tight else 1),
+                                 rel_tol=1e-10 if tight else REL_TOL)
+            q_model, _ = prob.quality(model)
+    elif two_stage:
         fit, _ = robust_lm(model, prob.x0h, prob.x1h, kind, prob.tau_px, K0, K1,
                            iterations=3 * int(final_iterations), rel_tol=1e-10)
         q_fit, _ = prob.quality(fit)
@@ -595,6 +617,12 @@ _DOC_ARGS = """
         each locally optimised first. Where inliers are few, the best model can sit in a wrong
         basin while a sample it outscored polishes into a higher-quality model near the true
         pose (BENCHMARKS.md, issue 10). 0: none.
+      final_tau_factor: the chosen model is last polished (an LM to a tight tolerance for F,
+        final_iterations steps for E) on the MAGSAC++ loss with tau_max = final_tau_factor *
+        threshold_px, wider than the loop's: the loop's loss, right for comparing models,
+        down-weights accurate inliers whose noise puts them beyond tau_max / k (about 0.8 px
+        at the defaults). Equal to tau_factor: no wide polish (F's winner is polished to a
+        tight tolerance on the loop's loss and kept if its quality rises).
       num_candidates: models FSNet rescores ("fsnet_candidates"; default 20 for E, 10 for F).
       fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
 
@@ -616,7 +644,7 @@ def estimate_relative_pose(
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
-    final_starts: int = 3, rival_models: int = 6,
+    final_starts: int = 3, rival_models: int = 6, final_tau_factor: float = FINAL_TAU_FACTOR,
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -631,7 +659,7 @@ def estimate_relative_pose(
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
         trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts,
-        rival_models=rival_models)
+        rival_models=rival_models, final_tau_factor=final_tau_factor)
 
 
 def estimate_fundamental(
@@ -643,7 +671,7 @@ def estimate_fundamental(
     local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
-    final_starts: int = 3, rival_models: int = 6,
+    final_starts: int = 3, rival_models: int = 6, final_tau_factor: float = FINAL_TAU_FACTOR,
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -655,7 +683,7 @@ def estimate_fundamental(
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
         trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts,
-        rival_models=rival_models)
+        rival_models=rival_models, final_tau_factor=final_tau_factor)
 
 
 estimate_relative_pose.__doc__ += _DOC_ARGS
