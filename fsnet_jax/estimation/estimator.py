@@ -16,10 +16,11 @@ The loop (one pair per call, NumPy + compiled numba kernels):
    points that the draws come from (at least 20 s of them).
 4. The best model gets a final robust Levenberg-Marquardt over all correspondences, and so do
    the models that were best before it and a few distinct rivals (sampled models explaining
-   other inliers, locally optimised); the highest MAGSAC++ quality wins (for F, the winner is
-   then polished to a tight tolerance). The reported inliers are those within `threshold_px`
-   (Sampson, pixels), and for E the pose is the decomposition whose triangulated *inliers* lie
-   in front of both cameras.
+   other inliers, locally optimised); the highest MAGSAC++ quality wins. The winner is then
+   polished on a wider MAGSAC++ loss (tau_max = final_tau_factor * threshold_px) over its
+   support within the loop's tau_max (for F to a tight tolerance). The reported inliers are
+   those within `threshold_px` (Sampson, pixels), and for E the pose is the decomposition whose
+   triangulated *inliers* lie in front of both cameras.
 
 FSNet in the loop (`method`): "fsnet_candidates" rescores the k best distinct models after
 MAGSAC++ and local optimisation with FSNet; "fsnet_corresp_filter" does so only for pairs with at
