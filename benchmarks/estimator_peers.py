@@ -343,6 +343,7 @@ def main(argv=None) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({"report": report, "records": records}, indent=1))
+        Path(args.out).with_suffix(".partial.json").unlink(missing_ok=True)  # complete now
     return 0
 
 
