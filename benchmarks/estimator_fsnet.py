@@ -88,16 +88,18 @@ def run_method(pair: dict[str, Any], method: str, scorer: Any, seed: int) -> dic
         except Exception as err:  # noqa: BLE001 - a peer failing on a pair is its failure
             print(f"{method} failed: {err}", file=sys.stderr)
             out = None
-        return {"error": pair_error(pair, "E", out), "time": time.perf_counter() - t}
+        return {"error": round(pair_error(pair, "E", out), 4),
+                "time": round(time.perf_counter() - t, 5)}
     kw = {} if method == "magsac" else {"scorer": scorer, "image0": pair["image0"],
                                         "image1": pair["image1"]}
     r = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
                                method=method, seed=seed, **kw)
     dt = time.perf_counter() - t
-    rec = {"error": pair_error(pair, "E", (r.R, r.t) if r.success else None), "time": dt,
-           "num_inliers": int(r.num_inliers)}
-    if r.fsnet_used:
-        rec["fsnet_pred_e_t"], rec["fsnet_pred_e_R"] = r.fsnet_error_t, r.fsnet_error_R
+    rec = {"error": round(pair_error(pair, "E", (r.R, r.t) if r.success else None), 4),
+           "time": round(dt, 5), "num_inliers": int(r.num_inliers)}
+    if r.fsnet_used:  # FSNet's predicted errors of the model it chose, degrees
+        rec["fsnet_pred_e_t"] = round(float(r.fsnet_error_t), 3)
+        rec["fsnet_pred_e_R"] = round(float(r.fsnet_error_R), 3)
     return rec
 
 
@@ -230,8 +232,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nwarm-up (compilation, excluded): {compile_s:.1f} s")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps({"report": rep, "skipped": skipped,
-                                              "records": records}, indent=1))
+        # One line per pair and regime: the file stays small enough to keep in the repository.
+        Path(args.out).write_text(
+            '{"report": ' + json.dumps(rep, indent=1) + ',\n"skipped": ' + json.dumps(skipped)
+            + ',\n"records": [\n' + ",\n".join(json.dumps(r) for r in records) + "\n]}\n")
         Path(args.out).with_suffix(".partial.json").unlink(missing_ok=True)
     return 0
 
