@@ -28,6 +28,9 @@ first pair before timing and is reported apart.
     python benchmarks/estimator_fsnet.py --pools runs/synthetic_cpu/data/val_pools/essential \
         --weights runs/synthetic_cpu/model_last --out benchmarks/results/estimator_fsnet.json
 
+(6.3 min on one free core of this machine for the 200 held-out pairs with every FSNet method and
+peer, compilation included; result and reading: BENCHMARKS.md, "FSNet in the estimator's loop".)
+
 Use the run's final model (`model_last`), not `model_best`: the best checkpoint is chosen on
 these very validation pairs. `--report-from FILE` rebuilds the tables from an earlier --out
 (or its `.partial.json`, written every 10 pairs) without running anything.
