@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from estimator_peers import RUNNERS, pair_error, paired_bootstrap, summarise
+from estimator_peers import RUNNERS, _parse_options, pair_error, paired_bootstrap, summarise
 
 from fsnet_jax.data.build_pools import pair_seed
 from fsnet_jax.estimation import estimate_relative_pose
@@ -82,8 +82,10 @@ def load_pair(path: Path) -> dict[str, Any]:
             "image0": read_image(str(pool["image0"])), "image1": read_image(str(pool["image1"]))}
 
 
-def run_method(pair: dict[str, Any], method: str, scorer: Any, seed: int) -> dict[str, Any]:
-    """One method on one (subsampled) pair: {'error' deg, 'time' s} (+ FSNet's prediction)."""
+def run_method(pair: dict[str, Any], method: str, scorer: Any, seed: int,
+               variants: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """One method on one (subsampled) pair: {'error' deg, 'time' s} (+ FSNet's prediction).
+    `variants`: {name: estimate_relative_pose options} of the methods 'magsac_<name>'."""
     t = time.perf_counter()
     if method in RUNNERS:
         try:
@@ -93,8 +95,13 @@ def run_method(pair: dict[str, Any], method: str, scorer: Any, seed: int) -> dic
             out = None
         return {"error": round(pair_error(pair, "E", out), 4),
                 "time": round(time.perf_counter() - t, 5)}
-    kw = {} if method == "magsac" else {"scorer": scorer, "image0": pair["image0"],
-                                        "image1": pair["image1"]}
+    if method.startswith("magsac_"):  # an options variant of the estimator alone
+        kw = dict((variants or {})[method[len("magsac_"):]])
+        method = "magsac"
+    elif method == "magsac":
+        kw = {}
+    else:
+        kw = {"scorer": scorer, "image0": pair["image0"], "image1": pair["image1"]}
     r = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
                                method=method, seed=seed, **kw)
     dt = time.perf_counter() - t
@@ -121,7 +128,7 @@ def report(records: list[dict[str, Any]], methods: list[str], sizes: list[str],
         for m in methods:
             entry[m] = summarise(err[m], np.array([r[m]["time"] for r in rs]))
             entry[m]["median_error"] = float(np.median(err[m]))
-            if m in FSNET_METHODS and "magsac" in methods:
+            if (m in FSNET_METHODS or m.startswith("magsac_")) and "magsac" in methods:
                 lo, hi = paired_bootstrap(err[m], err["magsac"], rng)
                 entry[m]["vs_magsac"] = {"auc10_diff": entry[m]["auc10"]
                                          - entry["magsac"]["auc10"], "ci95": [lo, hi],
@@ -162,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--methods", default="magsac,fsnet_candidates,fsnet_corresp_filter",
                    help=f"comma list: magsac, {', '.join(FSNET_METHODS)}, and peers "
                    f"{', '.join(RUNNERS)}")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                   help="also the estimator alone with these estimate_relative_pose options, "
+                   "as method magsac_NAME (e.g. 'thr033:threshold_px=0.33'); repeatable")
     p.add_argument("--max-pairs", type=int, help="the first N pairs of the index only")
     p.add_argument("--seed", type=int, default=0, help="subsampling and estimator seed")
     p.add_argument("--out", help="results .json (report and per-pair records)")
@@ -169,8 +179,16 @@ def main(argv: list[str] | None = None) -> int:
                    ".partial.json) and exit")
     args = p.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
+    variants = {}
+    for spec in args.variant:
+        name, _, kv = spec.partition(":")
+        if not name or not kv:
+            p.error(f"--variant: expected NAME:KEY=VALUE,..., got {spec!r}")
+        variants[name] = _parse_options(kv)
+        methods.append(f"magsac_{name}")
     sizes = [s for s in args.sizes.split(",") if s]
-    unknown = [m for m in methods if m not in ("magsac", *FSNET_METHODS, *RUNNERS)]
+    unknown = [m for m in methods if m not in ("magsac", *FSNET_METHODS, *RUNNERS)
+               and not m.startswith("magsac_")]
     if unknown:
         p.error(f"--methods: unknown {unknown}")
     if args.report_from:
@@ -202,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         if compile_s is None:  # numba's and XLA's first calls, on the first pair, untimed
             t0 = time.perf_counter()
             for m in methods:
-                run_method(dict(pair), m, scorer, args.seed)
+                run_method(dict(pair), m, scorer, args.seed, variants)
             if scorer is not None:  # every padded chunk shape the scorer can meet
                 chunk = int(scorer.chunk_size)
                 for k in sorted({min(1 << j, chunk) for j in range(chunk.bit_length())}):
@@ -218,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             sub = dict(pair, kpts0=pair["kpts0"][idx], kpts1=pair["kpts1"][idx])
             row = {"pair": name, "size": size, "num_matches": int(len(pair["kpts0"]))}
             for m in methods:
-                row[m] = run_method(sub, m, scorer, args.seed)
+                row[m] = run_method(sub, m, scorer, args.seed, variants)
             records.append(row)
         if args.out and (i + 1) % 10 == 0:
             partial = Path(args.out).with_suffix(".partial.json")
