@@ -116,6 +116,7 @@ def test_bad_loss_in_a_sweep_fails_before_any_run(tmp_path):
     assert not (tmp_path / "sw" / "data").exists() and not (tmp_path / "sw" / "runs").exists()
 
 
+@pytest.mark.starts_first
 def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsys):
     train_pools = make_pools(tmp_path / "train", num_pairs=4, hypotheses=6, seed=0)
     val_pools = make_pools(tmp_path / "val", num_pairs=6, hypotheses=6, seed=1,
