@@ -206,7 +206,6 @@ def robust_lm(
     K1: np.ndarray | None = None,
     iterations: int = 20,
     rel_tol: float = REL_TOL,
-    tables: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, int]:
     """MAGSAC++-weighted Levenberg-Marquardt (IRLS) over every correspondence.
 
@@ -217,9 +216,6 @@ def robust_lm(
       K0, K1: [3, 3] intrinsics (kind "E").
       iterations: the most LM steps.
       rel_tol: stop once a step lowers the loss by less than this fraction.
-      tables: (q, w) of another loss on u = r / tau_px in [0, 1] (the loss is 1 - q, w its
-        IRLS weight up to a constant factor; 1 and 0 from u = 1 on), as `quality_tables`
-        returns them; default: MAGSAC++'s.
 
     Returns:
       The refined model ([3, 3], same kind, unit Frobenius norm) and the number of accepted steps.
@@ -235,8 +231,7 @@ def robust_lm(
     A0 = np.ascontiguousarray(chart.A0 if is_e else np.eye(3))
     U, V = np.ascontiguousarray(chart.U), np.ascontiguousarray(chart.V)
     x0c, x1c = np.ascontiguousarray(x0h, np.float64), np.ascontiguousarray(x1h, np.float64)
-    q_table, w_table = (np.ascontiguousarray(t, np.float64)
-                        for t in (quality_tables() if tables is None else tables))
+    q_table, w_table = (np.ascontiguousarray(t, np.float64) for t in quality_tables())
     inv_tau = 1.0 / float(tau_px)
 
     def residuals(params: np.ndarray) -> np.ndarray:
