@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -309,10 +310,13 @@ def test_rival_models_recover_the_basin_the_best_sample_missed():
     # E 60 / 75 % (15 inliers) 20.1 -> 1.2 degrees, F 200 / 50 % 7.6 -> 3.1 degrees.
     pair = synthetic_pair(np.random.default_rng([0, 0, 60, 75, 6]), 60, 0.75)
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
-    alone = estimate_relative_pose(*args, rival_models=0)
-    rivals = estimate_relative_pose(*args)
+    # (Without the cheirality test: with it, the wrong basin's model, which puts inliers
+    # behind a camera, never wins, and the loop's best alone is 0.6 degrees off.)
+    alone = estimate_relative_pose(*args, rival_models=0, cheirality=False)
+    rivals = estimate_relative_pose(*args, cheirality=False)
     assert rivals.model_score > alone.model_score
     assert _pose_error(rivals, pair) < 3.0 < 10.0 < _pose_error(alone, pair)
+    assert _pose_error(estimate_relative_pose(*args, rival_models=0), pair) < 3.0
 
     pair = synthetic_pair(np.random.default_rng([0, 1, 200, 50, 2]), 200, 0.5, calibrated=False)
     T = np.eye(4)
@@ -373,3 +377,71 @@ def test_compiled_lm_residuals_match_the_numpy_chart(kind):
     _chart_residuals(np.ascontiguousarray(chart.U), np.ascontiguousarray(chart.V), A1, A0,
                      kind == "E", params, x0h, x1h, out)
     np.testing.assert_allclose(out, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def _real_pair(name):
+    """50 SIFT matches of a rendered 320x240 pair (`configs/synthetic_cpu.py`'s held-out scenes,
+    as `benchmarks/estimator_fsnet.py` subsamples them; pixels rounded to 0.001), its
+    intrinsics and true pose."""
+    path = Path(__file__).with_name("test_estimation_real_pairs.json")
+    return {k: np.asarray(v, np.float64) for k, v in json.loads(path.read_text())[name].items()}
+
+
+def test_cheirality_rejects_the_model_that_puts_inliers_behind_a_camera():
+    # Inliers near a plane: an essential matrix 88 degrees off fits all 43 inliers at least as
+    # well as the true one (higher MAGSAC++ quality at every tau_max) but puts 4 of them behind
+    # a camera; scoring only the correspondences in front of both cameras picks the true pose.
+    pair = _real_pair("scene0017/0_5")
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    plain = estimate_relative_pose(*args, cheirality=False, noise_adaptive=False)
+    cheiral = estimate_relative_pose(*args, noise_adaptive=False)
+    assert _pose_error(cheiral, pair) < 2.0 < 45.0 < _pose_error(plain, pair)
+
+
+def test_cheiral_scores_drop_only_the_correspondences_behind_a_camera():
+    from fsnet_jax.estimation.scoring import BatchScorer, cheiral_scores
+
+    rng = np.random.default_rng(3)
+    pair = synthetic_pair(rng, 10, 0.0)
+    K, R, t = pair["K0"], pair["R"], pair["t"] / np.linalg.norm(pair["t"])
+    X = rng.uniform([-2.0, -2.0, 3.0], [2.0, 2.0, 8.0], (60, 3))
+    X[:20] *= -1.0  # behind camera 0: the same epipolar geometry, the wrong side
+    x0 = X @ K.T
+    x1 = (X @ R.T + t) @ K.T
+    x0, x1 = x0[:, :2] / x0[:, 2:], x1[:, :2] / x1[:, 2:]
+    E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ R
+    F = np.linalg.inv(K).T @ E @ np.linalg.inv(K)
+    q, support, front = cheiral_scores(E[None], F[None], x0, x1, normalize_points(x0, K),
+                                       normalize_points(x1, K), 3.0, 1.0)
+    q_front, support_front = BatchScorer(x0[20:], x1[20:], 3.0, 1.0).score(F[None])
+    np.testing.assert_array_equal(front[0], np.arange(60) >= 20)
+    assert support[0] == support_front[0] == 40
+    assert abs(q[0] - q_front[0]) < 1e-9 * q_front[0]
+
+
+def test_noise_adaptation_shrinks_the_loss_to_precise_matches():
+    # These SIFT matches' inliers are precise to about 0.1 px: with the loss scaled for 1 px
+    # noise (tau_max 3 px) the best model is 36 degrees off; the second estimate at the measured
+    # noise scale (tau_max 1 px) recovers the pose. The reported inliers are still those within
+    # the user's threshold_px.
+    from fsnet_jax.estimation.estimator import noise_scale_px
+    from fsnet_jax.estimation.refinement import homogeneous, sampson_signed_batch
+
+    pair = _real_pair("scene0017/0_1")
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    fixed = estimate_relative_pose(*args, noise_adaptive=False)
+    adaptive = estimate_relative_pose(*args)
+    assert _pose_error(adaptive, pair) < 5.0 < 20.0 < _pose_error(fixed, pair)
+    assert adaptive.threshold_px == 1.0
+    r = np.abs(sampson_signed_batch(adaptive.F[None], homogeneous(pair["kpts0"]),
+                                    homogeneous(pair["kpts1"]))[0])
+    np.testing.assert_array_equal(adaptive.inlier_mask, r < 1.0)
+    sigma, n = noise_scale_px(pair["kpts0"], pair["kpts1"], fixed.F, 3.0, dof=5)
+    assert sigma < 0.3 and n >= 35
+    # With 1 px noise the estimate is about 1 px and nothing adapts: the same result.
+    pair = synthetic_pair(np.random.default_rng(5), 200, 0.3)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    fixed = estimate_relative_pose(*args, noise_adaptive=False)
+    sigma, _ = noise_scale_px(pair["kpts0"], pair["kpts1"], fixed.F, 3.0, dof=5)
+    assert 0.8 < sigma < 1.25
+    np.testing.assert_array_equal(estimate_relative_pose(*args).E, fixed.E)

@@ -47,7 +47,7 @@ from fsnet_jax.estimation.refinement import (
     robust_lm,
     sampson_signed_batch,
 )
-from fsnet_jax.estimation.scoring import BatchScorer
+from fsnet_jax.estimation.scoring import BatchScorer, cheiral_scores
 from fsnet_jax.estimation.solvers import (
     five_point_batch,
     prosac_samples,
@@ -72,6 +72,10 @@ RIVALS_PER_BATCH = 3
 # The last polish's MAGSAC++ tau_max in threshold_px (`final_tau_factor`; chosen on development
 # pairs, BENCHMARKS.md, issue 10).
 FINAL_TAU_FACTOR = 4.5
+# Noise adaptation (`noise_adaptive`): a second estimate at the measured noise scale when it is
+# below this share of threshold_px, at least `min_loss_scale` of it.
+ADAPT_BELOW = 0.5
+MIN_LOSS_SCALE = 0.33
 
 
 @dataclasses.dataclass
@@ -207,6 +211,7 @@ class _Problem:
     threshold_px: float
     scorer: BatchScorer
     support_px: float  # the inlier threshold of the stopping criterion
+    cheirality: bool = False  # E: score only the correspondences in front of both cameras
 
     @property
     def sample_size(self) -> int:
@@ -226,10 +231,29 @@ class _Problem:
             models, valid = seven_point_batch(self.x0[idx], self.x1[idx])
         return models[valid]
 
+    def score(self, models: np.ndarray, bail_quality: float | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """[H, 3, 3] models -> MAGSAC++ quality [H] and support [H] (within support_px); with
+        `cheirality`, over the correspondences in front of both cameras only."""
+        if self.cheirality:
+            q, support, _ = cheiral_scores(models, self.pixel(models), self.x0, self.x1,
+                                           self.x0n, self.x1n, self.tau_px, self.support_px)
+            return q, support
+        return self.scorer.score(self.pixel(models), bail_quality=bail_quality)
+
     def quality(self, model: np.ndarray) -> tuple[float, int]:
         """MAGSAC++ quality (float64, pixels) and the count within support_px of one model."""
-        q, support = self.scorer.score(self.pixel(model)[None])
+        q, support = self.score(model[None])
         return float(q[0]), int(support[0])
+
+    def inliers(self, model: np.ndarray, px: float) -> np.ndarray:
+        """[M] bool: within px (Sampson, pixels) and, with `cheirality`, in front of both
+        cameras for the model's pose."""
+        mask = self.residuals(model) < px
+        if self.cheirality:
+            mask &= cheiral_scores(model[None], self.pixel(model)[None], self.x0, self.x1,
+                                   self.x0n, self.x1n, self.tau_px, self.support_px)[2][0]
+        return mask
 
     def residuals(self, model: np.ndarray) -> np.ndarray:
         return np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
@@ -260,7 +284,7 @@ def _local_optimization(prob: _Problem, model: np.ndarray, how: str, iterations:
     if how == "irls":
         return robust_lm(model, prob.x0h, prob.x1h, prob.kind, prob.tau_px, prob.K0, prob.K1,
                          iterations=iterations)[0]
-    inliers = np.flatnonzero(prob.residuals(model) < prob.threshold_px)
+    inliers = np.flatnonzero(prob.inliers(model, prob.threshold_px))
     size = min(len(inliers), 4 * prob.sample_size)
     best, best_q = model, prob.quality(model)[0]
     if size <= prob.sample_size:
@@ -328,6 +352,9 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
         scores, supports = prob.scorer.score(
             prob.pixel(models), bail_quality=best_q if (bail_out and keep_candidates <= 1)
             else None)
+        if prob.cheirality:
+            scores, supports = _cheiral_rescore(prob, models, scores,
+                                                max(keep_candidates, keep_per_batch))
         if keep_candidates > 1:
             top = np.argsort(-scores, kind="stable")[:keep_candidates]
         elif keep_per_batch > 1:
@@ -368,17 +395,42 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
                        previous_bests)
 
 
+CHEIRAL_CHUNK = 8
+
+
+def _cheiral_rescore(prob: _Problem, models: np.ndarray, raw: np.ndarray, k: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The batch's k best models by the cheirality-aware quality (`_Problem.score`), found
+    without rescoring all of them: a model's plain MAGSAC++ quality `raw` bounds its
+    cheirality-aware one from above, so models are rescored in descending raw order until the
+    next raw quality cannot beat the k-th best rescored one. The rest get -inf."""
+    quality = np.full(len(raw), -np.inf)
+    support = np.zeros(len(raw), np.int64)
+    order = np.argsort(-raw, kind="stable")
+    order = order[np.isfinite(raw[order])]
+    done = 0
+    while done < len(order):
+        chunk = order[done:done + CHEIRAL_CHUNK]
+        quality[chunk], support[chunk] = prob.score(models[chunk])
+        done += len(chunk)
+        if done < len(order) and done >= k:
+            kth = np.partition(quality[order[:done]], done - k)[done - k]
+            if raw[order[done]] <= kth:
+                break
+    return quality, support
+
+
 def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations: int,
                          local_optimization: str, rng: np.random.Generator,
                          exclude: tuple[np.ndarray, ...] = ()) -> list[np.ndarray]:
     """The k best distinct models after local optimisation (distinct: inlier sets that share
     less than 80 % of the smaller one, with each other and with the `exclude` models')."""
     out: list[np.ndarray] = []
-    masks: list[np.ndarray] = [prob.residuals(model) < prob.threshold_px for model in exclude]
+    masks: list[np.ndarray] = [prob.inliers(model, prob.threshold_px) for model in exclude]
     for _, model in sorted(candidates, key=lambda c: -c[0]):
         if len(out) >= k:
             break
-        mask = prob.residuals(model) < prob.threshold_px
+        mask = prob.inliers(model, prob.threshold_px)
         # Models explaining (almost) the same inliers are one model to FSNet; polishing them
         # would converge to the same local optimum. The overlap is measured on the smaller set:
         # with the longer sampling of the threshold stopping count, 20 partial fits of one
@@ -411,11 +463,80 @@ def _failure(kind, method, m, reason, iterations, threshold_px, seed, timings, r
         threshold_px=float(threshold_px), seed=int(seed), timings=timings)
 
 
-def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method, match_scores,
-              threshold_px, confidence, min_iterations, max_iterations, seed, tau_factor,
-              batch_size, lo_iterations, local_optimization, final_iterations, num_candidates,
-              fsnet_max_hypotheses, stopping_inliers, trials_factor,
-              bail_out, final_starts, rival_models, final_tau_factor) -> TwoViewEstimate:
+def noise_scale_px(x0: np.ndarray, x1: np.ndarray, F: np.ndarray, tau_px: float,
+                   front: np.ndarray | None = None, dof: int = 0) -> tuple[float, int]:
+    """A robust estimate of the inliers' noise, pixels, and the number of residuals it rests on.
+
+    1.4826 * the median Sampson distance of the correspondences within tau_px of the pixel
+    fundamental matrix F (and in `front`, an [M] bool mask, where given), times
+    sqrt(n / (n - dof)) for a model of `dof` parameters fitted to those n residuals (a fitted
+    model's residuals understate the noise: with 12 inliers of 1 px noise, F's median residual
+    says about 0.3 px). nan with fewer than dof + 8 of them. x0, x1: [M, 2] pixels; F: [3, 3].
+    For Gaussian noise of standard deviation sigma in each image coordinate the Sampson
+    distance spreads by about sigma (BENCHMARKS.md, issue 10), so the estimate is about sigma.
+    """
+    r = np.abs(sampson_signed_batch(F[None], homogeneous(x0), homogeneous(x1))[0])
+    keep = r < tau_px
+    if front is not None:
+        keep &= front
+    n = int(keep.sum())
+    if n < dof + 8:
+        return float("nan"), n
+    return float(1.4826 * np.median(r[keep]) * math.sqrt(n / (n - dof))), n
+
+
+def _estimate(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale,
+              **kw) -> TwoViewEstimate:
+    """`_estimate_at_scale`, and where the first estimate's inliers are much more precise than
+    threshold_px says (noise scale below ADAPT_BELOW * threshold_px), a second estimate with
+    every internal scale (MAGSAC++ tau_max, the support counts, the last polish) shrunk to the
+    measured noise, at least min_loss_scale * threshold_px; the reported inliers are still
+    those within threshold_px."""
+    first = _estimate_at_scale(kind, kpts0, kpts1, K0, K1, **kw)
+    if not (noise_adaptive and first.success):
+        return first
+    thr = float(kw["threshold_px"])
+    x0 = np.asarray(kpts0, np.float64)
+    x1 = np.asarray(kpts1, np.float64)
+    front = None
+    if kind == "E" and kw["cheirality"]:
+        x0n = normalize_points(x0, np.asarray(K0, np.float64))
+        x1n = normalize_points(x1, np.asarray(K1, np.float64))
+        front = cheiral_scores(first.E[None], first.F[None], x0, x1, x0n, x1n,
+                               kw["tau_factor"] * thr, thr)[2][0]
+    sigma, n = noise_scale_px(x0, x1, first.F, kw["tau_factor"] * thr, front,
+                              dof=5 if kind == "E" else 7)
+    # Adapt only when even a high estimate of the noise (two standard errors of the median's
+    # scale estimate, about 1.16 sigma / sqrt(n)) is below ADAPT_BELOW * threshold_px: where
+    # inliers are few, a low estimate is often chance (measured on 1 px noise pairs, BENCHMARKS.md).
+    scale = sigma / thr
+    if not (np.isfinite(scale) and scale * (1.0 + 2.32 / math.sqrt(n)) < ADAPT_BELOW):
+        return first
+    scale = max(scale, float(min_loss_scale))
+    # The first estimate competes in the second one's final comparison (as one of its starts):
+    # with few samples, the second loop can miss the basin the first one found.
+    start = first.E if kind == "E" else first.F
+    second = _estimate_at_scale(kind, kpts0, kpts1, K0, K1, extra_starts=(start,),
+                                **dict(kw, threshold_px=thr * scale))
+    if not second.success:
+        return first
+    r = np.abs(sampson_signed_batch(second.F[None], homogeneous(x0), homogeneous(x1))[0])
+    inliers = r < thr
+    timings = {k: first.timings.get(k, 0.0) + second.timings.get(k, 0.0)
+               for k in set(first.timings) | set(second.timings)}
+    return dataclasses.replace(
+        second, inlier_mask=inliers, num_inliers=int(inliers.sum()),
+        inlier_ratio=float(inliers.mean()), threshold_px=thr, timings=timings,
+        iterations=first.iterations + second.iterations,
+        refinements=first.refinements + second.refinements)
+
+
+def _estimate_at_scale(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method,
+                       match_scores, threshold_px, confidence, min_iterations, max_iterations,
+                       seed, tau_factor, batch_size, lo_iterations, local_optimization,
+                       final_iterations, num_candidates, fsnet_max_hypotheses,
+                       stopping_inliers, trials_factor, bail_out, final_starts, rival_models,
+                       final_tau_factor, cheirality, extra_starts=()) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
     x1 = _points(kpts1, "kpts1")
@@ -473,7 +594,7 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         x1n=normalize_points(x1, K1) if kind == "E" else None,
         tau_px=float(tau_factor * threshold_px), threshold_px=float(threshold_px),
         scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px), support_px),
-        support_px=support_px)
+        support_px=support_px, cheirality=bool(cheirality) and kind == "E")
     rng = np.random.default_rng(seed)
     order = None if scores is None else np.argsort(-scores, kind="stable")
     k_candidates = int(num_candidates or DEFAULT_CANDIDATES[kind])
@@ -513,6 +634,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         starts += _distinct_candidates(prob, loop.candidates, int(rival_models),
                                        int(lo_iterations), local_optimization, rng,
                                        exclude=(start,))
+    if not use_fsnet:
+        starts += list(extra_starts)
     model, q_model = start, -np.inf
     # F's 7-parameter Sampson cost is flat along directions that still move the pose: its
     # final LM runs to a tight tolerance (measured on 200/20 % F pairs: pose errors 2.8 -> 1.6
@@ -540,7 +663,7 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
         # correspondences the wide loss lets outliers just beyond tau_max pull the model
         # (measured at 75 % outliers). Its optimum is what the user gets, whatever its quality
         # at tau_max.
-        support = prob.residuals(model) < prob.tau_px
+        support = prob.inliers(model, prob.tau_px)
         if int(support.sum()) > s + 2:
             tight = kind == "F"
             model, _ = robust_lm(model, prob.x0h[support], prob.x1h[support], kind, final_tau,
@@ -646,6 +769,8 @@ def estimate_relative_pose(
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
     final_starts: int = 3, rival_models: int = 6, final_tau_factor: float = FINAL_TAU_FACTOR,
+    cheirality: bool = True, noise_adaptive: bool = True,
+    min_loss_scale: float = MIN_LOSS_SCALE,
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -660,7 +785,8 @@ def estimate_relative_pose(
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
         trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts,
-        rival_models=rival_models, final_tau_factor=final_tau_factor)
+        rival_models=rival_models, final_tau_factor=final_tau_factor, cheirality=cheirality,
+        noise_adaptive=noise_adaptive, min_loss_scale=min_loss_scale)
 
 
 def estimate_fundamental(
@@ -673,6 +799,8 @@ def estimate_fundamental(
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
     final_starts: int = 3, rival_models: int = 6, final_tau_factor: float = FINAL_TAU_FACTOR,
+    cheirality: bool = True, noise_adaptive: bool = True,
+    min_loss_scale: float = MIN_LOSS_SCALE,
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -684,7 +812,8 @@ def estimate_fundamental(
         final_iterations=final_iterations, num_candidates=num_candidates,
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
         trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts,
-        rival_models=rival_models, final_tau_factor=final_tau_factor)
+        rival_models=rival_models, final_tau_factor=final_tau_factor, cheirality=cheirality,
+        noise_adaptive=noise_adaptive, min_loss_scale=min_loss_scale)
 
 
 estimate_relative_pose.__doc__ += _DOC_ARGS

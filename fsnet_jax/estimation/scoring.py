@@ -158,3 +158,108 @@ class BatchScorer:
     def __call__(self, F: np.ndarray) -> np.ndarray:
         """[H, 3, 3] models -> quality [H] (`score`'s first output)."""
         return self.score(F)[0]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _front(Rx0_0, Rx0_1, Rx0_2, u1, v1, t0, t1, t2):  # pragma: no cover - compiled
+    """(z0, z1): the depths of one correspondence in views 0 and 1 under (R, t) (least squares
+    on z1 x1 = z0 R x0 + t; `geometry.two_view.count_in_front`'s formula); the same point
+    under (R, -t) has depths (-z0, -z1)."""
+    a0 = v1 * Rx0_2 - Rx0_1  # x1 x R x0, x1 = (u1, v1, 1)
+    a1 = Rx0_0 - u1 * Rx0_2
+    a2 = u1 * Rx0_1 - v1 * Rx0_0
+    b0 = v1 * t2 - t1  # x1 x t
+    b1 = t0 - u1 * t2
+    b2 = u1 * t1 - v1 * t0
+    den = a0 * a0 + a1 * a1 + a2 * a2
+    if den <= 1e-30:
+        return 0.0, 0.0
+    z0 = -(b0 * a0 + b1 * a1 + b2 * a2) / den
+    return z0, z0 * Rx0_2 + t2
+
+
+@numba.njit(cache=True, nogil=True)
+def _cheiral_kernel(E, F, x0, x1, x0n, x1n, inv_tau2, table_sq, support2,
+                    quality, support, pose, front):  # pragma: no cover - compiled
+    """MAGSAC++ quality of essential matrices counting only the correspondences that the
+    model's pose puts in front of both cameras.
+
+    For each model h: E[h] (normalised coordinates) is decomposed into its four poses
+    (Ra, t), (Ra, -t), (Rb, t), (Rb, -t) (the order of `geometry.two_view`); quality[h] is the
+    largest over the poses of sum_m q(r_hm^2 / tau^2) over the correspondences in front (r: the
+    pixel Sampson distance to F[h]), pose[h] that pose's index, support[h] its count within
+    support2, front[h] its in-front mask.
+    """
+    n = x0.shape[0]
+    W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    q = np.empty(n)
+    r2s = np.empty(n)
+    fr = np.zeros((4, n), np.bool_)
+    for h in range(E.shape[0]):
+        U, _, Vt = np.linalg.svd(E[h])
+        if np.linalg.det(U) < 0:
+            U[:, 2] = -U[:, 2]
+        if np.linalg.det(Vt) < 0:
+            Vt[2, :] = -Vt[2, :]
+        Ra = U @ W @ Vt
+        Rb = U @ W.T @ Vt
+        t0, t1, t2 = U[0, 2], U[1, 2], U[2, 2]
+        f = (F[h, 0, 0], F[h, 0, 1], F[h, 0, 2], F[h, 1, 0], F[h, 1, 1], F[h, 1, 2],
+             F[h, 2, 0], F[h, 2, 1], F[h, 2, 2])
+        totals = np.zeros(4)
+        for m in range(n):
+            c, den = sampson_terms(f, x0[m, 0], x0[m, 1], x1[m, 0], x1[m, 1])
+            r2 = c * c / den
+            r2s[m] = r2
+            u = r2 * inv_tau2
+            q[m] = table_at(table_sq, u) if u < 1.0 else 0.0
+            for k in range(2):
+                R = Ra if k == 0 else Rb
+                p0 = R[0, 0] * x0n[m, 0] + R[0, 1] * x0n[m, 1] + R[0, 2]
+                p1 = R[1, 0] * x0n[m, 0] + R[1, 1] * x0n[m, 1] + R[1, 2]
+                p2 = R[2, 0] * x0n[m, 0] + R[2, 1] * x0n[m, 1] + R[2, 2]
+                z0, z1 = _front(p0, p1, p2, x1n[m, 0], x1n[m, 1], t0, t1, t2)
+                fr[2 * k, m] = z0 > 0.0 and z1 > 0.0
+                fr[2 * k + 1, m] = z0 < 0.0 and z1 < 0.0
+                totals[2 * k] += q[m] if fr[2 * k, m] else 0.0
+                totals[2 * k + 1] += q[m] if fr[2 * k + 1, m] else 0.0
+        j = int(np.argmax(totals))
+        quality[h] = totals[j]
+        pose[h] = j
+        count = 0
+        for m in range(n):
+            front[h, m] = fr[j, m]
+            count += fr[j, m] and r2s[m] < support2
+        support[h] = count
+
+
+def cheiral_scores(E: np.ndarray, F: np.ndarray, kpts0: np.ndarray, kpts1: np.ndarray,
+                   x0n: np.ndarray, x1n: np.ndarray, tau_px: float, support_px: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """MAGSAC++ quality of essential matrices over the correspondences in front of both cameras.
+
+    E: [H, 3, 3] essential matrices (normalised coordinates, any scale); F: [H, 3, 3] the same
+    models in pixels; kpts0, kpts1: [M, 2] pixels; x0n, x1n: [M, 2] normalised coordinates;
+    tau_px: MAGSAC++ tau_max (pixels); support_px: the support count's threshold (pixels).
+
+    Returns quality [H] (higher is better: `BatchScorer`'s quality, with the terms of the
+    correspondences that the model's best pose puts behind a camera dropped; the pose is the
+    decomposition of highest such quality), support [H] (in front and within support_px) and
+    front [H, M] (bool, that pose's in-front mask). Where the inliers lie near a plane, an
+    essential matrix far from the true one can fit more correspondences than the true model
+    while putting many of them behind a camera (measured on rendered scenes' SIFT matches,
+    BENCHMARKS.md, issue 10).
+    """
+    E = np.ascontiguousarray(E, np.float64).reshape(-1, 3, 3)
+    F = np.ascontiguousarray(F, np.float64).reshape(-1, 3, 3)
+    H, M = len(E), len(kpts0)
+    quality = np.empty(H)
+    support = np.empty(H, np.int64)
+    pose = np.empty(H, np.int64)
+    front = np.empty((H, M), np.bool_)
+    table_sq = np.ascontiguousarray(quality_tables(squared=True)[0], np.float64)
+    _cheiral_kernel(E, F, np.ascontiguousarray(kpts0, np.float64),
+                    np.ascontiguousarray(kpts1, np.float64),
+                    np.ascontiguousarray(x0n, np.float64), np.ascontiguousarray(x1n, np.float64),
+                    1.0 / tau_px**2, table_sq, support_px**2, quality, support, pose, front)
+    return quality, support, front
