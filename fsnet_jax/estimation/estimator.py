@@ -4,6 +4,8 @@ The loop (one pair per call, NumPy + compiled numba kernels):
 1. Minimal samples are drawn in vectorised batches (uniform, or PROSAC order when match scores
    are given) and solved by the batched 5-point / 7-point solvers (`estimation.solvers`).
 2. Every solution is scored with MAGSAC++ (`estimation.scoring`) on the pixel Sampson distance,
+   for E over the correspondences that the model's pose puts in front of both cameras only
+   (`cheirality`; only the models whose plain quality could still win are rescored so),
    with a bail-out test against the best model so far from 256 correspondences on; each time a
    batch holds a model better than the best so far, local optimisation (a few MAGSAC++-weighted
    IRLS / Levenberg-Marquardt steps over all correspondences, sigma-consensus++ style;
@@ -21,6 +23,12 @@ The loop (one pair per call, NumPy + compiled numba kernels):
    support within the loop's tau_max (for F to a tight tolerance). The reported inliers are
    those within `threshold_px` (Sampson, pixels), and for E the pose is the decomposition whose
    triangulated *inliers* lie in front of both cameras.
+5. Noise adaptation (`noise_adaptive`): the defaults scale every internal threshold for inlier
+   noise of about threshold_px (MAGSAC++ tau_max = 3 threshold_px). Where the first estimate's
+   support says the noise is far smaller (a robust scale estimate, `noise_scale_px`, below
+   half of threshold_px even at two standard errors above it), the estimate is run again with
+   every internal scale shrunk to max(noise, min_loss_scale * threshold_px), the first
+   estimate among the final starts; the reported inliers are still those within threshold_px.
 
 FSNet in the loop (`method`): "fsnet_candidates" rescores the k best distinct models after
 MAGSAC++ and local optimisation with FSNet; "fsnet_corresp_filter" does so only for pairs with at
@@ -212,6 +220,7 @@ class _Problem:
     scorer: BatchScorer
     support_px: float  # the inlier threshold of the stopping criterion
     cheirality: bool = False  # E: score only the correspondences in front of both cameras
+    distinct_px: float = 0.0  # the inlier threshold of the distinctness test (the user's)
 
     @property
     def sample_size(self) -> int:
@@ -426,11 +435,14 @@ def _distinct_candidates(prob: _Problem, candidates: list, k: int, lo_iterations
     """The k best distinct models after local optimisation (distinct: inlier sets that share
     less than 80 % of the smaller one, with each other and with the `exclude` models')."""
     out: list[np.ndarray] = []
-    masks: list[np.ndarray] = [prob.inliers(model, prob.threshold_px) for model in exclude]
+    # At the user's threshold_px also in a noise-adapted second estimate: at its smaller scale,
+    # partial fits of one motion overlap less and filled FSNet's slots (the two-motion pair of
+    # tests/test_estimation_fsnet.py).
+    masks: list[np.ndarray] = [prob.inliers(model, prob.distinct_px) for model in exclude]
     for _, model in sorted(candidates, key=lambda c: -c[0]):
         if len(out) >= k:
             break
-        mask = prob.inliers(model, prob.threshold_px)
+        mask = prob.inliers(model, prob.distinct_px)
         # Models explaining (almost) the same inliers are one model to FSNet; polishing them
         # would converge to the same local optimum. The overlap is measured on the smaller set:
         # with the longer sampling of the threshold stopping count, 20 partial fits of one
@@ -491,10 +503,51 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale
     threshold_px says (noise scale below ADAPT_BELOW * threshold_px), a second estimate with
     every internal scale (MAGSAC++ tau_max, the support counts, the last polish) shrunk to the
     measured noise, at least min_loss_scale * threshold_px; the reported inliers are still
-    those within threshold_px."""
-    first = _estimate_at_scale(kind, kpts0, kpts1, K0, K1, **kw)
-    if not (noise_adaptive and first.success):
-        return first
+    those within threshold_px. For the FSNet methods the first estimate is MAGSAC++'s alone
+    (it only measures the noise), so that FSNet encodes the pair once per call."""
+    if not noise_adaptive:
+        return _estimate_at_scale(kind, kpts0, kpts1, K0, K1, **kw)
+    fsnet = kw["method"] in METHODS[1:]  # an unknown method fails in the first estimate
+    if fsnet:
+        _check_fsnet_inputs(kw["method"], kw["scorer"], kw["image0"], kw["image1"])
+    first = _estimate_at_scale(kind, kpts0, kpts1, K0, K1,
+                               **(dict(kw, method="magsac") if fsnet else kw))
+    scale = _adapted_scale(kind, kpts0, kpts1, K0, K1, first, kw, min_loss_scale)
+    second = None
+    if scale is not None:
+        # The first estimate competes in the second one's final comparison (as one of its
+        # starts): with few samples, the second loop can miss the basin the first one found.
+        start = first.E if kind == "E" else first.F
+        second = _estimate_at_scale(kind, kpts0, kpts1, K0, K1, extra_starts=(start,),
+                                    distinct_px=float(kw["threshold_px"]),
+                                    **dict(kw, threshold_px=float(kw["threshold_px"]) * scale))
+        if not second.success:
+            second = None
+    if second is None:
+        if not fsnet:
+            return first
+        second = _estimate_at_scale(kind, kpts0, kpts1, K0, K1, **kw)
+        if not second.success:
+            return second
+    thr = float(kw["threshold_px"])
+    r = np.abs(sampson_signed_batch(second.F[None], homogeneous(np.asarray(kpts0, np.float64)),
+                                    homogeneous(np.asarray(kpts1, np.float64)))[0])
+    inliers = r < thr
+    timings = {k: first.timings.get(k, 0.0) + second.timings.get(k, 0.0)
+               for k in set(first.timings) | set(second.timings)}
+    return dataclasses.replace(
+        second, inlier_mask=inliers, num_inliers=int(inliers.sum()),
+        inlier_ratio=float(inliers.mean()), threshold_px=thr, timings=timings,
+        iterations=first.iterations + second.iterations,
+        refinements=first.refinements + second.refinements)
+
+
+def _adapted_scale(kind: str, kpts0, kpts1, K0, K1, first: TwoViewEstimate, kw: dict,
+                   min_loss_scale: float) -> float | None:
+    """The share of threshold_px that the second estimate's internal scales shrink to, or None
+    (no second estimate: the first failed, or its support is not clearly more precise)."""
+    if not first.success:
+        return None
     thr = float(kw["threshold_px"])
     x0 = np.asarray(kpts0, np.float64)
     x1 = np.asarray(kpts1, np.float64)
@@ -508,27 +561,24 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale
                               dof=5 if kind == "E" else 7)
     # Adapt only when even a high estimate of the noise (two standard errors of the median's
     # scale estimate, about 1.16 sigma / sqrt(n)) is below ADAPT_BELOW * threshold_px: where
-    # inliers are few, a low estimate is often chance (measured on 1 px noise pairs, BENCHMARKS.md).
+    # inliers are few, a low estimate is often chance (measured on 1 px noise pairs,
+    # BENCHMARKS.md).
     scale = sigma / thr
     if not (np.isfinite(scale) and scale * (1.0 + 2.32 / math.sqrt(n)) < ADAPT_BELOW):
-        return first
-    scale = max(scale, float(min_loss_scale))
-    # The first estimate competes in the second one's final comparison (as one of its starts):
-    # with few samples, the second loop can miss the basin the first one found.
-    start = first.E if kind == "E" else first.F
-    second = _estimate_at_scale(kind, kpts0, kpts1, K0, K1, extra_starts=(start,),
-                                **dict(kw, threshold_px=thr * scale))
-    if not second.success:
-        return first
-    r = np.abs(sampson_signed_batch(second.F[None], homogeneous(x0), homogeneous(x1))[0])
-    inliers = r < thr
-    timings = {k: first.timings.get(k, 0.0) + second.timings.get(k, 0.0)
-               for k in set(first.timings) | set(second.timings)}
-    return dataclasses.replace(
-        second, inlier_mask=inliers, num_inliers=int(inliers.sum()),
-        inlier_ratio=float(inliers.mean()), threshold_px=thr, timings=timings,
-        iterations=first.iterations + second.iterations,
-        refinements=first.refinements + second.refinements)
+        return None
+    return max(scale, float(min_loss_scale))
+
+
+def _check_fsnet_inputs(method: str, scorer: Any, image0: Any, image1: Any) -> None:
+    """InputError unless the FSNet methods have a scorer and both images."""
+    if method == "magsac":
+        return
+    if scorer is None:
+        raise InputError(f"scorer: method {method!r} needs an FSNetScorer (and image0, image1)")
+    for name, img in (("image0", image0), ("image1", image1)):
+        if img is None or np.ndim(img) not in (2, 3):
+            raise InputError(f"{name}: method {method!r} needs the pair's images (HxW or HxWxC "
+                             f"arrays), got {None if img is None else np.shape(img)}")
 
 
 def _estimate_at_scale(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method,
@@ -536,7 +586,8 @@ def _estimate_at_scale(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, score
                        seed, tau_factor, batch_size, lo_iterations, local_optimization,
                        final_iterations, num_candidates, fsnet_max_hypotheses,
                        stopping_inliers, trials_factor, bail_out, final_starts, rival_models,
-                       final_tau_factor, cheirality, extra_starts=()) -> TwoViewEstimate:
+                       final_tau_factor, cheirality, extra_starts=(),
+                       distinct_px=None) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
     x1 = _points(kpts1, "kpts1")
@@ -563,14 +614,7 @@ def _estimate_at_scale(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, score
     if kind == "E":
         K0 = _intrinsics(K0, "K0")
         K1 = _intrinsics(K1, "K1")
-    if method != "magsac":
-        if scorer is None:
-            raise InputError(f"scorer: method {method!r} needs an FSNetScorer (and image0, "
-                             "image1)")
-        for name, img in (("image0", image0), ("image1", image1)):
-            if img is None or np.ndim(img) not in (2, 3):
-                raise InputError(f"{name}: method {method!r} needs the pair's images (HxW or "
-                                 f"HxWxC arrays), got {None if img is None else np.shape(img)}")
+    _check_fsnet_inputs(method, scorer, image0, image1)
     use_fsnet = method in ("fsnet_candidates", "fsnet") or (
         method == "fsnet_corresp_filter" and m <= CORRESP_FILTER_MAX)
 
@@ -594,7 +638,8 @@ def _estimate_at_scale(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, score
         x1n=normalize_points(x1, K1) if kind == "E" else None,
         tau_px=float(tau_factor * threshold_px), threshold_px=float(threshold_px),
         scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px), support_px),
-        support_px=support_px, cheirality=bool(cheirality) and kind == "E")
+        support_px=support_px, cheirality=bool(cheirality) and kind == "E",
+        distinct_px=float(distinct_px or threshold_px))
     rng = np.random.default_rng(seed)
     order = None if scores is None else np.argsort(-scores, kind="stable")
     k_candidates = int(num_candidates or DEFAULT_CANDIDATES[kind])
@@ -747,6 +792,15 @@ _DOC_ARGS = """
         down-weights accurate inliers whose noise puts them beyond tau_max / k (about 0.8 px
         at the defaults). Equal to tau_factor: no wide polish (F's winner is polished to a
         tight tolerance on the loop's loss and kept if its quality rises).
+      cheirality: E only: MAGSAC++ quality counts only the correspondences that the model's
+        pose (the decomposition of highest such quality) puts in front of both cameras. Where
+        inliers lie near a plane, an essential matrix far from the true one can fit as many
+        correspondences while putting some behind a camera (BENCHMARKS.md, issue 10).
+      noise_adaptive: a second estimate at the measured noise scale where the inliers are far
+        more precise than threshold_px (module doc, step 5). With the FSNet methods the first
+        estimate is MAGSAC++'s alone and FSNet runs in the final one (one pair encoding).
+      min_loss_scale: the smallest share of threshold_px that noise adaptation shrinks the
+        internal scales to.
       num_candidates: models FSNet rescores ("fsnet_candidates"; default 20 for E, 10 for F).
       fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
 
