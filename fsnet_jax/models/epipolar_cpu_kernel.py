@@ -94,55 +94,99 @@ def _taps(pos, tidx, tw, map_h, map_w):  # pragma: no cover
                 t += 1
 
 
-def _attend_one(slab, values, pos, out, tidx, tw, logits, mx, ssum, bits, map_h, map_w
-                ):  # pragma: no cover
-    # One (hypothesis, query): slab [P, H] the query's score map, values [P, C], pos [D, 2],
-    # out [C]; tidx, tw [D, 4], logits [D, H], mx, ssum [H] and bits [D * H] are scratch.
-    nd = pos.shape[0]
-    nh = slab.shape[1]
-    nc = values.shape[1]
-    hd = nc // nh
-    _taps_jit(pos, tidx, tw, map_h, map_w)
-    for d in range(nd):
-        for h in range(nh):
-            logits[d, h] = 0.0
-        for t in range(4):
-            wt = tw[d, t]
-            if wt != 0.0:
-                r = tidx[d, t]
-                for h in range(nh):
-                    logits[d, h] += wt * slab[r, h]
-    # Softmax over the D samples, per head; the sums keep their order (d ascending).
-    for h in range(nh):
-        mx[h] = logits[0, h]
-        ssum[h] = 0.0
+def _attend_tile(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
+                 map_w, nh, hd):  # pragma: no cover
+    # One query q, hypotheses b0 .. b0 + nbt - 1: slab [P, H] the query's score map, values
+    # [P, C], pos [B, Q, D, 2], out [B, Q, C]; nh = H heads of hd = C / H channels each. Scratch:
+    # tidx, tw [BT, D, 4]; lbuf and bits [D * BT * H] (the logits of the tile, [D, nbt, H] in
+    # their first D * nbt * H entries); mx, ssum [BT * H].
+    # The softmax runs over the tile's (hypothesis, head) columns at once: per sample d a
+    # contiguous row of nbt * H logits (128 at the official size), long unit-stride loops that
+    # vectorise, where per hypothesis the loops over its 8 heads did not. Each column's
+    # reductions over the D samples keep their order (d ascending): the same numbers.
+    nd = pos.shape[2]
+    w = nbt * nh
+    flat = lbuf[:nd * w]
+    lg = flat.reshape((nd, nbt, nh))
+    rows = flat.reshape((nd, w))
+    for b in range(nbt):
+        bt_idx = tidx[b]
+        bt_w = tw[b]
+        _taps_jit(pos[b0 + b, q], bt_idx, bt_w, map_h, map_w)
+        for d in range(nd):
+            lrow = lg[d, b]
+            for h in range(nh):
+                lrow[h] = 0.0
+            for t in range(4):
+                wt = bt_w[d, t]
+                if wt != 0.0:
+                    r = bt_idx[d, t]
+                    for h in range(nh):
+                        lrow[h] += wt * slab[r, h]
+    for j in range(w):
+        mx[j] = rows[0, j]
+        ssum[j] = 0.0
     for d in range(1, nd):
-        for h in range(nh):
-            mx[h] = max(mx[h], logits[d, h])
+        for j in range(w):
+            mx[j] = max(mx[j], rows[d, j])
     for d in range(nd):
-        for h in range(nh):
-            logits[d, h] = logits[d, h] - mx[h]
-    flat = logits.reshape(nd * nh)
-    _exp_jit(flat, bits)
+        for j in range(w):
+            rows[d, j] = rows[d, j] - mx[j]
+    _exp_jit(flat, bits[:nd * w])
     for d in range(nd):
-        for h in range(nh):
-            ssum[h] += logits[d, h]
+        for j in range(w):
+            ssum[j] += rows[d, j]
     for d in range(nd):
-        for h in range(nh):
-            logits[d, h] /= ssum[h]
-    for k in range(nc):
-        out[k] = 0.0
-    for d in range(nd):
-        for t in range(4):
-            wt = tw[d, t]
-            if wt != 0.0:
-                r = tidx[d, t]
-                for h in range(nh):
-                    c = logits[d, h] * wt
-                    if c != 0.0:
-                        o = h * hd
-                        for k in range(hd):
-                            out[o + k] += c * values[r, o + k]
+        for j in range(w):
+            rows[d, j] /= ssum[j]
+    for b in range(nbt):
+        bt_idx = tidx[b]
+        bt_w = tw[b]
+        acc = out[b0 + b, q]
+        for k in range(acc.shape[0]):
+            acc[k] = 0.0
+        for d in range(nd):
+            wgt = lg[d, b]
+            for t in range(4):
+                wt = bt_w[d, t]
+                if wt != 0.0:
+                    r = bt_idx[d, t]
+                    for h in range(nh):
+                        c = wgt[h] * wt
+                        if c != 0.0:
+                            o = h * hd
+                            for k in range(hd):
+                                acc[o + k] += c * values[r, o + k]
+
+
+def _attend_official(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
+                     map_w):  # pragma: no cover
+    # The official model's 8 heads x 16 channels as constants (the tile inlined): the head and
+    # channel loops then unroll into whole-vector operations (1.2x the kernel, BENCHMARKS.md).
+    _attend_inline(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
+                   map_w, 8, 16)
+
+
+def _attend_any(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
+                map_w):  # pragma: no cover
+    nh = slab.shape[1]
+    _attend_inline(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
+                   map_w, nh, values.shape[1] // nh)
+
+
+def _attend_dispatch(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
+                     map_w):  # pragma: no cover
+    if slab.shape[1] == 8 and values.shape[1] == 128:
+        _attend_8x16(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
+                     map_w)
+    else:
+        _attend_general(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits,
+                        map_h, map_w)
+
+
+# Hypotheses per softmax tile: the tile's logits and their exp scratch (45 x 16 x 8 floats each
+# at the official size, 23 KB) stay in the L1/L2 cache beside the query's 128 KB score-map slab.
+_B_TILE = 16
 
 
 def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cover
@@ -153,22 +197,24 @@ def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cov
     # Per direction: scores [Q, P, H], values [P, C], positions [B, Q, D, 2], out [B, Q, C].
     nb, nq, nd = p0.shape[0], p0.shape[1], p0.shape[2]
     nh = s0.shape[2]
+    bt = min(nb, _B_TILE)
     for job in numba.prange(2 * nq):
         first = job < nq
         q = job % nq
-        tidx = np.empty((nd, 4), np.int64)
-        tw = np.empty((nd, 4), np.float32)
-        logits = np.empty((nd, nh), np.float32)
-        mx = np.empty(nh, np.float32)
-        ssum = np.empty(nh, np.float32)
-        bits = np.empty(nd * nh, np.int32)
-        for b in range(nb):
+        tidx = np.empty((bt, nd, 4), np.int64)
+        tw = np.empty((bt, nd, 4), np.float32)
+        lbuf = np.empty(nd * bt * nh, np.float32)
+        bits = np.empty(nd * bt * nh, np.int32)
+        mx = np.empty(bt * nh, np.float32)
+        ssum = np.empty(bt * nh, np.float32)
+        for b0 in range(0, nb, bt):
+            nbt = min(bt, nb - b0)
             if first:
-                _attend(s0[q], v0, p0[b, q], out0[b, q], tidx, tw, logits, mx, ssum, bits,
-                        map_h, map_w)
+                _attend_query(s0[q], v0, p0, out0, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits,
+                              map_h, map_w)
             else:
-                _attend(s1[q], v1, p1[b, q], out1[b, q], tidx, tw, logits, mx, ssum, bits,
-                        map_h, map_w)
+                _attend_query(s1[q], v1, p1, out1, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits,
+                              map_h, map_w)
 
 
 def _score_maps_kernel(qs, keys_t, out):  # pragma: no cover
@@ -196,11 +242,14 @@ def _score_maps_kernel(qs, keys_t, out):  # pragma: no cover
 
 
 # Only contraction into FMAs: no reassociation, so sums keep their order.
-_FLAGS = dict(fastmath={"contract"}, cache=True, nogil=True)
+_FLAGS = dict(fastmath={"contract"}, error_model="numpy", cache=True, nogil=True)
 # numba compiles lazily, on the first call.
 _exp_jit = numba.njit(**_FLAGS)(_exp_nonpositive) if numba is not None else None
 _taps_jit = numba.njit(**_FLAGS)(_taps) if numba is not None else None
-_attend = numba.njit(**_FLAGS)(_attend_one) if numba is not None else None
+_attend_inline = numba.njit(inline="always", **_FLAGS)(_attend_tile) if numba is not None else None
+_attend_8x16 = numba.njit(**_FLAGS)(_attend_official) if numba is not None else None
+_attend_general = numba.njit(**_FLAGS)(_attend_any) if numba is not None else None
+_attend_query = numba.njit(**_FLAGS)(_attend_dispatch) if numba is not None else None
 _compiled = None
 _compiled_maps = None
 

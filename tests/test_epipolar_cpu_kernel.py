@@ -1,0 +1,68 @@
+"""The host epipolar kernel's hypothesis tiles and its 8-head specialisation change no bit.
+
+`tests/test_model.py` pins the kernel to the pure-JAX attention at a float32 tolerance; these pin
+the kernel's own restructurings exactly: the softmax runs over a tile of hypotheses at once, and
+the official model's 8 heads x 16 channels have their own compiled path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fsnet_jax.models import epipolar_cpu_kernel as kernel
+
+pytestmark = pytest.mark.skipif(not kernel.available(), reason="numba is not installed")
+
+MAP_HW = (6, 7)
+
+
+def _direction(rng: np.random.Generator, nb: int, nq: int, nd: int, nh: int, nc: int):
+    """(scores [Q, P, H], values [P, C], positions [B, Q, D, 2]) with the edge cases: samples
+    off the map, NaN samples, and logits spread enough that some softmax weights underflow."""
+    p = MAP_HW[0] * MAP_HW[1]
+    scores = (rng.normal(size=(nq, p, nh)) * 30.0).astype(np.float32)
+    values = rng.normal(size=(p, nc)).astype(np.float32)
+    pos = rng.uniform(-3.0, 9.0, size=(nb, nq, nd, 2)).astype(np.float32)
+    pos[0, 0, 1] = np.nan
+    pos[1, -1, :2, 0] = np.nan
+    # Read-only as the scorer passes them (views of JAX arrays): the same compiled signature.
+    values.setflags(write=False)
+    pos.setflags(write=False)
+    return scores, values, pos
+
+
+@pytest.mark.parametrize("nh, nc", [(8, 128), (2, 6)])
+def test_hypothesis_tiles_do_not_change_the_messages(nh, nc):
+    # More hypotheses than one softmax tile: every hypothesis' messages are bitwise those it
+    # gets alone in a call.
+    rng = np.random.default_rng(0)
+    nb = kernel._B_TILE + 3
+    ab = _direction(rng, nb, 3, 9, nh, nc)
+    ba = _direction(rng, nb, 3, 9, nh, nc)
+    msg_ab, msg_ba = kernel.epipolar_attend_cpu(ab, ba, MAP_HW)
+    assert np.isfinite(msg_ab).all() and np.isfinite(msg_ba).all()
+    for b in range(nb):
+        one_ab, one_ba = kernel.epipolar_attend_cpu(
+            ab[:2] + (ab[2][b:b + 1],), ba[:2] + (ba[2][b:b + 1],), MAP_HW)
+        np.testing.assert_array_equal(one_ab[0], msg_ab[b])
+        np.testing.assert_array_equal(one_ba[0], msg_ba[b])
+
+
+def test_official_head_layout_matches_the_general_path():
+    # The constant-size path for 8 heads x 16 channels computes the same bits as the general one.
+    rng = np.random.default_rng(1)
+    nb, nq, nd, nh, nc = 5, 3, 9, 8, 128
+    scores, values, pos = _direction(rng, nb, nq, nd, nh, nc)
+    kernel.epipolar_attend_cpu((scores, values, pos), (scores, values, pos), MAP_HW)  # compiles
+    outs = []
+    for attend in (kernel._attend_8x16, kernel._attend_general):
+        out = np.full((nb, nq, nc), np.nan, np.float32)
+        for q in range(nq):
+            attend(scores[q], values, pos, out, q, 0, nb, np.empty((nb, nd, 4), np.int64),
+                   np.empty((nb, nd, 4), np.float32), np.empty(nd * nb * nh, np.float32),
+                   np.empty(nb * nh, np.float32), np.empty(nb * nh, np.float32),
+                   np.empty(nd * nb * nh, np.int32), *MAP_HW)
+        outs.append(out)
+    assert np.isfinite(outs[0]).all()
+    np.testing.assert_array_equal(outs[0], outs[1])
