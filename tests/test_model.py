@@ -119,20 +119,18 @@ def test_training_forward_updates_batch_stats():
     imgs = jnp.asarray(rng.normal(size=(2, 3, s, s, 3)), jnp.float32)
     fs = jnp.asarray(random_fundamentals(3, seed=9, size=float(s)))
     geo = Geometry(jnp.zeros((3, 2)), jnp.ones((3, 2)), jnp.zeros((3, 2)), jnp.ones((3, 2)))
-    forward = jax.jit(lambda v: model.apply(v, imgs[0], imgs[1], fs, geo, train=True,
-                                            mutable=["batch_stats"]))
-    out, updates = forward(VARIABLES)
+    # One program for the forward pass and its gradient (each is a CPU minute to compile).
+    def loss(params):
+        pred, updates = model.apply({"params": params, "batch_stats": VARIABLES["batch_stats"]},
+                                    imgs[0], imgs[1], fs, geo, train=True, mutable=["batch_stats"])
+        return jnp.mean(pred), (pred, updates)
+
+    (_, (out, updates)), grads = jax.jit(jax.value_and_grad(loss, has_aux=True))(
+        VARIABLES["params"])
     assert out.shape == (3, 2) and np.all(np.isfinite(out))
     before = jax.tree.leaves(VARIABLES["batch_stats"])
     after = jax.tree.leaves(updates["batch_stats"])
     assert any(not np.allclose(x, y) for x, y in zip(before, after, strict=True))
-
-    def loss(params):
-        pred, _ = model.apply({"params": params, "batch_stats": VARIABLES["batch_stats"]},
-                              imgs[0], imgs[1], fs, geo, train=True, mutable=["batch_stats"])
-        return jnp.mean(pred)
-
-    grads = jax.jit(jax.grad(loss))(VARIABLES["params"])
     norms = [float(jnp.abs(g).max()) for g in jax.tree.leaves(grads)]
     assert all(np.isfinite(norms)) and max(norms) > 0
 

@@ -23,7 +23,12 @@ from fsnet_jax.hypotheses import pool_index_entry, save_pool, write_pool_index
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
-from fsnet_testing import official_fixture, random_images, tiny_config  # noqa: E402
+from fsnet_testing import (  # noqa: E402
+    official_fixture,
+    random_images,
+    random_variables,
+    tiny_config,
+)
 
 
 def _rotation(axis, angle_deg):
@@ -379,16 +384,19 @@ def test_several_hypotheses_per_pair_equal_repeated_pairs(pools, tmp_path):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
 
 
-def test_bfloat16_compute_keeps_float32_parameters(pools, straight_run, tmp_path):
+def test_bfloat16_compute_keeps_float32_parameters(pools, tmp_path):
     import jax
 
+    from fsnet_jax.checkpoint.io import save_checkpoint
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
 
-    # Fine-tuned from the float32 run's weights: a fresh bfloat16 model would compile its own
-    # random initialisation (about a CPU minute); the training step is bfloat16 either way.
-    config = train_config(pools, total_steps=2, checkpoint_every=2, init_from=str(straight_run))
+    # Fine-tuned from float32 weights written directly (no training run, no initialisation
+    # program to compile); the training step is bfloat16 either way.
+    config = train_config(pools, total_steps=2, checkpoint_every=2)
     config.model.dtype = "bfloat16"
+    config.init_from = str(save_checkpoint(tmp_path / "float32_init", config.model,
+                                           random_variables(config.model, output_scale=1.0)))
     train(config, tmp_path / "bf16")
     losses = [r["loss"] for r in read_metrics(tmp_path / "bf16") if "loss" in r]
     assert len(losses) == 2 and np.isfinite(losses).all()

@@ -100,18 +100,28 @@ def _rngs(seed: int) -> tuple[jnp.ndarray, jnp.ndarray]:
 def initial_variables(model: FSNet, seed: int) -> dict[str, Any]:
     """{'params', 'batch_stats'} of a fresh model: the random initialisation from `seed`.
 
-    Jitted, on the default device: op-by-op initialisation of the whole network is many times
+    Compiled, on the default device: op-by-op initialisation of the whole network is many times
     slower than compiling it, and the program (large on the CPU: one threefry per parameter)
     does not depend on the device mesh, so one persistent-cache entry serves every topology.
     """
-    return _jitted_init(model)(_rngs(seed)[0], *dummy_inputs(model.image_size))
+    return _compiled_init(model)(_rngs(seed)[0], *dummy_inputs(model.image_size))
+
+
+# The initialisation runs once per run, so on the CPU its program is compiled without LLVM's
+# optimisations: 5x faster to compile (tiny test model, one core: 22 s against 111 s), and the
+# parameters it draws differ from the optimised program's by at most a few float32 ulps
+# (6e-8 absolute). Other backends keep their defaults.
+_CPU_INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
 
 
 @functools.lru_cache(maxsize=4)
-def _jitted_init(model: FSNet) -> Callable:
-    """`jax.jit(model.init)`, once per model configuration and process (Flax modules hash by
-    their fields), so that repeated train() calls do not trace the network again."""
-    return jax.jit(model.init)
+def _compiled_init(model: FSNet) -> Callable:
+    """`model.init` compiled for `dummy_inputs`, once per model configuration and process (Flax
+    modules hash by their fields), so that repeated train() calls do not trace the network
+    again."""
+    lowered = jax.jit(model.init).lower(_rngs(0)[0], *dummy_inputs(model.image_size))
+    options = _CPU_INIT_COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
+    return lowered.compile(compiler_options=options)
 
 
 def create_train_state(model: FSNet, tx: optax.GradientTransformation, seed: int,
