@@ -66,3 +66,13 @@ def test_official_head_layout_matches_the_general_path():
         outs.append(out)
     assert np.isfinite(outs[0]).all()
     np.testing.assert_array_equal(outs[0], outs[1])
+
+
+def test_no_hypotheses_give_empty_messages():
+    rng = np.random.default_rng(2)
+    ab = _direction(rng, 2, 3, 9, 2, 6)
+    none = np.zeros((0, 3, 9, 2), np.float32)
+    none.setflags(write=False)  # as _direction's: the same compiled signature
+    empty = ab[:2] + (none,)
+    msg_ab, msg_ba = kernel.epipolar_attend_cpu(empty, empty, MAP_HW)
+    assert msg_ab.shape == msg_ba.shape == (0, 3, 6)

@@ -419,6 +419,40 @@ def test_cheiral_scores_drop_only_the_correspondences_behind_a_camera():
     assert abs(q[0] - q_front[0]) < 1e-9 * q_front[0]
 
 
+def test_cheiral_scores_give_non_finite_models_no_support():
+    from fsnet_jax.estimation.scoring import cheiral_scores
+
+    pair = synthetic_pair(np.random.default_rng(4), 30, 0.0, noise_px=0.0)
+    x0, x1, K = pair["kpts0"], pair["kpts1"], pair["K0"]
+    t = pair["t"] / np.linalg.norm(pair["t"])
+    E = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]) @ pair["R"]
+    F = np.linalg.inv(pair["K1"]).T @ E @ np.linalg.inv(K)
+    bad = E.copy()
+    bad[1, 2] = np.nan
+    q, support, front = cheiral_scores(np.stack([bad, E]), np.stack([F, F]), x0, x1,
+                                       normalize_points(x0, K), normalize_points(x1, pair["K1"]),
+                                       3.0, 1.0)
+    assert q[0] == -np.inf and support[0] == 0 and not front[0].any()
+    assert np.isfinite(q[1]) and support[1] == 30 and front[1].all()
+
+
+def test_noise_adaptation_options_and_the_runs_it_needs():
+    pair = synthetic_pair(np.random.default_rng(5), 150, 0.2)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(InputError, match="min_loss_scale"):
+            estimate_relative_pose(*args, min_loss_scale=bad)
+    # Above 100 correspondences the correspondence filter never lets FSNet choose (no scorer
+    # call; any object will do): one MAGSAC++ estimate, as method="magsac" makes it.
+    plain = estimate_relative_pose(*args)
+    images = np.zeros((8, 8, 3), np.uint8)
+    filtered = estimate_relative_pose(*args, method="fsnet_corresp_filter", scorer=object(),
+                                      image0=images, image1=images)
+    assert filtered.method == "fsnet_corresp_filter" and not filtered.fsnet_used
+    assert filtered.iterations == plain.iterations
+    np.testing.assert_array_equal(filtered.E, plain.E)
+
+
 def test_noise_adaptation_shrinks_the_loss_to_precise_matches():
     # These SIFT matches' inliers are precise to about 0.1 px: with the loss scaled for 1 px
     # noise (tau_max 3 px) the best model is 36 degrees off; the second estimate at the measured

@@ -505,11 +505,14 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale
     measured noise, at least min_loss_scale * threshold_px; the reported inliers are still
     those within threshold_px. For the FSNet methods the first estimate is MAGSAC++'s alone
     (it only measures the noise), so that FSNet encodes the pair once per call."""
+    if not (np.isfinite(min_loss_scale) and 0.0 < min_loss_scale <= 1.0):
+        raise InputError(f"min_loss_scale: expected a number in (0, 1], got {min_loss_scale}")
     if not noise_adaptive:
         return _estimate_at_scale(kind, kpts0, kpts1, K0, K1, **kw)
-    fsnet = kw["method"] in METHODS[1:]  # an unknown method fails in the first estimate
-    if fsnet:
-        _check_fsnet_inputs(kw["method"], kw["scorer"], kw["image0"], kw["image1"])
+    method = kw["method"]
+    if method in METHODS[1:]:  # an unknown method fails in the first estimate
+        _check_fsnet_inputs(method, kw["scorer"], kw["image0"], kw["image1"])
+    fsnet = _uses_fsnet(method, np.shape(kpts0)[0] if np.ndim(kpts0) else 0)
     first = _estimate_at_scale(kind, kpts0, kpts1, K0, K1,
                                **(dict(kw, method="magsac") if fsnet else kw))
     scale = _adapted_scale(kind, kpts0, kpts1, K0, K1, first, kw, min_loss_scale)
@@ -526,6 +529,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale
     if second is None:
         if not fsnet:
             return first
+        if not first.success:  # FSNet would choose among no models either
+            return dataclasses.replace(first, method=method)
         second = _estimate_at_scale(kind, kpts0, kpts1, K0, K1, **kw)
         if not second.success:
             return second
@@ -567,6 +572,12 @@ def _adapted_scale(kind: str, kpts0, kpts1, K0, K1, first: TwoViewEstimate, kw: 
     if not (np.isfinite(scale) and scale * (1.0 + 2.32 / math.sqrt(n)) < ADAPT_BELOW):
         return None
     return max(scale, float(min_loss_scale))
+
+
+def _uses_fsnet(method: str, num_matches: int) -> bool:
+    """Whether `method` lets FSNet choose on a pair with `num_matches` correspondences."""
+    return method in ("fsnet_candidates", "fsnet") or (
+        method == "fsnet_corresp_filter" and num_matches <= CORRESP_FILTER_MAX)
 
 
 def _check_fsnet_inputs(method: str, scorer: Any, image0: Any, image1: Any) -> None:
@@ -615,8 +626,7 @@ def _estimate_at_scale(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, score
         K0 = _intrinsics(K0, "K0")
         K1 = _intrinsics(K1, "K1")
     _check_fsnet_inputs(method, scorer, image0, image1)
-    use_fsnet = method in ("fsnet_candidates", "fsnet") or (
-        method == "fsnet_corresp_filter" and m <= CORRESP_FILTER_MAX)
+    use_fsnet = _uses_fsnet(method, m)
 
     s = 5 if kind == "E" else 7
     timings: dict[str, float] = {}

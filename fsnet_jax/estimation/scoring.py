@@ -252,14 +252,21 @@ def cheiral_scores(E: np.ndarray, F: np.ndarray, kpts0: np.ndarray, kpts1: np.nd
     """
     E = np.ascontiguousarray(E, np.float64).reshape(-1, 3, 3)
     F = np.ascontiguousarray(F, np.float64).reshape(-1, 3, 3)
-    H, M = len(E), len(kpts0)
-    quality = np.empty(H)
-    support = np.empty(H, np.int64)
-    pose = np.empty(H, np.int64)
-    front = np.empty((H, M), np.bool_)
-    table_sq = np.ascontiguousarray(quality_tables(squared=True)[0], np.float64)
-    _cheiral_kernel(E, F, np.ascontiguousarray(kpts0, np.float64),
-                    np.ascontiguousarray(kpts1, np.float64),
-                    np.ascontiguousarray(x0n, np.float64), np.ascontiguousarray(x1n, np.float64),
-                    1.0 / tau_px**2, table_sq, support_px**2, quality, support, pose, front)
+    M = len(kpts0)
+    # A non-finite model counts nowhere, as in `BatchScorer` (numba's SVD would raise on it).
+    finite = np.isfinite(E).all(axis=(1, 2)) & np.isfinite(F).all(axis=(1, 2))
+    quality = np.full(len(E), -np.inf)
+    support = np.zeros(len(E), np.int64)
+    front = np.zeros((len(E), M), np.bool_)
+    if finite.any():
+        E, F = np.ascontiguousarray(E[finite]), np.ascontiguousarray(F[finite])
+        H = len(E)
+        q, n, f = np.empty(H), np.empty(H, np.int64), np.empty((H, M), np.bool_)
+        table_sq = np.ascontiguousarray(quality_tables(squared=True)[0], np.float64)
+        _cheiral_kernel(E, F, np.ascontiguousarray(kpts0, np.float64),
+                        np.ascontiguousarray(kpts1, np.float64),
+                        np.ascontiguousarray(x0n, np.float64),
+                        np.ascontiguousarray(x1n, np.float64), 1.0 / tau_px**2, table_sq,
+                        support_px**2, q, n, np.empty(H, np.int64), f)
+        quality[finite], support[finite], front[finite] = q, n, f
     return quality, support, front

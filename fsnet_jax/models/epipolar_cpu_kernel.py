@@ -206,7 +206,7 @@ def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cov
     # Per direction: scores [Q, P, H], values [P, C], positions [B, Q, D, 2], out [B, Q, C].
     nb, nq, nd = p0.shape[0], p0.shape[1], p0.shape[2]
     nh = s0.shape[2]
-    bt = min(nb, _B_TILE)
+    bt = max(1, min(nb, _B_TILE))  # no hypotheses: range() needs a step >= 1
     for job in numba.prange(2 * nq):
         first = job < nq
         q = job % nq

@@ -104,7 +104,12 @@ def initial_variables(model: FSNet, seed: int) -> dict[str, Any]:
     slower than compiling it, and the program (large on the CPU: one threefry per parameter)
     does not depend on the device mesh, so one persistent-cache entry serves every topology.
     """
-    return _compiled_init(model)(_rngs(seed)[0], *dummy_inputs(model.image_size))
+    args = (_rngs(seed)[0], *dummy_inputs(model.image_size))
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+        # Traced (the trainer's shape-only state on resume, the replicated program of a
+        # `jax.distributed` job): part of the caller's program, which a compiled one cannot be.
+        return model.init(*args)
+    return _compiled_init(model)(*args)
 
 
 # The initialisation runs once per run, so on the CPU its program is compiled without LLVM's

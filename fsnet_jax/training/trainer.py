@@ -332,7 +332,8 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
     # initialisation (the large part to compile) is a program of its own in a plain run,
     # shared by every device layout; in a `jax.distributed` job it is part of the replicated
     # program (a single-device program is a different one on every process: it names its
-    # device), so that jobs of any number of processes run the same initialisation.
+    # device), so that jobs of any number of processes run the same initialisation (up to a
+    # few float32 ulps: the plain run's program is compiled without LLVM optimisation).
     make_state = jax.jit(functools.partial(create_train_state, model, tx, int(config.seed)),
                          in_shardings=replicated, out_shardings=replicated)
     if resume_step is None:
