@@ -9,6 +9,7 @@ import sys
 import cv2
 import numpy as np
 
+from fsnet_jax.cli import main
 from fsnet_jax.estimation.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry.two_view import rotation_error_deg, translation_error_deg
 
@@ -18,13 +19,20 @@ def _cli(*args, cwd):
                           capture_output=True, text=True, cwd=cwd, timeout=300)
 
 
+def _cli_in_process(*args, cwd, monkeypatch) -> int:
+    # The command's own entry point in this process: a subprocess would import the stack and
+    # load (or, in a fresh checkout, compile) the estimator's numba functions again.
+    monkeypatch.chdir(cwd)
+    return main(["estimate", *map(str, args)])
+
+
 def _texture(seed: int, size=(480, 640)) -> np.ndarray:
     rng = np.random.default_rng(seed)
     small = rng.integers(0, 256, (size[0] // 8, size[1] // 8, 3)).astype(np.uint8)
     return cv2.resize(small, size[::-1], interpolation=cv2.INTER_CUBIC)
 
 
-def test_estimate_with_matches_writes_pose_and_plot(tmp_path):
+def test_estimate_with_matches_writes_pose_and_plot(tmp_path, monkeypatch):
     pair = synthetic_pair(np.random.default_rng(1), 150, 0.4)
     np.savez(tmp_path / "m.npz", keypoints0=pair["kpts0"], keypoints1=pair["kpts1"],
              scores=np.random.default_rng(0).uniform(size=150))
@@ -32,10 +40,10 @@ def test_estimate_with_matches_writes_pose_and_plot(tmp_path):
         np.savetxt(tmp_path / name, K)
     for name, seed in (("a.png", 0), ("b.png", 1)):
         cv2.imwrite(str(tmp_path / name), _texture(seed))
-    run = _cli("--image-a", "a.png", "--image-b", "b.png", "--matches", "m.npz", "--K-a",
-               "Ka.txt", "--K-b", "Kb.txt", "--seed", 3, "--out", "r.json", "--plot", "p.jpg",
-               cwd=tmp_path)
-    assert run.returncode == 0, run.stderr
+    code = _cli_in_process("--image-a", "a.png", "--image-b", "b.png", "--matches", "m.npz",
+                           "--K-a", "Ka.txt", "--K-b", "Kb.txt", "--seed", 3, "--out", "r.json",
+                           "--plot", "p.jpg", cwd=tmp_path, monkeypatch=monkeypatch)
+    assert code == 0
     out = json.loads((tmp_path / "r.json").read_text())
     assert out["success"] and out["kind"] == "E" and out["seed"] == 3
     err = max(rotation_error_deg(np.array(out["R"]), pair["R"]),
@@ -46,15 +54,16 @@ def test_estimate_with_matches_writes_pose_and_plot(tmp_path):
     assert plot is not None and plot.shape[1] > 2 * 640
 
 
-def test_estimate_with_sift_fundamental(tmp_path):
+def test_estimate_with_sift_fundamental(tmp_path, monkeypatch):
     img = _texture(5)
     H = np.array([[1.0, 0.02, 12.0], [-0.01, 1.0, 5.0], [0.0, 0.0, 1.0]])
     cv2.imwrite(str(tmp_path / "a.png"), img)
     cv2.imwrite(str(tmp_path / "b.png"), cv2.warpPerspective(img, H, img.shape[1::-1]))
-    run = _cli("--image-a", "a.png", "--image-b", "b.png", "--out", "r.json", cwd=tmp_path)
+    code = _cli_in_process("--image-a", "a.png", "--image-b", "b.png", "--out", "r.json",
+                           cwd=tmp_path, monkeypatch=monkeypatch)
     # A homography makes F degenerate, but the command still writes a complete record.
     out = json.loads((tmp_path / "r.json").read_text())
-    assert run.returncode in (0, 1) and out["kind"] == "F" and out["matches"] == "SIFT"
+    assert code in (0, 1) and out["kind"] == "F" and out["matches"] == "SIFT"
     assert out["num_matches"] > 20
 
 
