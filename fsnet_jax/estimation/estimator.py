@@ -204,6 +204,16 @@ def _degeneracy(x: np.ndarray) -> str | None:
 # The loop
 
 
+def _sampson_px(F: np.ndarray, x0h: np.ndarray, x1h: np.ndarray) -> np.ndarray:
+    """[M] Sampson distances (pixels, >= 0) of one pixel fundamental matrix F [3, 3] to
+    [M, 3] homogeneous pixel correspondences: the loop's, the noise estimate's and the
+    reported inliers' residual (`refinement.sampson_signed_batch`, the robust LM's). The
+    geometry package's `two_view.sampson_signed` is the same distance for NumPy and JAX, but
+    it rescales F first (results differ by up to 2e-13 relative), takes 1.5x as long on 2000
+    correspondences and gives NaN on a zero epipolar line."""
+    return np.abs(sampson_signed_batch(F[None], x0h, x1h)[0])
+
+
 @dataclasses.dataclass
 class _Problem:
     kind: str
@@ -265,7 +275,8 @@ class _Problem:
         return mask
 
     def residuals(self, model: np.ndarray) -> np.ndarray:
-        return np.abs(sampson_signed_batch(self.pixel(model)[None], self.x0h, self.x1h)[0])
+        """[M] Sampson distances (pixels) of one model to every correspondence."""
+        return _sampson_px(self.pixel(model), self.x0h, self.x1h)
 
 
 def schedule_size(schedule: np.ndarray, drawn: int, s: int) -> int:
@@ -487,7 +498,7 @@ def noise_scale_px(x0: np.ndarray, x1: np.ndarray, F: np.ndarray, tau_px: float,
     For Gaussian noise of standard deviation sigma in each image coordinate the Sampson
     distance spreads by about sigma (BENCHMARKS.md, issue 10), so the estimate is about sigma.
     """
-    r = np.abs(sampson_signed_batch(F[None], homogeneous(x0), homogeneous(x1))[0])
+    r = _sampson_px(F, homogeneous(x0), homogeneous(x1))
     keep = r < tau_px
     if front is not None:
         keep &= front
@@ -535,9 +546,8 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale
         if not second.success:
             return second
     thr = float(kw["threshold_px"])
-    r = np.abs(sampson_signed_batch(second.F[None], homogeneous(np.asarray(kpts0, np.float64)),
-                                    homogeneous(np.asarray(kpts1, np.float64)))[0])
-    inliers = r < thr
+    inliers = _sampson_px(second.F, homogeneous(np.asarray(kpts0, np.float64)),
+                          homogeneous(np.asarray(kpts1, np.float64))) < thr
     timings = {k: first.timings.get(k, 0.0) + second.timings.get(k, 0.0)
                for k in set(first.timings) | set(second.timings)}
     return dataclasses.replace(
