@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
@@ -417,6 +418,33 @@ def test_cheiral_scores_drop_only_the_correspondences_behind_a_camera():
     np.testing.assert_array_equal(front[0], np.arange(60) >= 20)
     assert support[0] == support_front[0] == 40
     assert abs(q[0] - q_front[0]) < 1e-9 * q_front[0]
+
+
+def test_cheirality_kernel_depths_match_count_in_front():
+    # The numba kernel's per-correspondence depths (`scoring._front`) against the geometry
+    # package's `count_in_front`, point by point, over random poses and both signs of t
+    # (random correspondences: about as many behind a camera as in front).
+    from fsnet_jax.estimation.scoring import _front
+    from fsnet_jax.geometry.two_view import count_in_front
+
+    rng = np.random.default_rng(7)
+    seen = set()
+    for _ in range(6):
+        R = Rotation.from_rotvec(rng.normal(size=3) * rng.uniform(0.0, 1.0)).as_matrix()
+        t = rng.normal(size=3)
+        x0n, x1n = rng.uniform(-1.0, 1.0, (2, 30, 2))
+        for sign in (1.0, -1.0):
+            expected = [int(count_in_front(R, sign * t, x0n[m:m + 1], x1n[m:m + 1]))
+                        for m in range(30)]
+            got = []
+            for m in range(30):
+                p = R @ np.r_[x0n[m], 1.0]
+                z0, z1 = _front(p[0], p[1], p[2], x1n[m, 0], x1n[m, 1], *t)
+                # (R, -t) gives the same point the depths (-z0, -z1).
+                got.append(int(sign * z0 > 0 and sign * z1 > 0))
+            assert got == expected
+            seen |= set(got)
+    assert seen == {0, 1}
 
 
 def test_cheiral_scores_give_non_finite_models_no_support():
