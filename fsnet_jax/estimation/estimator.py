@@ -91,7 +91,9 @@ class TwoViewEstimate:
     """The result of `estimate_relative_pose` / `estimate_fundamental` (always returned).
 
     Field names follow poselib's info dict where one exists. Matrices are NumPy float64;
-    `E`, `R`, `t` are None for `estimate_fundamental` and on failure.
+    `E`, `R`, `t` are None for `estimate_fundamental` and on failure. `model_score` is
+    measured at the internal scale, which after noise adaptation is the shrunk one (not at
+    threshold_px, which the inliers always use).
     """
 
     success: bool
@@ -106,7 +108,10 @@ class TwoViewEstimate:
     num_inliers: int
     inlier_ratio: float
     iterations: int  # minimal samples drawn
-    model_score: float  # MAGSAC++ quality of the final model (higher is better)
+    # MAGSAC++ quality of the final model (higher is better), tau_max = tau_factor * the
+    # internal threshold: threshold_px, or the shrunk one where noise adaptation ran a second
+    # estimate (scores of adapted and unadapted estimates do not compare).
+    model_score: float
     refinements: int  # local optimisations run in the loop
     threshold_px: float
     seed: int
