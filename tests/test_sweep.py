@@ -1,6 +1,6 @@
-"""The sweep runner end to end on a tiny config: a 2 (losses) x 2 (seeds) sweep finishes, resumes
-an interrupted run, skips finished ones, and its report's paired differences match a hand
-computation on the runs' per-pair held-out errors. Plus the statistics on made-up errors."""
+"""The sweep runner end to end on a tiny config: a 2-cell sweep finishes, resumes an interrupted
+run, skips finished ones, and its report's paired differences match a hand computation on the
+runs' per-pair held-out errors. The statistics over seeds on made-up errors."""
 
 from __future__ import annotations
 
@@ -116,8 +116,86 @@ def test_bad_loss_in_a_sweep_fails_before_any_run(tmp_path):
     assert not (tmp_path / "sw" / "data").exists() and not (tmp_path / "sw" / "runs").exists()
 
 
+def _seed_bootstrap_by_hand(a, b, metric_by_hand, resamples):
+    # paired_difference's resampling: seeds and pairs drawn together for both sides.
+    rng = np.random.default_rng(0)
+    s, p = a.shape
+    boot = []
+    for _ in range(resamples):
+        si, pi = rng.integers(0, s, s), rng.integers(0, p, p)
+        boot.append(np.mean([metric_by_hand(a[i][pi]) - metric_by_hand(b[i][pi]) for i in si]))
+    return np.percentile(boot, 2.5), np.percentile(boot, 97.5)
+
+
+def test_report_over_seeds_pairs_each_seed_with_the_baselines(tmp_path):
+    # Two cells x two seeds of made-up held-out errors (the end-to-end test below trains one
+    # seed per cell: four tiny runs cost minutes of the suite): mean / sd over seeds and the
+    # paired difference against a hand computation, with the cell's runs listed seeds-reversed
+    # so that pairing by list position would be wrong.
+    rng = np.random.default_rng(5)
+    pairs = np.asarray([str(tmp_path / f"pair{i}.npz") for i in range(8)])
+    ncorr = np.asarray([50, 150, 80, 300, 20, 120, 90, 400])
+    runs, errors = [], {}
+    for cell, shift in (("loss=soft_l1", 0.0), ("loss=l1", -1.5)):
+        for seed in ((0, 1) if shift == 0.0 else (1, 0)):
+            run = sweep.Run(cell, (("loss", cell[5:]),), seed,
+                            tmp_path / "runs" / f"{cell}__seed{seed}", "")
+            runs.append(run)
+            e = rng.uniform(0, 15, (2, 8)) + shift
+            errors[run.name] = {"pair": pairs, "err_R": np.abs(e[0]), "err_t": np.abs(e[1]),
+                                "num_correspondences": ncorr,
+                                "rank_corr": rng.uniform(-1, 1, 8)}
+    report = sweep.build_report(runs, errors, resamples=150)
+    assert report["baseline"] == "loss=soft_l1" and list(report["paired"]) == ["loss=l1"]
+    assert report["paired"]["loss=l1"]["seeds"] == [1, 0]
+
+    def max_err(cell, seed):
+        e = errors[f"{cell}__seed{seed}"]
+        return np.maximum(e["err_R"], e["err_t"])
+
+    masks = {"0-100": ncorr < 100, "100-inf": ncorr >= 100, "all": np.ones(8, bool)}
+    for split, m in masks.items():
+        for metric, by_hand in (("maa@10", _maa_by_hand), ("auc@10", _auc10_by_hand)):
+            for cell, seeds in (("loss=soft_l1", (0, 1)), ("loss=l1", (1, 0))):
+                per_seed = [by_hand(max_err(cell, s)[m]) for s in seeds]
+                got = report["cells"][cell]["metrics"][split][metric]
+                assert got["per_seed"] == pytest.approx(per_seed, abs=1e-12)
+                assert got["mean"] == pytest.approx(np.mean(per_seed), abs=1e-12)
+                assert got["std"] == pytest.approx(np.std(per_seed, ddof=1), abs=1e-12)
+            a = np.stack([max_err("loss=l1", s)[m] for s in (1, 0)])
+            b = np.stack([max_err("loss=soft_l1", s)[m] for s in (1, 0)])
+            d = report["paired"]["loss=l1"][split][metric]
+            assert d["diff"] == pytest.approx(
+                np.mean([by_hand(a[i]) - by_hand(b[i]) for i in range(2)]), abs=1e-12)
+            assert (d["num_pairs"], d["num_seeds"]) == (int(m.sum()), 2)
+            if metric == "maa@10" and split == "all":
+                lo, hi = _seed_bootstrap_by_hand(a, b, by_hand, 150)
+                assert (d["lo"], d["hi"]) == (pytest.approx(lo, abs=1e-12),
+                                              pytest.approx(hi, abs=1e-12))
+    rank = report["cells"]["loss=l1"]["rank_corr"]
+    assert rank["per_seed"] == pytest.approx(
+        [np.mean(errors[f"loss=l1__seed{s}"]["rank_corr"]) for s in (1, 0)], abs=1e-12)
+    text = sweep.report_markdown(report)
+    assert "| `loss=l1` | 2 |" in text and " ± " in text
+    # Runs on different pairs are refused: their paired differences would mean nothing.
+    errors[runs[-1].name] = {**errors[runs[-1].name], "pair": pairs[::-1]}
+    with pytest.raises(InputError, match="held-out pairs differ"):
+        sweep.build_report(runs, errors, resamples=10)
+
+
+def test_plan_gives_every_run_its_seed(tmp_path):
+    runs, configs = sweep.plan_sweep(str(TESTS.parent / "configs" / "synthetic_cpu.py"),
+                                     tmp_path, ["loss=soft_l1,l1"], [0, 1])
+    assert [(r.cell, r.seed) for r in runs] == [("loss=soft_l1", 0), ("loss=soft_l1", 1),
+                                                 ("loss=l1", 0), ("loss=l1", 1)]
+    for run in runs:
+        assert (configs[run.name].seed, configs[run.name].data.seed) == (run.seed, run.seed)
+        cmd = sweep.train_command("configs/synthetic_cpu.py", run, [])
+        assert cmd[-2:] == [f"--config.seed={run.seed}", f"--config.data.seed={run.seed}"]
+
+
 @pytest.mark.starts_first
-def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsys):
+def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
     train_pools = make_pools(tmp_path / "train", num_pairs=4, hypotheses=6, seed=0)
     val_pools = make_pools(tmp_path / "val", num_pairs=6, hypotheses=6, seed=1,
                            exact_first=False)
@@ -133,17 +211,17 @@ def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsy
                                 **{{"data.val_pools": ({str(val_pools)!r},)}})
     """))
     root = tmp_path / "sweep"
-    # The override gives the soft_l1 runs test_train's default training program (learning rate
-    # 1e-3), which the suite's XLA cache then holds once for both files.
+    # The override gives the soft_l1 run test_train's default training program (learning rate
+    # 1e-3), which the suite's XLA cache then holds once for both files. One seed per cell:
+    # the statistics over seeds are pinned above on made-up errors.
     argv = ["--config", str(config), "--workdir", str(root), "--sweep", "loss=soft_l1,l1",
-            "--seeds", "0,1", "--resamples", "200", "--config.learning_rate=0.001"]
-    runs, _ = sweep.plan_sweep(str(config), root, ["loss=soft_l1,l1"], [0, 1],
+            "--seeds", "3", "--resamples", "200", "--config.learning_rate=0.001"]
+    runs, _ = sweep.plan_sweep(str(config), root, ["loss=soft_l1,l1"], [3],
                                ["--config.learning_rate=0.001"])
-    assert [(r.cell, r.seed) for r in runs] == [("loss=soft_l1", 0), ("loss=soft_l1", 1),
-                                                 ("loss=l1", 0), ("loss=l1", 1)]
+    assert [(r.cell, r.seed) for r in runs] == [("loss=soft_l1", 3), ("loss=l1", 3)]
     # An interrupted run: the sweep's own train.py command, killed right after step 3 (its
     # newest checkpoint is step 2).
-    killed = runs[2]
+    killed = runs[1]
     cmd = sweep.train_command(str(config), killed, ["--config.learning_rate=0.001"])
     # The XLA cache the sweep's runs will use (`run_all`: the caller's, here the suite's; else
     # the sweep's own), so that they reuse what this one compiles.
@@ -164,9 +242,10 @@ def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsy
         assert (run.workdir / "command.txt").is_file()
         run_config = json.loads((run.workdir / "config.json").read_text())
         assert (run_config["learning_rate"], run_config["loss"]) == (0.001, run.cell[5:])
+        assert (run_config["seed"], run_config["data"]["seed"]) == (3, 3)
     log_text = {r.name: (r.workdir / "train.log").read_text() for r in runs}
     assert "from step 2" in log_text[killed.name]
-    assert all("from step 0" in t for n, t in log_text.items() if n != killed.name)
+    assert "from step 0" in log_text[runs[0].name]
     report = json.loads((root / "report.json").read_text())
     for name in ("report.md", "report.png"):
         assert (root / name).stat().st_size > 0
@@ -185,29 +264,20 @@ def test_two_by_two_sweep_resumes_and_reports_paired_differences(tmp_path, capsy
     for run in runs:
         with np.load(run.workdir / sweep.HELDOUT_NAME) as z:
             assert len(z["err_R"]) == 6
-            errs[(run.cell, run.seed)] = np.maximum(z["err_R"], z["err_t"])
+            errs[run.cell] = np.maximum(z["err_R"], z["err_t"])
     for split in ("0-100", "all"):  # the tiny pools have 10 correspondences: 100-inf is empty
         for metric, by_hand in (("maa@10", _maa_by_hand), ("auc@10", _auc10_by_hand)):
-            per_seed = {c: [by_hand(errs[(c, s)]) for s in (0, 1)]
-                        for c in ("loss=soft_l1", "loss=l1")}
+            value = {c: by_hand(errs[c]) for c in ("loss=soft_l1", "loss=l1")}
             cell = report["cells"]["loss=l1"]["metrics"][split][metric]
-            assert cell["per_seed"] == pytest.approx(per_seed["loss=l1"], abs=1e-12)
-            assert cell["mean"] == pytest.approx(np.mean(per_seed["loss=l1"]), abs=1e-12)
-            assert cell["std"] == pytest.approx(np.std(per_seed["loss=l1"], ddof=1), abs=1e-12)
+            assert cell["per_seed"] == pytest.approx([value["loss=l1"]], abs=1e-12)
+            assert cell["std"] is None  # one seed: no spread to report
             d = report["paired"]["loss=l1"][split][metric]
-            diff = np.mean(np.subtract(per_seed["loss=l1"], per_seed["loss=soft_l1"]))
-            assert d["diff"] == pytest.approx(diff, abs=1e-12)
-            assert d["lo"] <= d["hi"] and d["num_pairs"] == 6 and d["num_seeds"] == 2
-    # The bootstrap: seeds and pairs drawn together for both sides, by hand.
-    rng = np.random.default_rng(0)
-    a = np.stack([errs[("loss=l1", s)] for s in (0, 1)])
-    b = np.stack([errs[("loss=soft_l1", s)] for s in (0, 1)])
-    boot = []
-    for _ in range(200):
-        si, pi = rng.integers(0, 2, 2), rng.integers(0, 6, 6)
-        boot.append(np.mean([_maa_by_hand(a[i][pi]) - _maa_by_hand(b[i][pi]) for i in si]))
+            assert d["diff"] == pytest.approx(value["loss=l1"] - value["loss=soft_l1"],
+                                              abs=1e-12)
+            assert d["lo"] <= d["hi"] and d["num_pairs"] == 6 and d["num_seeds"] == 1
+    lo, hi = _seed_bootstrap_by_hand(errs["loss=l1"][None], errs["loss=soft_l1"][None],
+                                     _maa_by_hand, 200)
     d = report["paired"]["loss=l1"]["all"]["maa@10"]
-    assert d["lo"] == pytest.approx(np.percentile(boot, 2.5), abs=1e-12)
-    assert d["hi"] == pytest.approx(np.percentile(boot, 97.5), abs=1e-12)
+    assert (d["lo"], d["hi"]) == (pytest.approx(lo, abs=1e-12), pytest.approx(hi, abs=1e-12))
     assert report["paired"]["loss=l1"]["100-inf"]["maa@10"]["num_pairs"] == 0
     assert "loss=l1" in capsys.readouterr().out
