@@ -87,7 +87,8 @@ def smallest_config(pools: str, **overrides):
     c.update_from_flattened_dict({
         "total_steps": TOTAL_STEPS, "batch_size": 4, "learning_rate": 1e-3, "adam_eps": 1e-3,
         "log_every": 1, "checkpoint_every": 1000, "eval_every": 1000, "tensorboard": False,
-        "progress": False, "data.train_pools": (str(pools),), "data.workers": 0,
+        "progress": False, "cpu_fast_compile": True, "data.train_pools": (str(pools),),
+        "data.workers": 0,
         "data.val_loss_batches": 0, "evals.validation.final_methods": ()})
     c.update_from_flattened_dict(overrides)  # {"data.workers": 1, ...}
     return c

@@ -103,6 +103,9 @@ def train_config(pools: Path, **overrides):
     c.eval_every = 1000
     c.tensorboard = False
     c.progress = False
+    # A few steps each: compiling the tiny step without LLVM's optimisations saves more than
+    # its slower steps cost (the suite compiles about ten distinct training programs).
+    c.cpu_fast_compile = True
     c.data.train_pools = (str(pools),)
     c.data.val_pools = ()
     c.data.workers = 0
@@ -416,14 +419,14 @@ def restore_state(workdir: Path, step: int):
 def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools):
     """train() calls in one process reuse the jitted steps (no second trace) only when nothing
     the step's program depends on differs: the step count of a constant schedule and the
-    learning rate (an argument of the step) do not; the loss, a loss parameter, Adam's epsilon
-    and the cosine schedule's length do."""
+    learning rate (an argument of the step) do not; the loss, a loss parameter, Adam's epsilon,
+    the cosine schedule's length and the CPU compile options do."""
     import jax
     from jax.sharding import Mesh
 
     from fsnet_jax.models.fsnet import FSNet
     from fsnet_jax.training.losses import resolve_loss
-    from fsnet_jax.training.trainer import _steps_key
+    from fsnet_jax.training.trainer import _step_compiler_options, _steps_key
 
     mesh = Mesh(np.array(jax.devices()), ("data",))
 
@@ -435,9 +438,12 @@ def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools)
     assert key() == key(total_steps=60, checkpoint_every=60) == key(learning_rate=1e-2)
     cosine = dict(lr_schedule="cosine")
     assert key(**cosine) == key(**cosine, learning_rate=1e-2)
-    for changed in (dict(loss="l1"), dict(soft_l1_scale=2.0), dict(adam_eps=1e-8)):
+    for changed in (dict(loss="l1"), dict(soft_l1_scale=2.0), dict(adam_eps=1e-8),
+                    dict(cpu_fast_compile=False)):
         assert key(**changed) != key(), changed
     assert key(**cosine) != key(**cosine, total_steps=60)
+    assert _step_compiler_options(train_config(pools)) == {"xla_backend_optimization_level": 0}
+    assert _step_compiler_options(train_config(pools, cpu_fast_compile=False)) is None
     config = train_config(pools)
     config.model.dtype = "bfloat16"
     assert _steps_key(config, resolve_loss(config), FSNet.from_config(config.model,

@@ -293,6 +293,14 @@ def _optimizer_settings(config: ml_collections.ConfigDict) -> dict[str, Any]:
     return optimizer
 
 
+def _step_compiler_options(config: ml_collections.ConfigDict) -> dict[str, Any] | None:
+    """XLA options of the training and evaluation steps: `config.cpu_fast_compile` on the CPU
+    turns LLVM's optimisation passes off (faster to compile, slower to run); else defaults."""
+    if config.get("cpu_fast_compile") and jax.default_backend() == "cpu":
+        return {"xla_backend_optimization_level": 0}
+    return None
+
+
 def _steps_key(config: ml_collections.ConfigDict, loss: Any, model: FSNet, mesh: Mesh) -> tuple:
     """What `make_train_step` / `make_eval_step`'s programs depend on: the model (a hashable
     Flax module), the optimizer's settings (total_steps only for the cosine schedule; not the
@@ -301,7 +309,8 @@ def _steps_key(config: ml_collections.ConfigDict, loss: Any, model: FSNet, mesh:
     loss_settings = {"loss": loss.name, "loss_params": dict(config.get("loss_params") or {}),
                      **{k: config.get(k) for k in BUILTIN_PARAMS.get(loss.name, ())}}
     return (model, json.dumps(optimizer, sort_keys=True, default=str),
-            json.dumps(loss_settings, sort_keys=True, default=str), mesh)
+            json.dumps(loss_settings, sort_keys=True, default=str), mesh,
+            json.dumps(_step_compiler_options(config), sort_keys=True))
 
 
 def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> StateSetup:
@@ -347,6 +356,7 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
             jax.eval_shape(make_state, None))
         state, data_state = ckpt.restore(abstract)
     key = _steps_key(config, loss, model, mesh)
+    options = _step_compiler_options(config)
     if key not in _JITTED_STEPS:
         _JITTED_STEPS[key] = (
             # The step's optimizer from a copy of the settings in its key (not from `config`,
@@ -357,9 +367,10 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
                              if v is not None})),
                         loss_fn),
                     in_shardings=(replicated, sharded, replicated),
-                    out_shardings=(replicated, replicated), donate_argnums=0),
+                    out_shardings=(replicated, replicated), donate_argnums=0,
+                    compiler_options=options),
             jax.jit(make_eval_step(model, loss_fn), in_shardings=(replicated, sharded),
-                    out_shardings=replicated))
+                    out_shardings=replicated, compiler_options=options))
         while len(_JITTED_STEPS) > _JITTED_STEPS_KEPT:
             _JITTED_STEPS.popitem(last=False)
     _JITTED_STEPS.move_to_end(key)
