@@ -262,6 +262,35 @@ def test_estimator_rows_in_evaluation_beside_the_pool_rows():
         ctx.run("estimator_fsnet_candidates")
 
 
+def test_estimator_rows_of_a_fundamental_pool_estimate_f(monkeypatch):
+    # A fundamental pool carries intrinsics (for its pose errors), yet its estimator row is F's
+    # estimator, as its pool rows are F: the intrinsics only turn the F into a pose.
+    from fsnet_jax.estimation import evaluation
+    from fsnet_jax.evaluation.methods import MethodConfig, PairContext
+    from fsnet_jax.hypotheses import generate_pool
+
+    pair = synthetic_pair(np.random.default_rng(12), 100, 0.2)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
+    pool = generate_pool(pair["kpts0"], pair["kpts1"], kind="fundamental", num=5, seed=0,
+                         K0=pair["K0"], K1=pair["K1"], T_0to1=T)
+    kinds = []
+
+    def spy(estimator):
+        def run(*args, **kwargs):
+            est = estimator(*args, **kwargs)
+            kinds.append(est.kind)
+            return est
+        return run
+
+    monkeypatch.setattr(evaluation, "estimate_fundamental", spy(evaluation.estimate_fundamental))
+    monkeypatch.setattr(evaluation, "estimate_relative_pose",
+                        spy(evaluation.estimate_relative_pose))
+    est = PairContext("p", pool, MethodConfig()).run("estimator_magsac")
+    assert kinds == ["F"]
+    assert est.E is not None and max(est.err_R, est.err_t) < 3.0
+
+
 def test_bail_out_abandons_only_models_below_the_best_quality():
     from fsnet_jax.estimation.scoring import BAIL_MIN_POINTS, BatchScorer
 

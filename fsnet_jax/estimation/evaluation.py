@@ -1,10 +1,12 @@
 """The estimator as rows of `evaluate.py`: `estimator_magsac`, `estimator_fsnet_candidates`.
 
-The paper's methods select from a pair's fixed pool; these run `estimate_relative_pose` (pools
-with intrinsics) or `estimate_fundamental` on the same pair's correspondences, so a user sees both
-side by side. The result is a `selection.Selection` (index -1: not a pool row) whose pose errors
-are computed against the pool's ground truth exactly as `select` does, except that the
-cheirality test uses the estimate's own inliers.
+The paper's methods select from a pair's fixed pool; these run the estimator of the pool's own kind
+on the same pair's correspondences, so a user sees both side by side: `estimate_relative_pose` for
+essential pools, `estimate_fundamental` for fundamental ones (even where the pool carries
+intrinsics: those only turn the estimated F into a pose, as for the pool's rows). The result is a
+`selection.Selection` (index -1: not a pool row) whose pose errors are computed against the pool's
+ground truth exactly as `select` does, except that the cheirality test uses the estimate's own
+inliers.
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ def estimator_selection(pool: dict[str, Any], method: str, scorer: Any = None,
     x0, x1 = kpts0[finite], kpts1[finite]
     K0, K1 = pool.get("K0"), pool.get("K1")
     has_K = K0 is not None and K1 is not None
+    essential = str(pool["kind"]) == "essential"
     has_gt = has_K and pool.get("T_0to1") is not None
     kwargs: dict[str, Any] = {"threshold_px": threshold_px, "seed": seed}
     if method == "estimator_fsnet_candidates":
@@ -58,7 +61,7 @@ def estimator_selection(pool: dict[str, Any], method: str, scorer: Any = None,
         kwargs.update(method="fsnet_candidates", scorer=scorer,
                       image0=read_image(str(pool["image0"])),
                       image1=read_image(str(pool["image1"])))
-    if has_K:
+    if essential:
         est = estimate_relative_pose(x0, x1, K0, K1, **kwargs)
     else:
         est = estimate_fundamental(x0, x1, **kwargs)
