@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from fsnet_testing import official_fixture, random_images
@@ -95,3 +97,22 @@ def test_fsnet_methods_need_images():
     x0, x1, K, _, minor = _two_motions(30, 10)
     with pytest.raises(fsnet_jax.errors.InputError, match="image0"):
         estimate_relative_pose(x0, x1, K, K, method="fsnet", scorer=PreferModel(minor["F"]))
+
+
+class NaNScorer:
+    """A scorer stub that predicts NaN (e_t) and inf (e_R) for every model."""
+
+    def score_images(self, image_a, image_b, fundamentals):
+        return np.tile([np.nan, np.inf], (len(fundamentals), 1))
+
+
+def test_non_finite_fsnet_predictions_are_null_in_the_json():
+    x0, x1, K, _, _ = _two_motions(30, 10)
+    res = estimate_relative_pose(x0, x1, K, K, method="fsnet_candidates", scorer=NaNScorer(),
+                                 **IMAGES)
+    assert res.success and res.fsnet_used and np.isnan(res.fsnet_error_t)
+    text = res.to_json()
+    assert "NaN" not in text and "Infinity" not in text
+    out = json.loads(text)
+    assert out["fsnet_error_t"] is None and out["fsnet_error_R"] is None
+    assert out["num_inliers"] == res.num_inliers

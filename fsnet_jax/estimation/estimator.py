@@ -41,13 +41,13 @@ Conventions: keypoints in pixels of the original images, x1^T F x0 = 0, x1 = R x
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from typing import Any
 
 import numpy as np
 
+from fsnet_jax.atomic_io import json_dumps
 from fsnet_jax.errors import InputError
 from fsnet_jax.estimation.refinement import (
     REL_TOL,
@@ -121,7 +121,8 @@ class TwoViewEstimate:
     fsnet_used: bool = False
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict: arrays as nested lists, the inlier mask as a list of bools."""
+        """The fields as a dict: arrays as nested lists, the inlier mask as a list of bools;
+        non-finite floats (a scorer's NaN prediction) stay as they are (`to_json` nulls them)."""
         out = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -131,8 +132,9 @@ class TwoViewEstimate:
         return out
 
     def to_json(self, indent: int | None = 2) -> str:
-        """The result as a JSON string (`to_dict`)."""
-        return json.dumps(self.to_dict(), indent=indent)
+        """The result as strict JSON text (`to_dict`; NaN / inf as null, the package's policy,
+        `atomic_io.json_safe`)."""
+        return json_dumps(self.to_dict(), indent=indent)
 
 
 # ------------------------------------------------------------------------------------------------
