@@ -141,6 +141,16 @@ def test_same_seed_same_result_and_json():
     assert np.allclose(d["R"], a.R) and d["num_inliers"] == a.num_inliers
 
 
+def test_small_max_iterations_lowers_the_default_min_iterations():
+    pair = synthetic_pair(np.random.default_rng(2), 80, 0.4)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    # Below the default floor of 50 samples: the floor follows max_iterations.
+    res = estimate_relative_pose(*args, max_iterations=20, noise_adaptive=False)
+    assert res.iterations == 20
+    with pytest.raises(InputError, match="min_iterations / max_iterations.*30 / 20"):
+        estimate_relative_pose(*args, min_iterations=30, max_iterations=20)
+
+
 def test_degenerate_inputs_fail_with_a_reason():
     K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
     rng = np.random.default_rng(0)

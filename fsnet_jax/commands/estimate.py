@@ -56,7 +56,6 @@ def run(args: argparse.Namespace) -> int:
         sift_correspondences_rgb,
     )
     from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
-    from fsnet_jax.estimation.estimator import DEFAULT_MIN_ITERATIONS
     from fsnet_jax.preprocessing import read_image
 
     if (args.K_a is None) != (args.K_b is None):
@@ -90,8 +89,7 @@ def run(args: argparse.Namespace) -> int:
                   match_scores=None if args.no_prosac else scores, threshold_px=args.threshold,
                   confidence=args.confidence, seed=args.seed)
     if args.max_iterations is not None:
-        kwargs.update(max_iterations=args.max_iterations,
-                      min_iterations=min(DEFAULT_MIN_ITERATIONS, args.max_iterations))
+        kwargs.update(max_iterations=args.max_iterations)  # the floor follows it down
     try:
         if K0 is not None:
             result = estimate_relative_pose(kpts0, kpts1, K0, K1, **kwargs)

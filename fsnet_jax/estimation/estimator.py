@@ -525,6 +525,9 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale
     (it only measures the noise), so that FSNet encodes the pair once per call."""
     if not (np.isfinite(min_loss_scale) and 0.0 < min_loss_scale <= 1.0):
         raise InputError(f"min_loss_scale: expected a number in (0, 1], got {min_loss_scale}")
+    if kw["min_iterations"] is None:
+        # The default floor, lowered to a smaller max_iterations (the caller capped the budget).
+        kw["min_iterations"] = min(DEFAULT_MIN_ITERATIONS, max(int(kw["max_iterations"]), 0))
     if not noise_adaptive:
         return _estimate_at_scale(kind, kpts0, kpts1, K0, K1, **kw)
     method = kw["method"]
@@ -784,7 +787,8 @@ _DOC_ARGS = """
       match_scores: [M] match qualities, higher is better: PROSAC sampling order.
       threshold_px: inlier threshold on the Sampson distance, pixels (the reported inliers).
       confidence: stop once an all-inlier sample was drawn with this probability.
-      min_iterations, max_iterations: bounds on the number of minimal samples.
+      min_iterations, max_iterations: bounds on the number of minimal samples; min_iterations
+        None (the default) is min(DEFAULT_MIN_ITERATIONS = 50, max_iterations).
       seed: the random generator's seed; the same seed gives the same result.
       tau_factor: MAGSAC++ tau_max = tau_factor * threshold_px.
       stopping_inliers: which correspondences are the inlier share w of the stopping criterion:
@@ -844,7 +848,7 @@ def estimate_relative_pose(
     kpts0: Any, kpts1: Any, K0: Any, K1: Any, *, image0: Any = None, image1: Any = None,
     scorer: Any = None, method: str = "magsac", match_scores: Any = None,
     threshold_px: float = 1.0, confidence: float = 0.9999,
-    min_iterations: int = DEFAULT_MIN_ITERATIONS, max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    min_iterations: int | None = None, max_iterations: int = DEFAULT_MAX_ITERATIONS,
     seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
@@ -873,7 +877,7 @@ def estimate_relative_pose(
 def estimate_fundamental(
     kpts0: Any, kpts1: Any, *, image0: Any = None, image1: Any = None, scorer: Any = None,
     method: str = "magsac", match_scores: Any = None, threshold_px: float = 1.0,
-    confidence: float = 0.9999, min_iterations: int = DEFAULT_MIN_ITERATIONS,
+    confidence: float = 0.9999, min_iterations: int | None = None,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
     local_optimization: str = "irls", final_iterations: int = 30,
