@@ -197,6 +197,11 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, method="fsnet_candidates")
     with pytest.raises(InputError, match="match_scores"):
         estimate_fundamental(x, x, match_scores=np.ones(3))
+    scores = np.ones(20)
+    scores[[4, 7]] = [np.nan, np.inf]
+    with pytest.raises(InputError,
+                       match=r"match_scores: 2 scores are not finite \(first: index 4\)"):
+        estimate_fundamental(x, x, match_scores=scores)
     with pytest.raises(InputError, match="threshold_px"):
         estimate_fundamental(x, x, threshold_px=-1)
     with pytest.raises(InputError, match="stopping_inliers"):

@@ -188,10 +188,17 @@ def _check_options(method, threshold_px, confidence, min_iterations, max_iterati
         raise InputError(f"batch_size: expected >= 1, got {batch_size}")
     if match_scores is None:
         return None
-    s = np.asarray(match_scores, dtype=np.float64)
-    if s.shape != (m,) or not np.all(np.isfinite(s)):
-        raise InputError(f"match_scores: expected [{m}] finite scores (higher is better), got "
-                         f"shape {s.shape}")
+    expected = f"expected [{m}] finite scores (higher is better)"
+    try:
+        s = np.asarray(match_scores, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"match_scores: {expected} ({err})") from None
+    if s.shape != (m,):
+        raise InputError(f"match_scores: {expected}, got shape {s.shape}")
+    bad = np.flatnonzero(~np.isfinite(s))
+    if len(bad):
+        raise InputError(f"match_scores: {len(bad)} scores are not finite (first: index {bad[0]}); "
+                         f"{expected}")
     return s
 
 
