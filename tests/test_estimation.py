@@ -151,6 +151,22 @@ def test_small_max_iterations_lowers_the_default_min_iterations():
         estimate_relative_pose(*args, min_iterations=30, max_iterations=20)
 
 
+def _without_timings(result) -> dict:
+    d = result.to_dict()
+    del d["timings"]
+    return d
+
+
+def test_same_seed_same_result_for_f_and_prosac():
+    pair = synthetic_pair(np.random.default_rng(2), 80, 0.4)
+    a, b = (estimate_fundamental(pair["kpts0"], pair["kpts1"], seed=5) for _ in range(2))
+    assert a.success and _without_timings(a) == _without_timings(b)
+    scores = np.random.default_rng(0).uniform(size=80)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    a, b = (estimate_relative_pose(*args, match_scores=scores, seed=5) for _ in range(2))
+    assert a.success and _without_timings(a) == _without_timings(b)
+
+
 def test_degenerate_inputs_fail_with_a_reason():
     K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
     rng = np.random.default_rng(0)
