@@ -38,22 +38,10 @@ from fsnet_jax.geometry.two_view import (
     rotation_error_deg,
     translation_error_deg,
 )
-from fsnet_jax.metrics import mean_average_accuracy
+from fsnet_jax.metrics import mean_average_accuracy, pose_auc
 
 WIDTH, HEIGHT = 640, 480
 PEERS = ("opencv", "poselib", "pycolmap", "pymagsac")
-
-
-def pose_auc(errors: np.ndarray, threshold: float) -> float:
-    """Area under the recall-vs-error curve up to `threshold` degrees, normalised (LoFTR)."""
-    e = np.sort(np.where(np.isfinite(errors), errors, 180.0))
-    recall = (np.arange(len(e)) + 1) / len(e)
-    e = np.r_[0.0, e]
-    recall = np.r_[0.0, recall]
-    last = np.searchsorted(e, threshold)
-    x = np.r_[e[:last], threshold]
-    y = np.r_[recall[:last], recall[last - 1]]
-    return float(np.trapezoid(y, x) / threshold)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -169,8 +157,9 @@ def pair_error(pair, kind, out) -> float:
 
 
 def summarise(errors: np.ndarray, times: np.ndarray) -> dict:
-    return {"auc5": pose_auc(errors, 5.0), "auc10": pose_auc(errors, 10.0),
-            "auc20": pose_auc(errors, 20.0), "maa10": mean_average_accuracy(errors, 10),
+    auc5, auc10, auc20 = (float(a) for a in pose_auc(errors, (5.0, 10.0, 20.0)))
+    return {"auc5": auc5, "auc10": auc10, "auc20": auc20,
+            "maa10": mean_average_accuracy(errors, 10),
             "median_ms": float(np.median(times) * 1e3),
             "p90_ms": float(np.percentile(times, 90) * 1e3), "pairs": int(len(errors))}
 
@@ -181,7 +170,7 @@ def paired_bootstrap(ours: np.ndarray, peer: np.ndarray, rng, draws: int = 2000)
     diffs = np.empty(draws)
     for i in range(draws):
         idx = rng.integers(0, n, n)
-        diffs[i] = pose_auc(ours[idx], 10.0) - pose_auc(peer[idx], 10.0)
+        diffs[i] = pose_auc(ours[idx], (10.0,))[0] - pose_auc(peer[idx], (10.0,))[0]
     return float(np.percentile(diffs, 2.5)), float(np.percentile(diffs, 97.5))
 
 
