@@ -78,3 +78,19 @@ def test_estimate_errors_name_the_argument(tmp_path):
                "r.json", cwd=tmp_path)
     assert run.returncode == 2 and "m.npz" in run.stderr
     assert not (tmp_path / "r.json").exists()
+
+
+def test_estimate_magsac_does_not_read_the_weights(tmp_path, monkeypatch, capsys):
+    # MAGSAC++ alone never uses FSNet: --weights is not read (a missing file is no error), and
+    # the record says no weights were used.
+    pair = synthetic_pair(np.random.default_rng(3), 60, 0.2, calibrated=False)
+    np.savez(tmp_path / "m.npz", keypoints0=pair["kpts0"], keypoints1=pair["kpts1"])
+    for name, seed in (("a.png", 0), ("b.png", 1)):
+        cv2.imwrite(str(tmp_path / name), _texture(seed, (48, 64)))
+    code = _cli_in_process("--image-a", "a.png", "--image-b", "b.png", "--matches", "m.npz",
+                           "--weights", "missing.pth", "--out", "r.json", cwd=tmp_path,
+                           monkeypatch=monkeypatch)
+    assert code == 0
+    assert "--weights missing.pth is not used by --method magsac" in capsys.readouterr().err
+    out = json.loads((tmp_path / "r.json").read_text())
+    assert out["success"] and out["kind"] == "F" and out["weights"] is None

@@ -25,7 +25,9 @@ def register(subparsers) -> None:
                    " (default: SIFT matches of the two images)")
     p.add_argument("--K-a", help="3x3 intrinsics of image 0 (text); with --K-b: relative pose")
     p.add_argument("--K-b", help="3x3 intrinsics of image 1")
-    p.add_argument("--weights", help="FSNet checkpoint (.pth or exported), for the fsnet_* methods")
+    p.add_argument("--weights", help="FSNet checkpoint (.pth or exported), for the fsnet_* "
+                   "methods; with --method magsac it is not read (a warning says so; the JSON's "
+                   "weights is null)")
     p.add_argument("--method", choices=METHODS, default="magsac",
                    help="magsac (default), fsnet_candidates (FSNet rescores the best MAGSAC++ "
                    "models), fsnet_corresp_filter (FSNet for pairs with <= 100 matches), fsnet "
@@ -78,12 +80,17 @@ def run(args: argparse.Namespace) -> int:
         # The one image-to-SIFT path of `hypotheses` and `build-pools`.
         kpts0, kpts1, scores = sift_correspondences_rgb(image_a, image_b, config)
         source = "SIFT"
-    scorer = None
-    if args.weights:
+    scorer, weights = None, args.weights
+    if weights and args.method == "magsac":
+        # MAGSAC++ alone never calls FSNet: loading (and compiling) the model would be wasted.
+        print(f"fsnet-jax estimate: warning: --weights {weights} is not used by --method magsac "
+              "(not read); pass an fsnet_* method to score with FSNet", file=sys.stderr)
+        weights = None
+    if weights:
         from fsnet_jax.checkpoint.io import load_checkpoint
         from fsnet_jax.scoring import FSNetScorer
 
-        config, variables = load_checkpoint(args.weights)
+        config, variables = load_checkpoint(weights)
         scorer = FSNetScorer(config, variables)
     kwargs = dict(image0=image_a, image1=image_b, scorer=scorer, method=args.method,
                   match_scores=None if args.no_prosac else scores, threshold_px=args.threshold,
@@ -99,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         # Name the file the bad array came from.
         raise InputError(f"{source}: {err}") from err
     record = {"image_a": str(args.image_a), "image_b": str(args.image_b), "matches": source,
-              "num_matches": int(len(kpts0)), "weights": args.weights, **result.to_dict()}
+              "num_matches": int(len(kpts0)), "weights": weights, **result.to_dict()}
     write_json(args.out, record)
     if result.success:
         what = "relative pose (E, R, t)" if result.kind == "E" else "fundamental matrix"
