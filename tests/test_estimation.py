@@ -141,6 +141,32 @@ def test_same_seed_same_result_and_json():
     assert np.allclose(d["R"], a.R) and d["num_inliers"] == a.num_inliers
 
 
+def test_small_max_iterations_lowers_the_default_min_iterations():
+    pair = synthetic_pair(np.random.default_rng(2), 80, 0.4)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    # Below the default floor of 50 samples: the floor follows max_iterations.
+    res = estimate_relative_pose(*args, max_iterations=20, noise_adaptive=False)
+    assert res.iterations == 20
+    with pytest.raises(InputError, match="min_iterations / max_iterations.*30 / 20"):
+        estimate_relative_pose(*args, min_iterations=30, max_iterations=20)
+
+
+def _without_timings(result) -> dict:
+    d = result.to_dict()
+    del d["timings"]
+    return d
+
+
+def test_same_seed_same_result_for_f_and_prosac():
+    pair = synthetic_pair(np.random.default_rng(2), 80, 0.4)
+    a, b = (estimate_fundamental(pair["kpts0"], pair["kpts1"], seed=5) for _ in range(2))
+    assert a.success and _without_timings(a) == _without_timings(b)
+    scores = np.random.default_rng(0).uniform(size=80)
+    args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
+    a, b = (estimate_relative_pose(*args, match_scores=scores, seed=5) for _ in range(2))
+    assert a.success and _without_timings(a) == _without_timings(b)
+
+
 def test_degenerate_inputs_fail_with_a_reason():
     K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
     rng = np.random.default_rng(0)
@@ -187,6 +213,11 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, method="fsnet_candidates")
     with pytest.raises(InputError, match="match_scores"):
         estimate_fundamental(x, x, match_scores=np.ones(3))
+    scores = np.ones(20)
+    scores[[4, 7]] = [np.nan, np.inf]
+    with pytest.raises(InputError,
+                       match=r"match_scores: 2 scores are not finite \(first: index 4\)"):
+        estimate_fundamental(x, x, match_scores=scores)
     with pytest.raises(InputError, match="threshold_px"):
         estimate_fundamental(x, x, threshold_px=-1)
     with pytest.raises(InputError, match="stopping_inliers"):
@@ -260,6 +291,35 @@ def test_estimator_rows_in_evaluation_beside_the_pool_rows():
     assert again.index == pool_row.index and again.err_R == pool_row.err_R
     with pytest.raises(InputError, match="weights"):
         ctx.run("estimator_fsnet_candidates")
+
+
+def test_estimator_rows_of_a_fundamental_pool_estimate_f(monkeypatch):
+    # A fundamental pool carries intrinsics (for its pose errors), yet its estimator row is F's
+    # estimator, as its pool rows are F: the intrinsics only turn the F into a pose.
+    from fsnet_jax.estimation import evaluation
+    from fsnet_jax.evaluation.methods import MethodConfig, PairContext
+    from fsnet_jax.hypotheses import generate_pool
+
+    pair = synthetic_pair(np.random.default_rng(12), 100, 0.2)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
+    pool = generate_pool(pair["kpts0"], pair["kpts1"], kind="fundamental", num=5, seed=0,
+                         K0=pair["K0"], K1=pair["K1"], T_0to1=T)
+    kinds = []
+
+    def spy(estimator):
+        def run(*args, **kwargs):
+            est = estimator(*args, **kwargs)
+            kinds.append(est.kind)
+            return est
+        return run
+
+    monkeypatch.setattr(evaluation, "estimate_fundamental", spy(evaluation.estimate_fundamental))
+    monkeypatch.setattr(evaluation, "estimate_relative_pose",
+                        spy(evaluation.estimate_relative_pose))
+    est = PairContext("p", pool, MethodConfig()).run("estimator_magsac")
+    assert kinds == ["F"]
+    assert est.E is not None and max(est.err_R, est.err_t) < 3.0
 
 
 def test_bail_out_abandons_only_models_below_the_best_quality():

@@ -41,13 +41,13 @@ Conventions: keypoints in pixels of the original images, x1^T F x0 = 0, x1 = R x
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from typing import Any
 
 import numpy as np
 
+from fsnet_jax.atomic_io import json_dumps
 from fsnet_jax.errors import InputError
 from fsnet_jax.estimation.refinement import (
     REL_TOL,
@@ -121,7 +121,8 @@ class TwoViewEstimate:
     fsnet_used: bool = False
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict: arrays as nested lists, the inlier mask as a list of bools."""
+        """The fields as a dict: arrays as nested lists, the inlier mask as a list of bools;
+        non-finite floats (a scorer's NaN prediction) stay as they are (`to_json` nulls them)."""
         out = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -131,8 +132,9 @@ class TwoViewEstimate:
         return out
 
     def to_json(self, indent: int | None = 2) -> str:
-        """The result as a JSON string (`to_dict`)."""
-        return json.dumps(self.to_dict(), indent=indent)
+        """The result as strict JSON text (`to_dict`; NaN / inf as null, the package's policy,
+        `atomic_io.json_safe`)."""
+        return json_dumps(self.to_dict(), indent=indent)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -186,10 +188,17 @@ def _check_options(method, threshold_px, confidence, min_iterations, max_iterati
         raise InputError(f"batch_size: expected >= 1, got {batch_size}")
     if match_scores is None:
         return None
-    s = np.asarray(match_scores, dtype=np.float64)
-    if s.shape != (m,) or not np.all(np.isfinite(s)):
-        raise InputError(f"match_scores: expected [{m}] finite scores (higher is better), got "
-                         f"shape {s.shape}")
+    expected = f"expected [{m}] finite scores (higher is better)"
+    try:
+        s = np.asarray(match_scores, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise InputError(f"match_scores: {expected} ({err})") from None
+    if s.shape != (m,):
+        raise InputError(f"match_scores: {expected}, got shape {s.shape}")
+    bad = np.flatnonzero(~np.isfinite(s))
+    if len(bad):
+        raise InputError(f"match_scores: {len(bad)} scores are not finite (first: index {bad[0]}); "
+                         f"{expected}")
     return s
 
 
@@ -523,6 +532,9 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale
     (it only measures the noise), so that FSNet encodes the pair once per call."""
     if not (np.isfinite(min_loss_scale) and 0.0 < min_loss_scale <= 1.0):
         raise InputError(f"min_loss_scale: expected a number in (0, 1], got {min_loss_scale}")
+    if kw["min_iterations"] is None:
+        # The default floor, lowered to a smaller max_iterations (the caller capped the budget).
+        kw["min_iterations"] = min(DEFAULT_MIN_ITERATIONS, max(int(kw["max_iterations"]), 0))
     if not noise_adaptive:
         return _estimate_at_scale(kind, kpts0, kpts1, K0, K1, **kw)
     method = kw["method"]
@@ -782,7 +794,8 @@ _DOC_ARGS = """
       match_scores: [M] match qualities, higher is better: PROSAC sampling order.
       threshold_px: inlier threshold on the Sampson distance, pixels (the reported inliers).
       confidence: stop once an all-inlier sample was drawn with this probability.
-      min_iterations, max_iterations: bounds on the number of minimal samples.
+      min_iterations, max_iterations: bounds on the number of minimal samples; min_iterations
+        None (the default) is min(DEFAULT_MIN_ITERATIONS = 50, max_iterations).
       seed: the random generator's seed; the same seed gives the same result.
       tau_factor: MAGSAC++ tau_max = tau_factor * threshold_px.
       stopping_inliers: which correspondences are the inlier share w of the stopping criterion:
@@ -842,7 +855,7 @@ def estimate_relative_pose(
     kpts0: Any, kpts1: Any, K0: Any, K1: Any, *, image0: Any = None, image1: Any = None,
     scorer: Any = None, method: str = "magsac", match_scores: Any = None,
     threshold_px: float = 1.0, confidence: float = 0.9999,
-    min_iterations: int = DEFAULT_MIN_ITERATIONS, max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    min_iterations: int | None = None, max_iterations: int = DEFAULT_MAX_ITERATIONS,
     seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
@@ -871,7 +884,7 @@ def estimate_relative_pose(
 def estimate_fundamental(
     kpts0: Any, kpts1: Any, *, image0: Any = None, image1: Any = None, scorer: Any = None,
     method: str = "magsac", match_scores: Any = None, threshold_px: float = 1.0,
-    confidence: float = 0.9999, min_iterations: int = DEFAULT_MIN_ITERATIONS,
+    confidence: float = 0.9999, min_iterations: int | None = None,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
     local_optimization: str = "irls", final_iterations: int = 30,
