@@ -22,6 +22,7 @@ Runs unchanged on CPU and GPU (the host kernel is used on CPU only, with --kerne
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -31,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -247,6 +249,16 @@ class _Side:
                 self.proc.wait()
 
 
+@contextlib.contextmanager
+def extracted_revision(rev: str) -> Iterator[Path]:
+    """Commit `rev` of this repository extracted (`git archive`) into a temporary directory."""
+    with tempfile.TemporaryDirectory(prefix=f"score_speed_{rev}_") as tmp:
+        archive = subprocess.run(["git", "archive", "--format=tar", rev], cwd=REPO,
+                                 check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+        yield Path(tmp)
+
+
 def _compare(args) -> dict:
     # SIGTERM (e.g. `timeout`) unwinds like Ctrl-C, so the workers are stopped and the extracted
     # tree is removed.
@@ -259,14 +271,11 @@ def _compare(args) -> dict:
                           capture_output=True, text=True).stdout.strip()
     dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
                                 cwd=REPO, check=True, capture_output=True, text=True).stdout)
-    with tempfile.TemporaryDirectory(prefix=f"score_speed_{rev}_") as tmp:
-        archive = subprocess.run(["git", "archive", "--format=tar", args.compare], cwd=REPO,
-                                 check=True, capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+    with extracted_revision(args.compare) as tmp:
         sides = {}
         try:
             # Started one after the other so that their compilations do not compete.
-            for name, root, dtype in (("baseline", Path(tmp), args.baseline_dtype),
+            for name, root, dtype in (("baseline", tmp, args.baseline_dtype),
                                       ("current", REPO, args.dtype)):
                 sides[name] = _Side(root, args, dtype)
                 sides[name].ready()

@@ -51,6 +51,10 @@ def _vector2(value: Any, name: str) -> np.ndarray:
     return arr
 
 
+# Hypotheses per group of the CPU head (`FSNet.head`'s group_size; BENCHMARKS.md, issue 13).
+_CPU_HEAD_GROUP = 8
+
+
 @functools.lru_cache(maxsize=16)
 def _compiled_functions(model: FSNet):
     """The jitted phases of `model`, shared by every scorer of the same architecture (so a second
@@ -60,7 +64,9 @@ def _compiled_functions(model: FSNet):
     score = jax.jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo, method=FSNet.score))
     samples = jax.jit(lambda v, f, geo: model.apply(v, f, geo,
                                                     method=FSNet.hypothesis_samples))
+    # Only the host path (CPU) calls `head`; groups of hypotheses are faster there.
     head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok,
+                                                           group_size=_CPU_HEAD_GROUP,
                                                            method=FSNet.head))
     return encode, score, samples, head
 

@@ -228,30 +228,58 @@ class FSNet(nn.Module):
         Returns:
           [N, g, g, C] for A's and B's query grids (g = map side / query_step).
         """
+        both = self._epipolar_outputs_stacked(pair, msg_a, msg_b, pair_axis)
+        n = msg_a.shape[0]
+        return both[:n], both[n:]
+
+    def _epipolar_outputs_stacked(self, pair: PairFeatures, msg_a: jnp.ndarray,
+                                  msg_b: jnp.ndarray, pair_axis: int | None) -> jnp.ndarray:
+        # Both directions in one update, [2N, g, g, C] with A's first: one matmul per step
+        # instead of two, and the regressor's input without a concatenation (1.2x faster on the
+        # CPU, BENCHMARKS.md issue 13; the same arithmetic per row).
         dt = _dtype(self.dtype)
         epi = self.layers[-1]
         ca, cb = pair.ctx_ab, pair.ctx_ba
+        queries = jnp.stack([ca.queries, cb.queries]).astype(dt)
+        query_mlp = jnp.stack([ca.query_mlp, cb.query_mlp])
         if pair_axis is None:  # the pair's queries broadcast over the hypotheses
-            ca, cb = jax.tree.map(lambda x: x[None], (ca, cb))
-        fa = epi.update(ca.queries.astype(dt), msg_a.astype(dt), ca.query_mlp)
-        fb = epi.update(cb.queries.astype(dt), msg_b.astype(dt), cb.query_mlp)
+            queries, query_mlp = queries[:, None], query_mlp[:, None]
+        out = epi.update(queries, jnp.stack([msg_a, msg_b]).astype(dt), query_mlp)
         n, g = msg_a.shape[0], self.map_size // self.query_step
-        return fa.reshape(n, g, g, self.d_model), fb.reshape(n, g, g, self.d_model)
+        return out.reshape(2 * n, g, g, self.d_model)
 
     def head(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
-             finite: jnp.ndarray, train: bool = False, pair_axis: int | None = None
-             ) -> jnp.ndarray:
+             finite: jnp.ndarray, train: bool = False, pair_axis: int | None = None,
+             group_size: int | None = None) -> jnp.ndarray:
         """Epipolar layer update + pose-error regressor.
 
         Args:
           pair: as in `score`.
           msg_a, msg_b: [N, Q, C] attention messages.
           finite: [N] bool; False rows come out NaN.
+          group_size: evaluate the hypotheses in consecutive groups of this many, one group
+            after the other (`jax.lax.map`), when it divides N (inference on one pair only:
+            `train` False, `pair_axis` None). Each hypothesis' arithmetic is the same; on the
+            CPU the smaller working set is faster (8 of a chunk of 16: 1.2x, BENCHMARKS.md); on
+            accelerators leave it None (one batched program).
         Returns:
           [N, 2] float32 (translation error, rotation error), degrees.
         """
-        fa, fb = self.epipolar_outputs(pair, msg_a, msg_b, pair_axis)
-        err = self.rel_err(fa, fb, train)
+        n = msg_a.shape[0]
+        if (group_size is not None and 0 < group_size < n and n % group_size == 0
+                and not train and pair_axis is None):
+            def one(args):
+                return self._head(pair, *args, train, pair_axis)
+
+            groups = jax.tree.map(lambda x: x.reshape(n // group_size, group_size, *x.shape[1:]),
+                                  (msg_a, msg_b, finite))
+            return jax.lax.map(one, groups).reshape(n, 2)
+        return self._head(pair, msg_a, msg_b, finite, train, pair_axis)
+
+    def _head(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
+              finite: jnp.ndarray, train: bool, pair_axis: int | None) -> jnp.ndarray:
+        err = self.rel_err(self._epipolar_outputs_stacked(pair, msg_a, msg_b, pair_axis), None,
+                           train)
         return jnp.where(finite[:, None], err, jnp.nan)
 
     def score(self, pair: PairFeatures, fundamentals: jnp.ndarray, geometry: Geometry,

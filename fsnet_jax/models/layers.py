@@ -34,23 +34,46 @@ class Conv2d(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(),
                             (k, k, x.shape[-1], self.features), jnp.float32)
         x, kernel = x.astype(self.dtype), kernel.astype(self.dtype)
-        pad = k // 2
-        b, h, w, c = x.shape
-        ho, wo = (h + 2 * pad - k) // s + 1, (w + 2 * pad - k) // s + 1
+        _, h, w, _ = x.shape
+        ho, wo = conv_output_size(h, k, s), conv_output_size(w, k, s)
         if ho * wo <= 16 and k > 1:
-            xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
-            patches = jnp.concatenate(
-                [xp[:, dy:dy + s * (ho - 1) + 1:s, dx:dx + s * (wo - 1) + 1:s, :]
-                 for dy in range(k) for dx in range(k)], axis=-1)
-            y = (patches.reshape(b * ho * wo, k * k * c) @ kernel.reshape(k * k * c, -1))
-            y = y.reshape(b, ho, wo, self.features)
+            y = conv_as_patch_matmul(x, kernel, s)
         else:
-            y = jax.lax.conv_general_dilated(x, kernel, (s, s), ((pad, pad), (pad, pad)),
-                                             dimension_numbers=("NHWC", "HWIO", "NHWC"))
+            y = conv_xla(x, kernel, s)
         if self.use_bias:
             y = y + self.param("bias", nn.initializers.zeros, (self.features,),
                                jnp.float32).astype(self.dtype)
         return y
+
+
+def conv_output_size(size: int, kernel: int, stride: int) -> int:
+    """Output side of a conv with PyTorch padding (kernel // 2 on each side)."""
+    return (size + 2 * (kernel // 2) - kernel) // stride + 1
+
+
+def conv_xla(x: jnp.ndarray, kernel: jnp.ndarray, stride: int) -> jnp.ndarray:
+    """x: [B, H, W, Cin], kernel: [k, k, Cin, Cout] -> [B, Ho, Wo, Cout], XLA's convolution."""
+    pad = kernel.shape[0] // 2
+    return jax.lax.conv_general_dilated(x, kernel, (stride, stride), ((pad, pad), (pad, pad)),
+                                        dimension_numbers=("NHWC", "HWIO", "NHWC"))
+
+
+def conv_as_patch_matmul(x: jnp.ndarray, kernel: jnp.ndarray, stride: int) -> jnp.ndarray:
+    """The same conv as `conv_xla` as one [B Ho Wo, k k Cin] x [k k Cin, Cout] matrix product.
+
+    The patches are concatenated (dy, dx, channel)-major, the kernel's own row order, so only the
+    summation order differs from `conv_xla`.
+    """
+    k = kernel.shape[0]
+    pad = k // 2
+    b, h, w, c = x.shape
+    ho, wo = conv_output_size(h, k, stride), conv_output_size(w, k, stride)
+    xp = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
+    patches = jnp.concatenate(
+        [xp[:, dy:dy + stride * (ho - 1) + 1:stride, dx:dx + stride * (wo - 1) + 1:stride, :]
+         for dy in range(k) for dx in range(k)], axis=-1)
+    y = patches.reshape(b * ho * wo, k * k * c) @ kernel.reshape(k * k * c, -1)
+    return y.reshape(b, ho, wo, kernel.shape[-1])
 
 
 def conv(features: int, kernel: int, stride: int = 1, bias: bool = False, name: str | None = None,
