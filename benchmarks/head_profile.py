@@ -28,21 +28,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import score_speed  # noqa: E402
 from encode_floor import best_time, conv_macs, emit, time_conv, traced_convs  # noqa: E402
 
-from fsnet_jax.models import epipolar_cpu_kernel  # noqa: E402
+from fsnet_jax import scoring  # noqa: E402
 from fsnet_jax.models.error_regressor import PreActBlock  # noqa: E402
 from fsnet_jax.models.fsnet import FSNet  # noqa: E402
 
 
 def head_inputs(scorer, pair, fundamentals: np.ndarray, geo):
-    """The head's inputs for one chunk, as `FSNetScorer` makes them for a chunk."""
+    """The head's inputs for one chunk, as `FSNetScorer` makes them."""
     in_b, in_a, finite = scorer._samples(scorer.variables, jnp.asarray(fundamentals), geo)
-    ab, ba = pair.ctx_ab, pair.ctx_ba
-    s = scorer.model.map_size
-    msg_a, msg_b = epipolar_cpu_kernel.epipolar_attend_cpu(
-        (np.asarray(ab.scores), np.asarray(ab.values), np.asarray(in_b)),
-        (np.asarray(ba.scores), np.asarray(ba.values), np.asarray(in_a)), (s, s))
-    slim = pair._replace(ctx_ab=ab._replace(scores=None), ctx_ba=ba._replace(scores=None))
-    return slim, jnp.asarray(msg_a), jnp.asarray(msg_b), finite
+    return (scoring._without_score_maps(pair), *scorer._host_messages(pair, in_b, in_a), finite)
 
 
 def update_steps(model: FSNet):

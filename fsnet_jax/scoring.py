@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import warnings
+from collections.abc import Iterable
 from typing import Any, NamedTuple
 
 import jax
@@ -69,6 +70,13 @@ def _compiled_functions(model: FSNet):
                                                            group_size=_CPU_HEAD_GROUP,
                                                            method=FSNet.head))
     return encode, score, samples, head
+
+
+def _without_score_maps(pair: PairFeatures) -> PairFeatures:
+    """The pair as the head reads it: only the queries' parts of the context are used, so the
+    host score maps are left out of the call (they would be copied to the device every chunk)."""
+    return pair._replace(ctx_ab=pair.ctx_ab._replace(scores=None),
+                         ctx_ba=pair.ctx_ba._replace(scores=None))
 
 
 class FSNetScorer:
@@ -163,37 +171,53 @@ class FSNetScorer:
         if n % c:
             bounds.append((n - n % c, min(c, 1 << (n % c - 1).bit_length())))
         geometry = Geometry(*(jnp.asarray(x, jnp.float32) for x in geometry))
+        eye = np.eye(3, dtype=np.float32)
+        chunks, reals = [], []
+        for start, size in bounds:
+            chunk = fs[start:start + size]
+            reals.append(len(chunk))
+            if len(chunk) < size:
+                chunk = np.concatenate([chunk, np.repeat(eye[None], size - len(chunk), axis=0)])
+            chunks.append(jnp.asarray(chunk))
+        steps = range(len(chunks))
         if progress:
             from tqdm import tqdm
 
-            bounds = tqdm(bounds, desc="scoring", unit="chunk")
-        eye = np.eye(3, dtype=np.float32)
-        out = []
-        for start, size in bounds:
-            chunk = fs[start:start + size]
-            real = len(chunk)
-            if real < size:
-                chunk = np.concatenate([chunk, np.repeat(eye[None], size - real, axis=0)])
-            out.append(self._score_chunk(pair, jnp.asarray(chunk), geometry)[:real])
-        return np.asarray(jnp.concatenate(out))
-
-    def _score_chunk(self, pair: PairFeatures, fundamentals: jnp.ndarray, geometry: Geometry
-                     ) -> jnp.ndarray:
+            steps = tqdm(steps, desc="scoring", unit="chunk")
         if self.epipolar_kernel == "xla":
-            return self._score(self.variables, pair, fundamentals, geometry)
-        # Host path: sampling positions (jit) -> fused taps + attention kernel (numba, on the host
-        # arrays of the pair's score maps and values, no copies) -> epipolar update + regressor
-        # (jit).
-        in_b, in_a, finite = self._samples(self.variables, fundamentals, geometry)
-        ab, ba = pair.ctx_ab, pair.ctx_ba
+            out = [self._score(self.variables, pair, chunks[i], geometry) for i in steps]
+        else:
+            out = self._score_chunks_host(pair, chunks, geometry, steps)
+        return np.asarray(jnp.concatenate([o[:real] for o, real in zip(out, reals, strict=True)]))
+
+    def _score_chunks_host(self, pair: PairFeatures, chunks: list[jnp.ndarray],
+                           geometry: Geometry, steps: Iterable[int]) -> list[jnp.ndarray]:
+        # Host path, per chunk: sampling positions (jit) -> fused taps + attention kernel (numba,
+        # on the host arrays of the pair's score maps and values, no copies) -> epipolar update +
+        # regressor (jit). JAX dispatches asynchronously: the next chunk's positions are asked
+        # for before this chunk's head, so that the host kernel of chunk i + 1 (numba, GIL
+        # released) runs while XLA computes the head of chunk i (on another core when there is
+        # one); each chunk's numbers are the same as one at a time.
+        slim = _without_score_maps(pair)
+        samples = self._samples(self.variables, chunks[0], geometry)
+        out = []
+        for i in steps:
+            in_b, in_a, finite = samples
+            if i + 1 < len(chunks):
+                samples = self._samples(self.variables, chunks[i + 1], geometry)
+            msg_a, msg_b = self._host_messages(pair, in_b, in_a)
+            out.append(self._head(self.variables, slim, msg_a, msg_b, finite))
+        return out
+
+    def _host_messages(self, pair: PairFeatures, in_b: jnp.ndarray, in_a: jnp.ndarray
+                       ) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """The host kernel's attention messages [N, Q, C] of both directions of a chunk."""
         s = self.model.map_size
+        ab, ba = pair.ctx_ab, pair.ctx_ba
         msg_a, msg_b = epipolar_cpu_kernel.epipolar_attend_cpu(
             (np.asarray(ab.scores), np.asarray(ab.values), np.asarray(in_b)),
             (np.asarray(ba.scores), np.asarray(ba.values), np.asarray(in_a)), (s, s))
-        # The head reads only the queries' parts of the context: leave the host score maps out
-        # of the call (they would be copied to the device on every chunk).
-        slim = pair._replace(ctx_ab=ab._replace(scores=None), ctx_ba=ba._replace(scores=None))
-        return self._head(self.variables, slim, jnp.asarray(msg_a), jnp.asarray(msg_b), finite)
+        return jnp.asarray(msg_a), jnp.asarray(msg_b)
 
     def score_preprocessed(self, image_a: Any, image_b: Any, fundamentals: Any, disp_a: Any,
                            scale_a: Any, disp_b: Any, scale_b: Any, progress: bool = False
