@@ -31,7 +31,7 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Tests marked `starts_first` go to the front of the collection (a stable sort, the same
-    order on every xdist worker). The 2 x 2 sweep test is minutes of sequential subprocesses:
+    order on every xdist worker). The sweep test is minutes of sequential subprocesses:
     collected in alphabetical place it started late and the suite ended waiting for it while
     the other worker had nothing left (fresh-clone run: 490 s of 1065 s)."""
     items.sort(key=lambda item: item.get_closest_marker("starts_first") is None)
