@@ -65,9 +65,10 @@ def _compiled_functions(model: FSNet):
     score = jax.jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo, method=FSNet.score))
     samples = jax.jit(lambda v, f, geo: model.apply(v, f, geo,
                                                     method=FSNet.hypothesis_samples))
-    # Only the host path (CPU) calls `head`; groups of hypotheses are faster there.
-    head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok,
-                                                           group_size=_CPU_HEAD_GROUP,
+    # Only the host path calls `head`; groups of hypotheses are faster on the CPU, one batched
+    # program elsewhere (a host kernel forced on an accelerator).
+    group = _CPU_HEAD_GROUP if jax.default_backend() == "cpu" else None
+    head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok, group_size=group,
                                                            method=FSNet.head))
     return encode, score, samples, head
 
@@ -184,10 +185,14 @@ class FSNetScorer:
             from tqdm import tqdm
 
             steps = tqdm(steps, desc="scoring", unit="chunk")
-        if self.epipolar_kernel == "xla":
-            out = [self._score(self.variables, pair, chunks[i], geometry) for i in steps]
-        else:
-            out = self._score_chunks_host(pair, chunks, geometry, steps)
+        try:
+            if self.epipolar_kernel == "xla":
+                out = [self._score(self.variables, pair, chunks[i], geometry) for i in steps]
+            else:
+                out = self._score_chunks_host(pair, chunks, geometry, steps)
+        finally:
+            if progress:
+                steps.close()  # also when a chunk fails: no bar left open
         return np.asarray(jnp.concatenate([o[:real] for o, real in zip(out, reals, strict=True)]))
 
     def _score_chunks_host(self, pair: PairFeatures, chunks: list[jnp.ndarray],
