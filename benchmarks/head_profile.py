@@ -75,7 +75,7 @@ def regressor_steps(model: FSNet, variables: dict):
     def cut(blocks: int):
         def f(v, fa, fb):
             if blocks == 5:
-                return model.apply(v, fa, fb, method=lambda m, a, b: m.rel_err(a, b))
+                return model.apply(v, jnp.concatenate([fa, fb]), method=lambda m, x: m.rel_err(x))
             x = jnp.concatenate([fa, fb], axis=0)
             for i in range(blocks):
                 x = PreActBlock(widths[i], 2, eps).apply(block_vars(v, i), x)
@@ -96,7 +96,8 @@ def profile(chunk: int, scorer, pair, pool, geo, repeats: int) -> dict:
     t = best_time({"head": lambda: scorer._head(v, slim, msg_a, msg_b, finite)}, repeats)
     update_macs = 2 * chunk * q * (c * c + c * 2 * c + 2 * c * c)
     fa, fb = model.apply(v, slim, msg_a, msg_b, method=FSNet.epipolar_outputs)
-    convs = traced_convs(lambda: model.apply(v, fa, fb, method=lambda m, a, b: m.rel_err(a, b)))
+    both = jnp.concatenate([fa, fb])
+    convs = traced_convs(lambda: model.apply(v, both, method=lambda m, x: m.rel_err(x)))
     reg_macs = sum(conv_macs(x) for x in convs) + chunk * 2 * (2 * cfg.regressor_dim ** 2
                                                                + cfg.regressor_dim)
     out["head"] = {"ms_per_hypothesis": round(1e3 * t["head"] / chunk, 3),

@@ -57,17 +57,10 @@ class PoseErrorRegressor(nn.Module):
     dtype: Any = jnp.float32
 
     @nn.compact
-    def __call__(self, feat_a: jnp.ndarray, feat_b: jnp.ndarray | None, train: bool = False
-                 ) -> jnp.ndarray:
-        """feat_a, feat_b: [B, h, w, C] -> [B, 2] (e_t, e_R) degrees.
-
-        With `feat_b` None, `feat_a` holds both directions stacked, [2B, h, w, C] with A's B
-        first (what `FSNet` makes: no concatenation to copy).
-        """
-        if feat_b is None:
-            x, n = feat_a, feat_a.shape[0] // 2
-        else:
-            x, n = jnp.concatenate([feat_a, feat_b], axis=0), feat_a.shape[0]
+    def __call__(self, feats: jnp.ndarray, train: bool = False) -> jnp.ndarray:
+        """feats: [2B, h, w, C], both directions stacked, A's B first (as `FSNet` makes them:
+        no concatenation to copy) -> [B, 2] (e_t, e_R) degrees."""
+        x, n = feats, feats.shape[0] // 2
         widths = (64, 128, 256, self.dim)
         for i, width in enumerate(widths):
             x = PreActBlock(width, 2, self.eps, self.dtype, name=f"resblock{i + 1}")(x, train)

@@ -278,8 +278,7 @@ class FSNet(nn.Module):
 
     def _head(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
               finite: jnp.ndarray, train: bool, pair_axis: int | None) -> jnp.ndarray:
-        err = self.rel_err(self._epipolar_outputs_stacked(pair, msg_a, msg_b, pair_axis), None,
-                           train)
+        err = self.rel_err(self._epipolar_outputs_stacked(pair, msg_a, msg_b, pair_axis), train)
         return jnp.where(finite[:, None], err, jnp.nan)
 
     def score(self, pair: PairFeatures, fundamentals: jnp.ndarray, geometry: Geometry,

@@ -115,8 +115,9 @@ def initial_variables(model: FSNet, seed: int) -> dict[str, Any]:
 # The initialisation runs once per run, so on the CPU its program is compiled without LLVM's
 # optimisations: 5x faster to compile (tiny test model, one core: 22 s against 111 s), and the
 # parameters it draws differ from the optimised program's by at most a few float32 ulps
-# (6e-8 absolute). Other backends keep their defaults.
-_CPU_INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 0}
+# (6e-8 absolute). Other backends keep their defaults. The same options serve the training steps
+# of `config.cpu_fast_compile` (trainer).
+CPU_FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
 
 
 @functools.lru_cache(maxsize=4)
@@ -125,7 +126,7 @@ def _compiled_init(model: FSNet) -> Callable:
     modules hash by their fields), so that repeated train() calls do not trace the network
     again."""
     lowered = jax.jit(model.init).lower(_rngs(0)[0], *dummy_inputs(model.image_size))
-    options = _CPU_INIT_COMPILER_OPTIONS if jax.default_backend() == "cpu" else None
+    options = CPU_FAST_COMPILE_OPTIONS if jax.default_backend() == "cpu" else None
     return lowered.compile(compiler_options=options)
 
 

@@ -54,6 +54,7 @@ from fsnet_jax.training.losses import BUILTIN_PARAMS, resolve_loss
 from fsnet_jax.training.metrics_log import MetricsWriter, jsonable, plot_curves
 from fsnet_jax.training.steps import make_eval_step, make_train_step
 from fsnet_jax.training.train_state import (
+    CPU_FAST_COMPILE_OPTIONS,
     create_train_state,
     initial_variables,
     make_optimizer,
@@ -297,7 +298,7 @@ def _step_compiler_options(config: ml_collections.ConfigDict) -> dict[str, Any] 
     """XLA options of the training and evaluation steps: `config.cpu_fast_compile` on the CPU
     turns LLVM's optimisation passes off (faster to compile, slower to run); else defaults."""
     if config.get("cpu_fast_compile") and jax.default_backend() == "cpu":
-        return {"xla_backend_optimization_level": 0}
+        return dict(CPU_FAST_COMPILE_OPTIONS)
     return None
 
 
