@@ -6,6 +6,14 @@ each CLI subprocess, in each xdist worker. The cache turns every compilation aft
 into a file read. It lives in a folder shared by the xdist workers of one run (the parent of
 their per-worker base temp folders) and is set through the environment too, so that
 subprocesses (train.py, the CLI, multi-process training) read and write the same entries.
+
+The first compilation of each is cheap too: the suite's programs are compiled with
+`xla_options.CPU_FAST_COMPILE_OPTIONS` (no LLVM optimisation passes, XLA's older loop emitters),
+put into `XLA_FLAGS` for every worker and subprocess. The tiny model's gradient compiles in 9 CPU
+seconds instead of 48 and runs 3x slower (0.55 against 0.18 s), a good trade for programs that run
+a handful of times (tests/test_model.py alone: 314 -> 137 s). The programs are the same
+operations, compiled differently; outputs move by float32 ulps. `FSNET_TESTS_XLA_DEFAULTS=1`
+keeps XLA's defaults (e.g. to check the suite against the compilation users get).
 """
 
 from __future__ import annotations
@@ -16,6 +24,8 @@ import tempfile
 from pathlib import Path
 
 import pytest
+
+from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS, with_xla_flags
 
 #: Workers for `-n auto` (pyproject's addopts): XLA compilation and tracing run on one core,
 #: so two workers use a 2-core machine fully; more than 4 mostly costs memory (each worker
@@ -45,6 +55,11 @@ def _shared_cache_folder(config: pytest.Config) -> Path:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    if not os.environ.get("FSNET_TESTS_XLA_DEFAULTS"):
+        # Before any test starts JAX (XLA reads the flags when its CPU client is made); each
+        # xdist worker inherits the controller's, so this appends nothing twice.
+        os.environ["XLA_FLAGS"] = with_xla_flags(os.environ.get("XLA_FLAGS", ""),
+                                                 CPU_FAST_COMPILE_OPTIONS)
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return  # the caller chose a cache; keep it
     folder = _shared_cache_folder(config)

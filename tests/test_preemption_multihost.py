@@ -4,10 +4,10 @@ device, and a SIGTERM to one process that must stop every process at the same st
 
 Every run is a fresh `python` process (a process can initialise `jax.distributed` once), so the
 cost is process start-up and compilation: the smallest model (one attention layer), three steps,
-less XLA optimisation (`FAST_COMPILE`), one persistent compilation cache for the module. The
-cache helps process 0 only: JAX writes entries from process 0 alone, and process 1's cache keys
-differ from process 0's, so process 1 of each 2-process job compiles the initialisation and the
-step again (about 50 CPU seconds). Measured durations: BENCHMARKS.md (issue 12).
+XLA's fast-compile options (`xla_options.CPU_FAST_COMPILE_OPTIONS`), one persistent compilation
+cache for the module. The cache helps process 0 only: JAX writes entries from process 0 alone,
+and process 1's cache keys differ from process 0's, so process 1 of each 2-process job compiles
+the initialisation and the step again. Measured durations: BENCHMARKS.md (issue 12).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 from fsnet_jax.hypotheses import pool_index_entry, save_pool, write_pool_index
+from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS, with_xla_flags
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = REPO / "tests"
@@ -38,10 +39,9 @@ from fsnet_testing import random_fundamentals, random_images, tiny_config  # noq
 pytestmark = pytest.mark.cluster
 
 TOTAL_STEPS = 3
-# Every run's XLA compiles with less optimisation: half the CPU time of compiling the step and
-# the initialisation (48 + 52 -> 19 + 29 s on this machine), the same step time for this tiny
-# model; all runs compared here use it, so their arithmetic is the same program's.
-FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+# Every run's XLA compiles with the suite's fast-compile options (conftest), set here in full
+# because each run's XLA_FLAGS are its own; all runs compared here use them, so their arithmetic
+# is the same program's.
 # A job's limit, seconds: far above a job's duration on a 2-core machine shared with other work
 # (a 2 x 2 job took 15 minutes at load average 25-60, process 1 compiling everything); a job
 # that gets there has hung, and its processes' Python stacks are in the failure message.
@@ -149,7 +149,8 @@ class Job:
         self.logs = workdir.parent / f"{workdir.name}_logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         env = dict(os.environ, JAX_PLATFORMS="cpu", **cache)
-        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices} {FAST_COMPILE}"
+        env["XLA_FLAGS"] = with_xla_flags(f"--xla_force_host_platform_device_count={devices}",
+                                          CPU_FAST_COMPILE_OPTIONS)
         if distributed:
             with socket.socket() as s:
                 s.bind(("localhost", 0))

@@ -153,7 +153,9 @@ _SUBPROCESS = textwrap.dedent("""
 def _env(devices: int) -> dict[str, str]:
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     if devices > 1:
-        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+        # Beside the suite's flags (conftest), not instead of them.
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} " \
+                           f"--xla_force_host_platform_device_count={devices}".strip()
     return env
 
 

@@ -14,6 +14,7 @@ import numpy as np
 import optax
 
 from fsnet_jax.models.fsnet import FSNet, Geometry
+from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS
 
 
 @flax.struct.dataclass
@@ -112,12 +113,11 @@ def initial_variables(model: FSNet, seed: int) -> dict[str, Any]:
     return _compiled_init(model)(*args)
 
 
-# The initialisation runs once per run, so on the CPU its program is compiled without LLVM's
-# optimisations: 5x faster to compile (tiny test model, one core: 22 s against 111 s), and the
-# parameters it draws differ from the optimised program's by at most a few float32 ulps
-# (6e-8 absolute). Other backends keep their defaults. The same options serve the training steps
-# of `config.cpu_fast_compile` (trainer).
-CPU_FAST_COMPILE_OPTIONS = {"xla_backend_optimization_level": 0}
+# The initialisation runs once per run, so on the CPU its program is compiled with
+# `xla_options.CPU_FAST_COMPILE_OPTIONS` (tiny test model: 14 CPU s; 111 s with XLA's defaults,
+# measured on an earlier day); the parameters it draws differ from the optimised program's by at
+# most a few float32 ulps. Other backends keep their defaults. The same options serve the training
+# steps of `config.cpu_fast_compile` (trainer).
 
 
 @functools.lru_cache(maxsize=4)

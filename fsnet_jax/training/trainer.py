@@ -54,12 +54,12 @@ from fsnet_jax.training.losses import BUILTIN_PARAMS, resolve_loss
 from fsnet_jax.training.metrics_log import MetricsWriter, jsonable, plot_curves
 from fsnet_jax.training.steps import make_eval_step, make_train_step
 from fsnet_jax.training.train_state import (
-    CPU_FAST_COMPILE_OPTIONS,
     create_train_state,
     initial_variables,
     make_optimizer,
 )
 from fsnet_jax.training.validation import run_evals
+from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS
 
 log = logging.getLogger(__name__)
 CONFIG_NAME = "config.json"
