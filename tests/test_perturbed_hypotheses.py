@@ -96,3 +96,35 @@ def test_training_batches_with_perturbed_hypotheses(tmp_path):
         BatchIterator(entries, perturbation=(0.5, 10.0, 10.0), **dict(kw, loss="re1"))
     with pytest.raises(InputError, match="perturbed_fraction"):
         BatchIterator(entries, perturbation=(1.5, 10.0, 10.0), **kw)
+
+
+def test_in_process_batches_read_ahead_only_prefetch(tmp_path):
+    """workers=0: at most `prefetch` batches are built ahead of the consumer (grain's default,
+    500 on 16 threads, built batches for seconds and held the GIL against the trainer's
+    tracing: its first step traced 6x slower)."""
+    import threading
+    import time
+
+    import grain
+    from test_train import make_pools
+
+    from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
+
+    entries, _ = list_pools([str(make_pools(tmp_path, num_pairs=2))], min_hypotheses=2)
+    batches = BatchIterator(entries, global_batch_size=2, seed=1, image_size=64, loss="soft_l1",
+                            bin_edges=(0, 5, 20, 180), workers=0, prefetch=2)
+    built, threads = [], set()
+
+    def build(index):
+        built.append(index)
+        threads.add(threading.get_ident())
+        return batches.build(index)
+
+    batches.dataset = grain.MapDataset.range(2**62).map(build)
+    first = next(batches)
+    assert first["image_a"].shape == (2, 64, 64, 3)
+    time.sleep(1.0)  # what a read-ahead would build meanwhile
+    n_built, n_threads = len(built), len(threads)  # (an unbounded read-ahead is still going)
+    batches.close()
+    assert n_built <= 1 + 2, n_built
+    assert n_threads == 1

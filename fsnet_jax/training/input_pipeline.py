@@ -295,11 +295,17 @@ class BatchIterator:
         return self.build.examples(batch)
 
     def _start(self):
-        ds = self.dataset[self._next:].to_iter_dataset()
+        per_worker = max(math.ceil(self.prefetch / max(self.workers, 1)), 1)
+        # grain's default read-ahead is 500 elements (here: whole batches) on 16 threads per
+        # process. In this process, those threads held the GIL against the trainer's first
+        # step: tracing the tiny test model's training step took 52 CPU s instead of 9. The
+        # read-ahead is `prefetch`, as documented: one thread here, or the worker's share.
+        read = grain.ReadOptions(num_threads=1 if self.workers == 0 else min(per_worker, 16),
+                                 prefetch_buffer_size=per_worker)
+        ds = self.dataset[self._next:].to_iter_dataset(read)
         if self.workers > 0:
             ds = ds.mp_prefetch(grain.MultiprocessingOptions(
-                num_workers=self.workers,
-                per_worker_buffer_size=max(math.ceil(self.prefetch / self.workers), 1)),
+                num_workers=self.workers, per_worker_buffer_size=per_worker),
                 worker_init_fn=initialize_worker)
         return iter(ds)
 
