@@ -10,7 +10,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from fsnet_jax.models.attention import full_attention, linear_attention
+from fsnet_jax.models.attention import full_attention, linear_attention_merged_heads
 
 
 class ConcatDense(nn.Module):
@@ -99,20 +99,22 @@ class EncoderLayer(nn.Module):
         Returns:
           [B, L, C].
         """
-        q = self.split_heads(self.q_proj(x))
-        k = self.split_heads(self.k_proj(source))
-        v = self.split_heads(self.v_proj(source))
+        q, k, v = self.q_proj(x), self.k_proj(source), self.v_proj(source)
         if self.attention == "linear":
-            att = jax.vmap(lambda q, k, v: linear_attention(q, k, v, self.att_eps))
+            message = linear_attention_merged_heads(q, k, v, self.num_heads, self.att_eps)
         else:
-            att = jax.vmap(full_attention)
-        message = att(q, k, v)
+            message = jax.vmap(full_attention)(*map(self.split_heads, (q, k, v)))
         return self.update(x, message.reshape(*x.shape[:-1], self.d_model))
 
 
 def run_shared_layers(layers: Sequence[EncoderLayer], names: Sequence[str], feat_a: jnp.ndarray,
                       feat_b: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     """Applies the 'self' and 'cross' layers in order ('cross-epi' runs per hypothesis, later).
+
+    Both images go through each layer in one call, stacked on the batch axis (A's maps, then
+    B's; a cross layer's sources are the same stack with the halves swapped): the same
+    arithmetic per row as one call per image, with matmuls twice as tall (faster on the CPU,
+    BENCHMARKS.md issue 13).
 
     Args:
       layers: one EncoderLayer per entry of `names`.
@@ -121,9 +123,11 @@ def run_shared_layers(layers: Sequence[EncoderLayer], names: Sequence[str], feat
       the transformed (feat_a, feat_b), [B, L, C] each. A cross layer computes both directions from
       that layer's inputs (not sequentially).
     """
+    b = feat_a.shape[0]
+    x = jnp.concatenate([feat_a, feat_b])
     for layer, name in zip(layers, names, strict=True):
         if name == "self":
-            feat_a, feat_b = layer(feat_a, feat_a), layer(feat_b, feat_b)
+            x = layer(x, x)
         elif name == "cross":
-            feat_a, feat_b = layer(feat_a, feat_b), layer(feat_b, feat_a)
-    return feat_a, feat_b
+            x = layer(x, jnp.concatenate([x[b:], x[:b]]))
+    return x[:b], x[b:]
