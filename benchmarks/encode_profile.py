@@ -72,7 +72,7 @@ def classify(hlo: str, times: dict[str, float]) -> list[dict]:
             continue
         name, shape, opcode, _, rest = m.groups()
         meta = re.search(r'op_name="([^"]+)"', rest)
-        where = re.sub(r"^jit\([^)]*\)/FSNet\.encode/", "", meta.group(1)) if meta else ""
+        where = re.sub(r"^jit\([^)]*\)/\w+\.encode/", "", meta.group(1)) if meta else ""
         inner = [opcode]
         called = re.search(r"calls=%([\w.\-]+)", rest)
         if called:
