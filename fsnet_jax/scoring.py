@@ -52,8 +52,13 @@ def _vector2(value: Any, name: str) -> np.ndarray:
     return arr
 
 
-# Hypotheses per group of the CPU head (`FSNet.head`'s group_size; BENCHMARKS.md, issue 13).
-_CPU_HEAD_GROUP = 8
+# Query rows per step of the CPU head's epipolar update (`FSNet.head`'s update_rows): with the
+# update's intermediates in cache, the head is faster in one batched regressor than in groups
+# of 8 hypotheses (BENCHMARKS.md, issue 13).
+_CPU_UPDATE_ROWS = 512
+# Hypotheses per host-kernel call (whole chunks): each query's score-map slab is read from
+# memory once for all of them (BENCHMARKS.md, issue 13).
+_HOST_KERNEL_HYPOTHESES = 64
 
 
 @functools.lru_cache(maxsize=16)
@@ -65,12 +70,21 @@ def _compiled_functions(model: FSNet):
     score = jax.jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo, method=FSNet.score))
     samples = jax.jit(lambda v, f, geo: model.apply(v, f, geo,
                                                     method=FSNet.hypothesis_samples))
-    # Only the host path calls `head`; groups of hypotheses are faster on the CPU, one batched
-    # program elsewhere (a host kernel forced on an accelerator).
-    group = _CPU_HEAD_GROUP if jax.default_backend() == "cpu" else None
-    head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok, group_size=group,
+    # Only the host path calls `head`; the update on tiles of query rows is faster on the CPU,
+    # one batched program elsewhere (a host kernel forced on an accelerator).
+    rows = _CPU_UPDATE_ROWS if jax.default_backend() == "cpu" else None
+    head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok, update_rows=rows,
                                                            method=FSNet.head))
     return encode, score, samples, head
+
+
+def _read_only(x: Any) -> np.ndarray:
+    """A read-only host view of x: numba compiles its kernel once per argument signature, and the
+    positions of one chunk (views of JAX arrays) are read-only, those of several concatenated not:
+    one signature saves a second compilation (tens of seconds) in the process."""
+    view = np.asarray(x).view()
+    view.setflags(write=False)
+    return view
 
 
 def _without_score_maps(pair: PairFeatures) -> PairFeatures:
@@ -197,31 +211,44 @@ class FSNetScorer:
 
     def _score_chunks_host(self, pair: PairFeatures, chunks: list[jnp.ndarray],
                            geometry: Geometry, steps: Iterable[int]) -> list[jnp.ndarray]:
-        # Host path, per chunk: sampling positions (jit) -> fused taps + attention kernel (numba,
-        # on the host arrays of the pair's score maps and values, no copies) -> epipolar update +
-        # regressor (jit). JAX dispatches asynchronously: the next chunk's positions are asked
-        # for before this chunk's head, so that the host kernel of chunk i + 1 (numba, GIL
-        # released) runs while XLA computes the head of chunk i (on another core when there is
-        # one); each chunk's numbers are the same as one at a time.
+        # Host path: sampling positions (jit, per chunk) -> fused taps + attention kernel (numba,
+        # on the host arrays of the pair's score maps and values, no copies), one call for
+        # several chunks (`_HOST_KERNEL_HYPOTHESES`) -> epipolar update + regressor (jit, per
+        # chunk). JAX dispatches asynchronously: the next kernel call's positions are asked for
+        # before this call's heads, so that the next host kernel (numba, GIL released) runs while
+        # XLA computes these heads (on another core when there is one); each chunk's numbers are
+        # the same as one at a time.
         slim = _without_score_maps(pair)
-        samples = self._samples(self.variables, chunks[0], geometry)
-        out = []
+        per_call = max(1, _HOST_KERNEL_HYPOTHESES // self.chunk_size)
+
+        def positions(first: int) -> list:
+            return [self._samples(self.variables, c, geometry)
+                    for c in chunks[first:first + per_call]]
+
+        pending, messages, out = positions(0), [], []
         for i in steps:
-            in_b, in_a, finite = samples
-            if i + 1 < len(chunks):
-                samples = self._samples(self.variables, chunks[i + 1], geometry)
-            msg_a, msg_b = self._host_messages(pair, in_b, in_a)
-            out.append(self._head(self.variables, slim, msg_a, msg_b, finite))
+            if i % per_call == 0:
+                samples = pending
+                if i + per_call < len(chunks):
+                    pending = positions(i + per_call)
+                msg_a, msg_b = self._host_messages(
+                    pair, *(np.concatenate([np.asarray(x[k]) for x in samples]) for k in (0, 1)))
+                ends = np.cumsum([len(x[2]) for x in samples])
+                messages = [(msg_a[e - n:e], msg_b[e - n:e], x[2])
+                            for e, n, x in zip(ends, np.diff(ends, prepend=0), samples,
+                                               strict=True)]
+            out.append(self._head(self.variables, slim, *messages[i % per_call]))
         return out
 
     def _host_messages(self, pair: PairFeatures, in_b: jnp.ndarray, in_a: jnp.ndarray
                        ) -> tuple[jnp.ndarray, jnp.ndarray]:
-        """The host kernel's attention messages [N, Q, C] of both directions of a chunk."""
+        """The host kernel's attention messages [N, Q, C] of both directions of N hypotheses
+        (positions [N, Q, D, 2] in B's and in A's map)."""
         s = self.model.map_size
         ab, ba = pair.ctx_ab, pair.ctx_ba
         msg_a, msg_b = epipolar_cpu_kernel.epipolar_attend_cpu(
-            (np.asarray(ab.scores), np.asarray(ab.values), np.asarray(in_b)),
-            (np.asarray(ba.scores), np.asarray(ba.values), np.asarray(in_a)), (s, s))
+            (np.asarray(ab.scores), np.asarray(ab.values), _read_only(in_b)),
+            (np.asarray(ba.scores), np.asarray(ba.values), _read_only(in_a)), (s, s))
         return jnp.asarray(msg_a), jnp.asarray(msg_b)
 
     def score_preprocessed(self, image_a: Any, image_b: Any, fundamentals: Any, disp_a: Any,

@@ -222,18 +222,22 @@ class FSNet(nn.Module):
             pair, taps.idx_ab, taps.w_ab, taps.idx_ba, taps.w_ba)
 
     def epipolar_outputs(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
-                         pair_axis: int | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
+                         pair_axis: int | None = None, update_rows: int | None = None
+                         ) -> tuple[jnp.ndarray, jnp.ndarray]:
         """Outputs of the epipolar cross-attention layer from its attention messages.
+
+        `update_rows` as in `head`.
 
         Returns:
           [N, g, g, C] for A's and B's query grids (g = map side / query_step).
         """
-        both = self._epipolar_outputs_stacked(pair, msg_a, msg_b, pair_axis)
+        both = self._epipolar_outputs_stacked(pair, msg_a, msg_b, pair_axis, update_rows)
         n = msg_a.shape[0]
         return both[:n], both[n:]
 
     def _epipolar_outputs_stacked(self, pair: PairFeatures, msg_a: jnp.ndarray,
-                                  msg_b: jnp.ndarray, pair_axis: int | None) -> jnp.ndarray:
+                                  msg_b: jnp.ndarray, pair_axis: int | None,
+                                  update_rows: int | None = None) -> jnp.ndarray:
         # Both directions in one update, [2N, g, g, C] with A's first: one matmul per step
         # instead of two, and the regressor's input without a concatenation (1.2x faster on the
         # CPU, BENCHMARKS.md issue 13; the same arithmetic per row).
@@ -242,15 +246,32 @@ class FSNet(nn.Module):
         ca, cb = pair.ctx_ab, pair.ctx_ba
         queries = jnp.stack([ca.queries, cb.queries]).astype(dt)
         query_mlp = jnp.stack([ca.query_mlp, cb.query_mlp])
-        if pair_axis is None:  # the pair's queries broadcast over the hypotheses
-            queries, query_mlp = queries[:, None], query_mlp[:, None]
-        out = epi.update(queries, jnp.stack([msg_a, msg_b]).astype(dt), query_mlp)
-        n, g = msg_a.shape[0], self.map_size // self.query_step
+        messages = jnp.stack([msg_a, msg_b]).astype(dt)
+        (n, q, c), g = msg_a.shape, self.map_size // self.query_step
+        rows = min(update_rows or q, q)
+        if update_rows is not None and pair_axis is None and q % rows == 0:
+            # The update is a chain of row-wise steps (matmuls, ReLU, LayerNorms): computed on
+            # `rows` queries of one hypothesis at a time, its [rows, 2C] intermediates stay in
+            # the CPU's cache instead of making a trip to memory per step.
+            t = q // rows
+            queries = queries.reshape(2, t, rows, c)
+            query_mlp = query_mlp.reshape(2, t, rows, -1)
+            messages = messages.reshape(2 * n * t, rows, c)
+
+            def tile(i: jnp.ndarray) -> jnp.ndarray:  # direction d, tile j of a hypothesis
+                d, j = i // (n * t), i % t
+                return epi.update(queries[d, j], messages[i], query_mlp[d, j])
+
+            out = jax.lax.map(tile, jnp.arange(2 * n * t))
+        else:
+            if pair_axis is None:  # the pair's queries broadcast over the hypotheses
+                queries, query_mlp = queries[:, None], query_mlp[:, None]
+            out = epi.update(queries, messages, query_mlp)
         return out.reshape(2 * n, g, g, self.d_model)
 
     def head(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
              finite: jnp.ndarray, train: bool = False, pair_axis: int | None = None,
-             group_size: int | None = None) -> jnp.ndarray:
+             group_size: int | None = None, update_rows: int | None = None) -> jnp.ndarray:
         """Epipolar layer update + pose-error regressor.
 
         Args:
@@ -259,9 +280,13 @@ class FSNet(nn.Module):
           finite: [N] bool; False rows come out NaN.
           group_size: evaluate the hypotheses in consecutive groups of this many, one group
             after the other (`jax.lax.map`), when it divides N (inference on one pair only:
-            `train` False, `pair_axis` None). Each hypothesis' arithmetic is the same; on the
-            CPU the smaller working set is faster (8 of a chunk of 16: 1.2x, BENCHMARKS.md); on
-            accelerators leave it None (one batched program).
+            `train` False, `pair_axis` None). Each hypothesis' arithmetic is the same; a smaller
+            working set (the CPU scorer used 8 of a chunk of 16 before `update_rows`, which makes
+            the whole chunk at once faster, BENCHMARKS.md); on accelerators leave it None.
+          update_rows: compute the epipolar layer's update on this many queries (at most all of
+            one hypothesis' queries) at a time (`jax.lax.map`, where it divides the number of
+            queries; `pair_axis` None): the same arithmetic per row, faster on the CPU
+            (BENCHMARKS.md, issue 13); on accelerators leave it None.
         Returns:
           [N, 2] float32 (translation error, rotation error), degrees.
         """
@@ -269,16 +294,18 @@ class FSNet(nn.Module):
         if (group_size is not None and 0 < group_size < n and n % group_size == 0
                 and not train and pair_axis is None):
             def one(args):
-                return self._head(pair, *args, train, pair_axis)
+                return self._head(pair, *args, train, pair_axis, update_rows)
 
             groups = jax.tree.map(lambda x: x.reshape(n // group_size, group_size, *x.shape[1:]),
                                   (msg_a, msg_b, finite))
             return jax.lax.map(one, groups).reshape(n, 2)
-        return self._head(pair, msg_a, msg_b, finite, train, pair_axis)
+        return self._head(pair, msg_a, msg_b, finite, train, pair_axis, update_rows)
 
     def _head(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
-              finite: jnp.ndarray, train: bool, pair_axis: int | None) -> jnp.ndarray:
-        err = self.rel_err(self._epipolar_outputs_stacked(pair, msg_a, msg_b, pair_axis), train)
+              finite: jnp.ndarray, train: bool, pair_axis: int | None,
+              update_rows: int | None = None) -> jnp.ndarray:
+        err = self.rel_err(
+            self._epipolar_outputs_stacked(pair, msg_a, msg_b, pair_axis, update_rows), train)
         return jnp.where(finite[:, None], err, jnp.nan)
 
     def score(self, pair: PairFeatures, fundamentals: jnp.ndarray, geometry: Geometry,
