@@ -429,6 +429,7 @@ def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools)
     from fsnet_jax.models.fsnet import FSNet
     from fsnet_jax.training.losses import resolve_loss
     from fsnet_jax.training.trainer import _step_compiler_options, _steps_key
+    from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS
 
     mesh = Mesh(np.array(jax.devices()), ("data",))
 
@@ -444,7 +445,7 @@ def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools)
                     dict(cpu_fast_compile=False)):
         assert key(**changed) != key(), changed
     assert key(**cosine) != key(**cosine, total_steps=60)
-    assert _step_compiler_options(train_config(pools)) == {"xla_backend_optimization_level": 0}
+    assert _step_compiler_options(train_config(pools)) == CPU_FAST_COMPILE_OPTIONS
     assert _step_compiler_options(train_config(pools, cpu_fast_compile=False)) is None
     config = train_config(pools)
     config.model.dtype = "bfloat16"
