@@ -295,17 +295,20 @@ class BatchIterator:
         return self.build.examples(batch)
 
     def _start(self):
-        per_worker = max(math.ceil(self.prefetch / max(self.workers, 1)), 1)
-        # grain's default read-ahead is 500 elements (here: whole batches) on 16 threads per
-        # process. In this process, those threads held the GIL against the trainer's first
-        # step: tracing the tiny test model's training step took 52 CPU s instead of 9. The
-        # read-ahead is `prefetch`, as documented: one thread here, or the worker's share.
-        read = grain.ReadOptions(num_threads=1 if self.workers == 0 else min(per_worker, 16),
-                                 prefetch_buffer_size=per_worker)
-        ds = self.dataset[self._next:].to_iter_dataset(read)
-        if self.workers > 0:
-            ds = ds.mp_prefetch(grain.MultiprocessingOptions(
-                num_workers=self.workers, per_worker_buffer_size=per_worker),
+        if self.workers == 0:
+            # grain's default read-ahead is 500 elements (here: whole batches) on 16 threads.
+            # In this process those threads held the GIL against the trainer's first step:
+            # tracing the tiny test model's training step took 52 CPU s instead of 9. Here the
+            # read-ahead is `prefetch` batches on one thread. (In worker processes the defaults
+            # are kept: their threads do not compete with the trainer, and their throughput
+            # was measured with them, BENCHMARKS.md issue 12.)
+            ds = self.dataset[self._next:].to_iter_dataset(
+                grain.ReadOptions(num_threads=1, prefetch_buffer_size=self.prefetch))
+        else:
+            ds = self.dataset[self._next:].to_iter_dataset().mp_prefetch(
+                grain.MultiprocessingOptions(
+                    num_workers=self.workers,
+                    per_worker_buffer_size=max(math.ceil(self.prefetch / self.workers), 1)),
                 worker_init_fn=initialize_worker)
         return iter(ds)
 
