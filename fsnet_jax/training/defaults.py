@@ -54,9 +54,10 @@ def base_config() -> ml_collections.ConfigDict:
     c.init_from = ""  # '' | official .pth | converted checkpoint dir | earlier training workdir
     c.tensorboard = True
     c.progress = True
-    # CPU only: compile the training and evaluation steps without LLVM's optimisation passes.
-    # The tiny test model's step compiled 2.4x faster (128 -> 53 s) and ran 1.5x slower (same
-    # losses to 5 digits): for smoke runs and tests of a few steps, not for real training.
+    # CPU only: compile the training and evaluation steps with `xla_options`' fast-compile
+    # options (no LLVM optimisation passes, the older loop emitters). The tiny test model's
+    # gradient compiled 5x faster (47.5 -> 8.9 CPU s) and ran 3x slower (0.18 -> 0.55 s): for
+    # smoke runs and tests of a few steps, not for real training.
     c.cpu_fast_compile = False
 
     c.model = official_model_config()

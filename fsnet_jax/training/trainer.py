@@ -296,7 +296,8 @@ def _optimizer_settings(config: ml_collections.ConfigDict) -> dict[str, Any]:
 
 def _step_compiler_options(config: ml_collections.ConfigDict) -> dict[str, Any] | None:
     """XLA options of the training and evaluation steps: `config.cpu_fast_compile` on the CPU
-    turns LLVM's optimisation passes off (faster to compile, slower to run); else defaults."""
+    gives `xla_options.CPU_FAST_COMPILE_OPTIONS` (faster to compile, slower to run); else
+    defaults."""
     if config.get("cpu_fast_compile") and jax.default_backend() == "cpu":
         return dict(CPU_FAST_COMPILE_OPTIONS)
     return None
