@@ -271,18 +271,13 @@ class FSNet(nn.Module):
 
     def head(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
              finite: jnp.ndarray, train: bool = False, pair_axis: int | None = None,
-             group_size: int | None = None, update_rows: int | None = None) -> jnp.ndarray:
+             update_rows: int | None = None) -> jnp.ndarray:
         """Epipolar layer update + pose-error regressor.
 
         Args:
           pair: as in `score`.
           msg_a, msg_b: [N, Q, C] attention messages.
           finite: [N] bool; False rows come out NaN.
-          group_size: evaluate the hypotheses in consecutive groups of this many, one group
-            after the other (`jax.lax.map`), when it divides N (inference on one pair only:
-            `train` False, `pair_axis` None). Each hypothesis' arithmetic is the same; a smaller
-            working set (the CPU scorer used 8 of a chunk of 16 before `update_rows`, which makes
-            the whole chunk at once faster, BENCHMARKS.md); on accelerators leave it None.
           update_rows: compute the epipolar layer's update on this many queries (at most all of
             one hypothesis' queries) at a time (`jax.lax.map`, where it divides the number of
             queries; `pair_axis` None): the same arithmetic per row, faster on the CPU
@@ -290,20 +285,6 @@ class FSNet(nn.Module):
         Returns:
           [N, 2] float32 (translation error, rotation error), degrees.
         """
-        n = msg_a.shape[0]
-        if (group_size is not None and 0 < group_size < n and n % group_size == 0
-                and not train and pair_axis is None):
-            def one(args):
-                return self._head(pair, *args, train, pair_axis, update_rows)
-
-            groups = jax.tree.map(lambda x: x.reshape(n // group_size, group_size, *x.shape[1:]),
-                                  (msg_a, msg_b, finite))
-            return jax.lax.map(one, groups).reshape(n, 2)
-        return self._head(pair, msg_a, msg_b, finite, train, pair_axis, update_rows)
-
-    def _head(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
-              finite: jnp.ndarray, train: bool, pair_axis: int | None,
-              update_rows: int | None = None) -> jnp.ndarray:
         err = self.rel_err(
             self._epipolar_outputs_stacked(pair, msg_a, msg_b, pair_axis, update_rows), train)
         return jnp.where(finite[:, None], err, jnp.nan)
