@@ -16,7 +16,9 @@ between them measurement by measurement (so a change in the machine's speed hits
 reports for each side the best of `--repeats` timings of: encode, per hypothesis at each N, and
 the candidate-filter cost of a pair (encode + 20 hypotheses), the ratios REV / working tree
 (> 1: the working tree is faster) and each side's largest deviation from the official outputs.
-Runs unchanged on CPU and GPU (the host kernel is used on CPU only, with --kernel auto).
+Each ratio also comes as the median and range of the repeats' paired ratios (the two sides of a
+repeat run back to back): a range wider than the gain being claimed means the run cannot settle
+it. Runs unchanged on CPU and GPU (the host kernel is used on CPU only, with --kernel auto).
 """
 
 from __future__ import annotations
@@ -281,23 +283,29 @@ def _compare(args) -> dict:
                 sides[name].ready()
             ops = [("encode", 0), *[("score", n) for n in args.sizes],
                    ("filter", FILTER_HYPOTHESES)]
-            best = {name: {op: float("inf") for op in ops} for name in sides}
+            times = {name: {op: [] for op in ops} for name in sides}
             for rep in range(repeats):
                 for op in ops:
                     order = ("baseline", "current") if rep % 2 == 0 else ("current", "baseline")
                     for name in order:
-                        best[name][op] = min(best[name][op], sides[name].ask(*op))
+                        times[name][op].append(sides[name].ask(*op))
                 print(f"repeat {rep + 1}/{repeats} done", file=sys.stderr, flush=True)
         finally:
             for side in sides.values():
                 side.close()
 
     def row(op):
-        b, c = best["baseline"][op], best["current"][op]
+        b, c = min(times["baseline"][op]), min(times["current"][op])
         n = op[1] if op[0] == "score" else 1
         unit = 1000.0 / n
+        # The two sides of one repeat ran back to back, so their ratio sees the same machine
+        # speed; the spread of these paired ratios shows how far this run can be trusted.
+        paired = [tb / tc for tb, tc in zip(times["baseline"][op], times["current"][op],
+                                            strict=True)]
         return {"baseline_ms": round(b * unit, 3), "current_ms": round(c * unit, 3),
-                "speedup": round(b / c, 3)}
+                "speedup": round(b / c, 3),
+                "speedup_paired_median": round(float(np.median(paired)), 3),
+                "speedup_paired_range": [round(min(paired), 3), round(max(paired), 3)]}
 
     results = {"encode": row(("encode", 0))}
     for n in args.sizes:
@@ -314,7 +322,9 @@ def _compare(args) -> dict:
                     "max_abs_diff_vs_official": sides["current"].hello[
                         "max_abs_diff_vs_official"]},
         "settings": {"weights": args.weights, "chunk_size": args.chunk_size,
-                     "repeats": repeats, "timing": "best of repeats, sides alternated",
+                     "repeats": repeats,
+                     "timing": "best of repeats, sides alternated; speedup = best / best, "
+                               "speedup_paired_* over the repeats' back-to-back pairs",
                      "units": "ms (per hypothesis for per_hypothesis_*, per pair otherwise)"},
         "results": results,
         "load_average": os.getloadavg(),
