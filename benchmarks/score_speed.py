@@ -261,6 +261,22 @@ def extracted_revision(rev: str) -> Iterator[Path]:
         yield Path(tmp)
 
 
+def speedup_row(baseline_seconds: list[float], current_seconds: list[float], per: int = 1
+                ) -> dict:
+    """One measurement's comparison from its repeats (seconds, repeat i of both sides run back to
+    back): each side's best in ms per `per` items, the ratio of the bests (> 1: current faster),
+    and the median and range of the repeats' paired ratios."""
+    b, c = min(baseline_seconds), min(current_seconds)
+    unit = 1000.0 / per
+    # The two sides of one repeat ran back to back, so their ratio sees the same machine speed;
+    # the spread of these paired ratios shows how far this run can be trusted.
+    paired = [tb / tc for tb, tc in zip(baseline_seconds, current_seconds, strict=True)]
+    return {"baseline_ms": round(b * unit, 3), "current_ms": round(c * unit, 3),
+            "speedup": round(b / c, 3),
+            "speedup_paired_median": round(float(np.median(paired)), 3),
+            "speedup_paired_range": [round(min(paired), 3), round(max(paired), 3)]}
+
+
 def _compare(args) -> dict:
     # SIGTERM (e.g. `timeout`) unwinds like Ctrl-C, so the workers are stopped and the extracted
     # tree is removed.
@@ -295,17 +311,8 @@ def _compare(args) -> dict:
                 side.close()
 
     def row(op):
-        b, c = min(times["baseline"][op]), min(times["current"][op])
-        n = op[1] if op[0] == "score" else 1
-        unit = 1000.0 / n
-        # The two sides of one repeat ran back to back, so their ratio sees the same machine
-        # speed; the spread of these paired ratios shows how far this run can be trusted.
-        paired = [tb / tc for tb, tc in zip(times["baseline"][op], times["current"][op],
-                                            strict=True)]
-        return {"baseline_ms": round(b * unit, 3), "current_ms": round(c * unit, 3),
-                "speedup": round(b / c, 3),
-                "speedup_paired_median": round(float(np.median(paired)), 3),
-                "speedup_paired_range": [round(min(paired), 3), round(max(paired), 3)]}
+        return speedup_row(times["baseline"][op], times["current"][op],
+                           op[1] if op[0] == "score" else 1)
 
     results = {"encode": row(("encode", 0))}
     for n in args.sizes:

@@ -1,0 +1,34 @@
+"""benchmarks/score_speed.py --compare: how one measurement's repeats become its ratios
+(BENCHMARKS.md's issue-13 tables read them)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "score_speed.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("score_speed", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_speedup_row_pairs_repeats_back_to_back(bench):
+    # Repeat 2 ran at a slow moment for both sides: the bests come from different repeats, the
+    # paired ratios each from one repeat.
+    row = bench.speedup_row([2.0, 8.0, 3.0], [1.0, 8.0, 1.5], per=4)
+    assert row["baseline_ms"] == 500.0 and row["current_ms"] == 250.0  # per item
+    assert row["speedup"] == 2.0
+    assert row["speedup_paired_median"] == 2.0
+    assert row["speedup_paired_range"] == [1.0, 2.0]
+
+
+def test_speedup_row_needs_as_many_repeats_on_both_sides(bench):
+    with pytest.raises(ValueError):
+        bench.speedup_row([1.0, 2.0], [1.0])
