@@ -269,7 +269,26 @@ def test_non_finite_loss_stops_with_last_good_checkpoint(pools, tmp_path):
     assert all(np.isfinite(x).all() for x in jax.tree.leaves(restored["params"]))
 
 
-def test_pipeline_is_deterministic_across_workers_and_restores(pools):
+class _MarkingBuild:
+    """A batch builder that also leaves a file per batch built, in whichever process builds it
+    (picklable, for grain's worker processes)."""
+
+    def __init__(self, build, folder):
+        self.build, self.folder = build, str(folder)
+
+    def __call__(self, index):
+        Path(self.folder, f"{os.getpid()}_{index}").touch()
+        return self.build(index)
+
+
+def test_pipeline_is_deterministic_across_workers_and_restores(pools, tmp_path):
+    """Also: worker processes build only a few batches ahead of the consumer. (With grain's
+    default read-ahead, 500 batches per worker on 16 threads, they had built 150 within 2 s of the
+    first batch: tens of GB at the paper's batch size.)"""
+    import time
+
+    import grain
+
     from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
 
     entries, _ = list_pools([str(pools)], min_hypotheses=2)
@@ -278,6 +297,9 @@ def test_pipeline_is_deterministic_across_workers_and_restores(pools):
     inline = BatchIterator(entries, workers=0, **kw)
     batches = [next(inline) for _ in range(3)]
     workers = BatchIterator(entries, workers=2, prefetch=2, **kw)
+    marks = tmp_path / "built"
+    marks.mkdir()
+    workers.dataset = grain.MapDataset.range(2**62).map(_MarkingBuild(workers.build, marks))
     try:
         for expected in batches:
             got = next(workers)
@@ -285,6 +307,10 @@ def test_pipeline_is_deterministic_across_workers_and_restores(pools):
                 np.testing.assert_array_equal(got[k], expected[k])
         state = workers.state()
         assert state == {"next_batch": 3}
+        time.sleep(2.0)  # what an unbounded read-ahead would build meanwhile
+        # Measured: each worker holds 2 x its share of `prefetch` (here 1) + 3 batches ahead.
+        n_built = len(list(marks.iterdir()))
+        assert n_built <= 3 + 2 * (2 * 1 + 3), n_built
     finally:
         workers.close()
     again = BatchIterator(entries, workers=0, **kw)

@@ -243,7 +243,9 @@ class BatchIterator:
       loss: the training loss (RE1 needs hypotheses with a finite RE1).
       bin_edges: pose-error bin edges, degrees.
       workers: grain worker processes; 0 builds batches in this process (tests, debugging).
-      prefetch: batches in flight ahead of the consumer (spread over the workers).
+      prefetch: batches built ahead of the consumer: in this process at most `prefetch`; with
+        workers, each keeps its share of them queued (about 2 x ceil(prefetch / workers) + 3
+        batches per worker, measured with grain 0.2.19).
       shard: this process' shard (`grain.sharding.ShardOptions`); None = `ShardByJaxProcess`.
       start_batch: the first batch to hand out (from a checkpoint's `state()`).
       hypotheses_per_pair: k hypotheses drawn per pair (`bin_sampler.draw_hypotheses`); with
@@ -295,20 +297,24 @@ class BatchIterator:
         return self.build.examples(batch)
 
     def _start(self):
+        # grain's default read-ahead is 500 elements (here: whole local batches, 88 MB each at
+        # the paper's 56 pairs of 256 x 256) on 16 threads, in this process and in each worker
+        # alike: a worker built 400 batches ahead of a consumer that had taken one (BENCHMARKS.md
+        # issue 12), tens of GB at the paper's size. In this process those threads also held the
+        # GIL against the trainer's first step (tracing the tiny test model's training step took
+        # 52 CPU s instead of 9). So every reader builds one batch at a time and at most
+        # `prefetch` batches are built ahead of the consumer: in this process `prefetch`; with
+        # workers, each holds its share of them (grain's per-worker buffer) plus the one it is
+        # building.
         if self.workers == 0:
-            # grain's default read-ahead is 500 elements (here: whole batches) on 16 threads.
-            # In this process those threads held the GIL against the trainer's first step:
-            # tracing the tiny test model's training step took 52 CPU s instead of 9. Here the
-            # read-ahead is `prefetch` batches on one thread. (In worker processes the defaults
-            # are kept: their threads do not compete with the trainer, and their throughput
-            # was measured with them, BENCHMARKS.md issue 12.)
             ds = self.dataset[self._next:].to_iter_dataset(
                 grain.ReadOptions(num_threads=1, prefetch_buffer_size=self.prefetch))
         else:
-            ds = self.dataset[self._next:].to_iter_dataset().mp_prefetch(
-                grain.MultiprocessingOptions(
-                    num_workers=self.workers,
-                    per_worker_buffer_size=max(math.ceil(self.prefetch / self.workers), 1)),
+            share = max(math.ceil(self.prefetch / self.workers), 1)
+            ds = self.dataset[self._next:].to_iter_dataset(
+                grain.ReadOptions(num_threads=1, prefetch_buffer_size=1)).mp_prefetch(
+                grain.MultiprocessingOptions(num_workers=self.workers,
+                                             per_worker_buffer_size=share),
                 worker_init_fn=initialize_worker)
         return iter(ds)
 
