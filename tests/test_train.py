@@ -283,8 +283,8 @@ class _MarkingBuild:
 
 def test_pipeline_is_deterministic_across_workers_and_restores(pools, tmp_path):
     """Also: worker processes build only a few batches ahead of the consumer. (With grain's
-    default read-ahead, 500 batches per worker on 16 threads, they had built 150 within 2 s of the
-    first batch: tens of GB at the paper's batch size.)"""
+    default read-ahead, 500 batches per worker on 16 threads, they had built over 100 within 2 s of
+    the third batch: tens of GB at the paper's batch size.)"""
     import time
 
     import grain

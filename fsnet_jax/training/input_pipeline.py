@@ -302,10 +302,10 @@ class BatchIterator:
         # alike: a worker built 400 batches ahead of a consumer that had taken one (BENCHMARKS.md
         # issue 12), tens of GB at the paper's size. In this process those threads also held the
         # GIL against the trainer's first step (tracing the tiny test model's training step took
-        # 52 CPU s instead of 9). So every reader builds one batch at a time and at most
-        # `prefetch` batches are built ahead of the consumer: in this process `prefetch`; with
-        # workers, each holds its share of them (grain's per-worker buffer) plus the one it is
-        # building.
+        # 52 CPU s instead of 9). So every reader builds one batch at a time, a bounded number
+        # ahead of the consumer: in this process `prefetch`; with workers, each holds
+        # 2 x its share of `prefetch` + 3 (measured with grain 0.2.19: its per-worker buffer,
+        # the read-ahead of one and the batches in transit).
         if self.workers == 0:
             ds = self.dataset[self._next:].to_iter_dataset(
                 grain.ReadOptions(num_threads=1, prefetch_buffer_size=self.prefetch))
