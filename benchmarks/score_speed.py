@@ -36,6 +36,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -262,10 +263,10 @@ def extracted_revision(rev: str) -> Iterator[Path]:
 
 
 def speedup_row(baseline_seconds: list[float], current_seconds: list[float], per: int = 1
-                ) -> dict:
+                ) -> dict[str, Any]:
     """One measurement's comparison from its repeats (seconds, repeat i of both sides run back to
     back): each side's best in ms per `per` items, the ratio of the bests (> 1: current faster),
-    and the median and range of the repeats' paired ratios."""
+    the median and range of the repeats' paired ratios, and the raw timings (seconds per call)."""
     b, c = min(baseline_seconds), min(current_seconds)
     unit = 1000.0 / per
     # The two sides of one repeat ran back to back, so their ratio sees the same machine speed;
@@ -274,7 +275,9 @@ def speedup_row(baseline_seconds: list[float], current_seconds: list[float], per
     return {"baseline_ms": round(b * unit, 3), "current_ms": round(c * unit, 3),
             "speedup": round(b / c, 3),
             "speedup_paired_median": round(float(np.median(paired)), 3),
-            "speedup_paired_range": [round(min(paired), 3), round(max(paired), 3)]}
+            "speedup_paired_range": [round(min(paired), 3), round(max(paired), 3)],
+            "baseline_s": [round(t, 6) for t in baseline_seconds],
+            "current_s": [round(t, 6) for t in current_seconds]}
 
 
 def _compare(args) -> dict:

@@ -10,10 +10,12 @@ a run moves to a subprocess only where it needs a process boundary (SIGKILL)."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -285,8 +287,6 @@ def test_pipeline_is_deterministic_across_workers_and_restores(pools, tmp_path):
     """Also: worker processes build only a few batches ahead of the consumer. (With grain's
     default read-ahead, 500 batches per worker on 16 threads, they had built over 100 within 2 s of
     the third batch: tens of GB at the paper's batch size.)"""
-    import time
-
     import grain
 
     from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
@@ -308,17 +308,16 @@ def test_pipeline_is_deterministic_across_workers_and_restores(pools, tmp_path):
         state = workers.state()
         assert state == {"next_batch": 3}
         time.sleep(2.0)  # what an unbounded read-ahead would build meanwhile
-        # Measured: each worker holds 2 x its share of `prefetch` (here 1) + 3 batches ahead.
+        # At most 2 s + 3 batches ahead per worker, s its share of `prefetch` (see `_start`).
+        share = math.ceil(workers.prefetch / workers.workers)
         n_built = len(list(marks.iterdir()))
-        assert n_built <= 3 + 2 * (2 * 1 + 3), n_built
+        assert n_built <= 3 + workers.workers * (2 * share + 3), n_built
     finally:
         workers.close()
     again = BatchIterator(entries, workers=0, **kw)
     again.restore({"next_batch": 2})
     np.testing.assert_array_equal(next(again)["fundamental"], batches[2]["fundamental"])
     # Two processes of a multi-host run each build half of every global batch.
-    import grain
-
     halves = [BatchIterator(entries, workers=0, shard=grain.sharding.ShardOptions(i, 2), **kw)
               for i in range(2)]
     joined = np.concatenate([next(h)["err_t"] for h in halves])

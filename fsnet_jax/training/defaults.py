@@ -77,8 +77,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.perturbed_fraction = 0.0
     c.data.perturbed_max_rotation = 15.0
     c.data.perturbed_max_translation = 30.0
-    c.data.workers = 4  # input worker processes (0 = in the training process)
-    c.data.prefetch = 4  # batches in flight
+    c.data.workers = 4  # input worker processes (0 = in the training process; ~1 core each)
+    c.data.prefetch = 4  # batches ahead, spread over the workers (see input_pipeline.BatchIterator)
     c.data.max_val_pairs = 1000  # validation pairs (the first ones of the val pools' indices)
     c.data.val_loss_batches = 4  # batches of held-out examples for the validation loss
     c.data.val_chunk_size = 50  # hypotheses per scoring call in validation

@@ -244,8 +244,8 @@ class BatchIterator:
       bin_edges: pose-error bin edges, degrees.
       workers: grain worker processes; 0 builds batches in this process (tests, debugging).
       prefetch: batches built ahead of the consumer: in this process at most `prefetch`; with
-        workers, each keeps its share of them queued (about 2 x ceil(prefetch / workers) + 3
-        batches per worker, measured with grain 0.2.19).
+        workers, each keeps its share s = ceil(prefetch / workers) queued, at most 2 s + 3
+        batches per worker in all (grain 0.2.19; see `_start`).
       shard: this process' shard (`grain.sharding.ShardOptions`); None = `ShardByJaxProcess`.
       start_batch: the first batch to hand out (from a checkpoint's `state()`).
       hypotheses_per_pair: k hypotheses drawn per pair (`bin_sampler.draw_hypotheses`); with
@@ -299,13 +299,15 @@ class BatchIterator:
     def _start(self):
         # grain's default read-ahead is 500 elements (here: whole local batches, 88 MB each at
         # the paper's 56 pairs of 256 x 256) on 16 threads, in this process and in each worker
-        # alike: a worker built 400 batches ahead of a consumer that had taken one (BENCHMARKS.md
-        # issue 12), tens of GB at the paper's size. In this process those threads also held the
-        # GIL against the trainer's first step (tracing the tiny test model's training step took
-        # 52 CPU s instead of 9). So every reader builds one batch at a time, a bounded number
-        # ahead of the consumer: in this process `prefetch`; with workers, each holds
-        # 2 x its share of `prefetch` + 3 (measured with grain 0.2.19: its per-worker buffer,
-        # the read-ahead of one and the batches in transit).
+        # alike: two workers had built 408 batches 10 s after the consumer took its first
+        # (BENCHMARKS.md issue 12), tens of GB at the paper's size. In this process those threads
+        # also held the GIL against the trainer's first step (tracing the tiny test model's
+        # training step took 52 CPU s instead of 9). So every reader builds one batch at a time,
+        # a bounded number ahead of the consumer: in this process `prefetch`; with workers, each
+        # holds at most 2 s + 3 with s = ceil(prefetch / workers) (grain 0.2.19: s in the queue
+        # from the worker, s in this process' reader thread's queue, and one each held by that
+        # thread, by the worker's main loop and by its read-ahead thread). A worker then uses
+        # about one core: set `workers` near the number of cores to spare.
         if self.workers == 0:
             ds = self.dataset[self._next:].to_iter_dataset(
                 grain.ReadOptions(num_threads=1, prefetch_buffer_size=self.prefetch))
