@@ -308,15 +308,12 @@ class BatchIterator:
         # from the worker, s in this process' reader thread's queue, and one each held by that
         # thread, by the worker's main loop and by its read-ahead thread). A worker then uses
         # about one core: set `workers` near the number of cores to spare.
-        if self.workers == 0:
-            ds = self.dataset[self._next:].to_iter_dataset(
-                grain.ReadOptions(num_threads=1, prefetch_buffer_size=self.prefetch))
-        else:
-            share = max(math.ceil(self.prefetch / self.workers), 1)
-            ds = self.dataset[self._next:].to_iter_dataset(
-                grain.ReadOptions(num_threads=1, prefetch_buffer_size=1)).mp_prefetch(
-                grain.MultiprocessingOptions(num_workers=self.workers,
-                                             per_worker_buffer_size=share),
+        ds = self.dataset[self._next:].to_iter_dataset(grain.ReadOptions(
+            num_threads=1, prefetch_buffer_size=self.prefetch if self.workers == 0 else 1))
+        if self.workers > 0:
+            ds = ds.mp_prefetch(grain.MultiprocessingOptions(
+                num_workers=self.workers,
+                per_worker_buffer_size=max(math.ceil(self.prefetch / self.workers), 1)),
                 worker_init_fn=initialize_worker)
         return iter(ds)
 
