@@ -22,6 +22,7 @@ from fsnet_jax.models import epipolar_cpu_kernel
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures
 from fsnet_jax.preprocessing import preprocess
 from fsnet_jax.selection import best_index, predicted_max_error
+from fsnet_jax.xla_options import scoring_cpu_options
 
 
 class BestHypothesis(NamedTuple):
@@ -65,16 +66,19 @@ _HOST_KERNEL_HYPOTHESES = 64
 def _compiled_functions(model: FSNet):
     """The jitted phases of `model`, shared by every scorer of the same architecture (so a second
     scorer in the same process reuses the compiled code)."""
-    encode = jax.jit(lambda v, a, b: jax.tree.map(
+    cpu = jax.default_backend() == "cpu"
+    # On the CPU, the library for dots and convolutions that measured faster on this kind of CPU
+    # (`xla_options.cpu_library_options`).
+    jit = functools.partial(jax.jit, compiler_options=scoring_cpu_options() if cpu else None)
+    encode = jit(lambda v, a, b: jax.tree.map(
         lambda x: x[0], model.apply(v, a, b, method=FSNet.encode)))
-    score = jax.jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo, method=FSNet.score))
-    samples = jax.jit(lambda v, f, geo: model.apply(v, f, geo,
-                                                    method=FSNet.hypothesis_samples))
+    score = jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo, method=FSNet.score))
+    samples = jit(lambda v, f, geo: model.apply(v, f, geo, method=FSNet.hypothesis_samples))
     # Only the host path calls `head`; the update on tiles of query rows is faster on the CPU,
     # one batched program elsewhere (a host kernel forced on an accelerator).
-    rows = _CPU_UPDATE_ROWS if jax.default_backend() == "cpu" else None
-    head = jax.jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok, update_rows=rows,
-                                                           method=FSNet.head))
+    rows = _CPU_UPDATE_ROWS if cpu else None
+    head = jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok, update_rows=rows,
+                                                       method=FSNet.head))
     return encode, score, samples, head
 
 

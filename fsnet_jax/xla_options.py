@@ -14,11 +14,16 @@ Measured on the tests' tiny model (2-core CPU, one process, no compilation cache
 
 Both change only how the same operations are compiled; outputs move by float32 ulps (the
 gradient's loss above: 0.041341737 against 0.041341733).
+
+`cpu_library_options` chooses the library for the scoring programs' dots and convolutions:
+YNNPACK (XLA's default in jax 0.10) or XLA's own Eigen kernels, by the CPU (BENCHMARKS.md,
+issue 13, "Session 11").
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import os
+from collections.abc import Iterable, Mapping
 
 CPU_FAST_COMPILE_OPTIONS: dict[str, int | bool] = {
     "xla_backend_optimization_level": 0,
@@ -41,3 +46,59 @@ def with_xla_flags(current: str, options: Mapping[str, int | bool]) -> str:
     present = {entry.split("=", 1)[0] for entry in current.split()}
     extra = [flag for flag in as_xla_flags(options) if flag.split("=", 1)[0] not in present]
     return " ".join([*current.split(), *extra])
+
+
+# XLA's CPU dots and convolutions go to YNNPACK by default (jax 0.10); with this option they are
+# XLA's own (Eigen) kernels. The same operations, summed in another order: FSNet's outputs move
+# by about 6e-5 degrees. Measured on FSNet's scoring programs, alternated in one process
+# (BENCHMARKS.md, issue 13, "Session 11"): on a 2-core AMD EPYC (Zen 3, AVX2, no AVX-512) the
+# pair's encode 1.23x and the per-hypothesis head 1.38x faster without YNNPACK; on a 2-core Intel
+# Xeon (Skylake-SP, AVX-512) no consistent difference for the encode (0.97-1.10x over three
+# runs, session 9) and the head's update slower without it (session 3).
+CPU_WITHOUT_YNNPACK: dict[str, int | bool | str] = {"xla_cpu_experimental_ynn_fusion_type": ""}
+
+YNNPACK_ENV = "FSNET_JAX_YNNPACK"
+
+
+def cpu_flags(cpuinfo: str = "/proc/cpuinfo") -> frozenset[str] | None:
+    """The CPU's feature flags ('avx2', 'avx512f', ...) from Linux's cpuinfo; None where that
+    file is absent or has no flags line (another OS, a restricted container)."""
+    try:
+        with open(cpuinfo) as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return frozenset(line.split(":", 1)[1].split())
+    except OSError:
+        return None
+    return None
+
+
+def cpu_library_options(flags: Iterable[str] | None, xla_flags: str = "",
+                        choice: str = "auto") -> dict[str, int | bool | str]:
+    """Per-program compiler options for the CPU scoring programs: {} (YNNPACK, XLA's default)
+    or `CPU_WITHOUT_YNNPACK`.
+
+    Args:
+      flags: the CPU's feature flags (`cpu_flags()`); None if unknown.
+      xla_flags: the process' XLA_FLAGS; if it already sets the YNNPACK option, that choice
+        stands and nothing is added.
+      choice: 'auto' (without YNNPACK on x86 CPUs with AVX2 but no AVX-512, where it measured
+        slower; XLA's default elsewhere), 'on' (XLA's default) or 'off'. `FSNET_JAX_YNNPACK`
+        sets it for `FSNetScorer`.
+    """
+    if choice not in ("auto", "on", "off"):
+        raise ValueError(f"{YNNPACK_ENV} must be 'auto', 'on' or 'off', got {choice!r}")
+    name = next(iter(CPU_WITHOUT_YNNPACK))
+    if any(entry.split("=", 1)[0] == f"--{name}" for entry in xla_flags.split()):
+        return {}
+    if choice == "auto":
+        flags = frozenset(flags or ())
+        choice = "off" if "avx2" in flags and "avx512f" not in flags else "on"
+    return dict(CPU_WITHOUT_YNNPACK) if choice == "off" else {}
+
+
+def scoring_cpu_options() -> dict[str, int | bool | str]:
+    """`cpu_library_options` for this machine and process (CPU flags, XLA_FLAGS and
+    FSNET_JAX_YNNPACK)."""
+    return cpu_library_options(cpu_flags(), os.environ.get("XLA_FLAGS", ""),
+                               os.environ.get(YNNPACK_ENV, "auto"))

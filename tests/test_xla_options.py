@@ -1,10 +1,25 @@
-"""The fast-compile options as XLA_FLAGS: the same settings, appended once, the caller's first."""
+"""XLA options: the fast-compile options as XLA_FLAGS (the same settings, appended once, the
+caller's first), and the CPU library choice of the scoring programs."""
 
 from __future__ import annotations
 
 import os
 
-from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS, as_xla_flags, with_xla_flags
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from fsnet_testing import random_variables, tiny_config
+
+from fsnet_jax import scoring
+from fsnet_jax.xla_options import (
+    CPU_FAST_COMPILE_OPTIONS,
+    CPU_WITHOUT_YNNPACK,
+    as_xla_flags,
+    cpu_flags,
+    cpu_library_options,
+    with_xla_flags,
+)
 
 
 def test_flags_spell_the_options():
@@ -30,3 +45,39 @@ def test_the_suite_compiles_with_them():
         return
     flags = os.environ["XLA_FLAGS"].split()
     assert all(flag in flags for flag in as_xla_flags(CPU_FAST_COMPILE_OPTIONS)), flags
+
+
+def test_cpu_library_choice_follows_the_cpu_and_respects_the_caller(tmp_path):
+    avx2 = {"fma", "avx2"}
+    assert cpu_library_options(avx2) == CPU_WITHOUT_YNNPACK  # measured faster without it
+    assert cpu_library_options(avx2 | {"avx512f"}) == {}  # XLA's default kept
+    assert cpu_library_options(None) == {}  # unknown CPU: XLA's default
+    assert cpu_library_options(avx2 | {"avx512f"}, choice="off") == CPU_WITHOUT_YNNPACK
+    assert cpu_library_options(avx2, choice="on") == {}
+    # The caller's own XLA_FLAGS setting stands, whatever it is.
+    assert cpu_library_options(avx2, "--xla_cpu_experimental_ynn_fusion_type=x --other=1") == {}
+    with pytest.raises(ValueError, match="FSNET_JAX_YNNPACK"):
+        cpu_library_options(avx2, choice="yes")
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse avx2 fma\nbugs\t\t: none\n")
+    assert cpu_flags(str(info)) == frozenset({"fpu", "sse", "avx2", "fma"})
+    info.write_text("processor\t: 0\n")
+    assert cpu_flags(str(info)) is None
+    assert cpu_flags(str(tmp_path / "missing")) is None
+
+
+def test_the_scorer_compiles_with_the_chosen_options(monkeypatch):
+    """The scoring programs get `scoring_cpu_options()`: an option XLA does not know fails
+    their compilation; and XLA knows the YNNPACK option's name."""
+    assert float(jax.jit(lambda x: x + 1, compiler_options=dict(CPU_WITHOUT_YNNPACK))(
+        jnp.zeros(()))) == 1.0
+    config = tiny_config()
+    image = np.zeros((1, config.image_size, config.image_size, 3), np.float32)
+    monkeypatch.setattr(scoring, "scoring_cpu_options", lambda: {"xla_no_such_option": 1})
+    scoring._compiled_functions.cache_clear()
+    try:
+        scorer = scoring.FSNetScorer(config, random_variables(config, seed=0))
+        with pytest.raises(Exception, match="xla_no_such_option"):
+            scorer.encode(image, image)
+    finally:
+        scoring._compiled_functions.cache_clear()  # later tests compile with the real options
