@@ -76,3 +76,27 @@ def test_no_hypotheses_give_empty_messages():
     empty = ab[:2] + (none,)
     msg_ab, msg_ba = kernel.epipolar_attend_cpu(empty, empty, MAP_HW)
     assert msg_ab.shape == msg_ba.shape == (0, 3, 6)
+
+
+def test_every_head_gets_the_messages_it_gets_alone_across_head_masks():
+    # The value loop visits a sample's heads with nonzero softmax weights through 64-bit masks:
+    # 70 heads span two masks (the second partly filled). Each head's channels depend only on
+    # that head's scores and values, so they must be bitwise those of the head on its own (one
+    # head: one bit). The scores' spread (see _direction) makes some weights exactly 0.
+    rng = np.random.default_rng(3)
+    nh, hd = 70, 2
+    ab = _direction(rng, 3, 2, 9, nh, nh * hd)
+    ba = _direction(rng, 3, 2, 9, nh, nh * hd)
+    msg_ab, msg_ba = kernel.epipolar_attend_cpu(ab, ba, MAP_HW)
+    assert np.isfinite(msg_ab).all() and np.isfinite(msg_ba).all()
+
+    def one_head(direction, h):
+        scores, values, pos = direction
+        values = np.ascontiguousarray(values[:, h * hd:(h + 1) * hd])
+        values.setflags(write=False)  # as _direction's: the same compiled signature
+        return np.ascontiguousarray(scores[..., h:h + 1]), values, pos
+
+    for h in (0, 1, 62, 63, 64, 69):
+        alone_ab, alone_ba = kernel.epipolar_attend_cpu(one_head(ab, h), one_head(ba, h), MAP_HW)
+        np.testing.assert_array_equal(alone_ab, msg_ab[..., h * hd:(h + 1) * hd])
+        np.testing.assert_array_equal(alone_ba, msg_ba[..., h * hd:(h + 1) * hd])

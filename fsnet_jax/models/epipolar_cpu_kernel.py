@@ -16,8 +16,23 @@ import numpy as np
 
 try:
     import numba
+    from llvmlite import ir
+    from numba.extending import intrinsic
 except ImportError:  # pragma: no cover - numba is a dependency; keep the module importable
     numba = None
+
+
+if numba is not None:
+    @intrinsic
+    def _count_trailing_zeros(typingctx, x):  # pragma: no cover
+        # x: uint64, nonzero -> the index of its lowest set bit (LLVM's cttz: one instruction).
+        sig = numba.types.int64(numba.types.uint64)
+
+        def codegen(context, builder, signature, args):
+            fn = builder.module.declare_intrinsic("llvm.cttz", [ir.IntType(64), ir.IntType(1)])
+            return builder.call(fn, [args[0], ir.Constant(ir.IntType(1), 1)])
+
+        return sig, codegen
 
 
 # float32 exp(y) for y <= 0 as Cephes' expf (range reduction by ln 2 in two parts, a degree-5
@@ -154,18 +169,32 @@ def _attend_tile(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, b
         acc = out[b0 + b, q]
         for k in range(acc.shape[0]):
             acc[k] = 0.0
+        # Most softmax weights are exactly 0 (on the fixture 27 of a query's 45 x 8 (sample,
+        # head) weights are not, and 49 of its ~800 in-map (tap, head) products): a test per
+        # (tap, head) was mostly mispredicted branches. A bit mask of a sample's nonzero heads,
+        # visited bit by bit, skips them (1.4x the kernel, BENCHMARKS.md issue 13, session 11).
+        # Each output channel still sums its terms in (sample, tap) order: the same bits.
         for d in range(nd):
             wgt = lg[d, b]
-            for t in range(4):
-                wt = bt_w[d, t]
-                if wt != 0.0:
-                    r = bt_idx[d, t]
-                    for h in range(nh):
-                        c = wgt[h] * wt
-                        if c != 0.0:
-                            o = h * hd
-                            for k in range(hd):
-                                acc[o + k] += c * values[r, o + k]
+            for h0 in range(0, nh, 64):
+                mask = np.uint64(0)
+                for h in range(h0, min(h0 + 64, nh)):
+                    mask |= np.uint64(wgt[h] != 0.0) << np.uint64(h - h0)
+                if mask == 0:
+                    continue
+                for t in range(4):
+                    wt = bt_w[d, t]
+                    if wt != 0.0:
+                        r = bt_idx[d, t]
+                        left = mask
+                        while left != 0:
+                            h = h0 + _count_trailing_zeros(left)
+                            left &= left - np.uint64(1)
+                            c = wgt[h] * wt
+                            if c != 0.0:
+                                o = h * hd
+                                for k in range(hd):
+                                    acc[o + k] += c * values[r, o + k]
 
 
 def _attend_official(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
