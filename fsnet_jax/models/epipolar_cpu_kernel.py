@@ -22,15 +22,102 @@ except ImportError:  # pragma: no cover - numba is a dependency; keep the module
     numba = None
 
 
-if numba is not None:
+# Vector primitives for the kernel's hot loops, as numba intrinsics that emit LLVM vector IR:
+# LLVM leaves loops of 8 or 16 float32 iterations scalar (too short for its vectoriser), and numba
+# has no SIMD types. Each lane computes what the scalar loop computed, one multiply-add per step as
+# its contracted FMAs, so the results are the same bits (tests/test_epipolar_cpu_kernel.py pins
+# the 8-head path to the general one). Written for the official 8 heads x 16 channels.
+if numba is not None:  # pragma: no cover - compiled into the kernel
+    _V8 = ir.VectorType(ir.FloatType(), 8)
+    _I64 = ir.IntType(64)
+
+    def _float32_array(ty, ndim: int) -> bool:
+        return (isinstance(ty, numba.types.Array) and ty.ndim == ndim and ty.layout == "C"
+                and ty.dtype == numba.types.float32)
+
+    def _fma8(builder, a, b, c):
+        # llvm.fmuladd, as numba's contracted `acc += a * b` is: fused where the CPU has FMA.
+        fn = builder.module.declare_intrinsic("llvm.fmuladd.v8f32",
+                                              fnty=ir.FunctionType(_V8, [_V8] * 3))
+        return builder.call(fn, [a, b, c])
+
+    def _splat8(builder, x):
+        undef = ir.Constant(_V8, ir.Undefined)
+        lane0 = builder.insert_element(undef, x, ir.Constant(ir.IntType(32), 0))
+        return builder.shuffle_vector(lane0, undef,
+                                      ir.Constant(ir.VectorType(ir.IntType(32), 8), [0] * 8))
+
+    def _element_pointer(context, builder, aryty, ary, row, col):
+        # float* to ary[row, col] of a C-contiguous 2-D float32 array (int64 row and column).
+        arr = context.make_array(aryty)(context, builder, ary)
+        row_bytes = builder.mul(row, builder.extract_value(arr.strides, 0))
+        start = builder.gep(builder.bitcast(arr.data, ir.IntType(8).as_pointer()), [row_bytes])
+        return builder.gep(builder.bitcast(start, ir.FloatType().as_pointer()), [col])
+
+    def _as_vector(builder, pointer):
+        return builder.bitcast(pointer, _V8.as_pointer())
+
     @intrinsic
-    def _count_trailing_zeros(typingctx, x):  # pragma: no cover
+    def _count_trailing_zeros(typingctx, x):
         # x: uint64, nonzero -> the index of its lowest set bit (LLVM's cttz: one instruction).
         sig = numba.types.int64(numba.types.uint64)
 
         def codegen(context, builder, signature, args):
-            fn = builder.module.declare_intrinsic("llvm.cttz", [ir.IntType(64), ir.IntType(1)])
+            fn = builder.module.declare_intrinsic("llvm.cttz", [_I64, ir.IntType(1)])
             return builder.call(fn, [args[0], ir.Constant(ir.IntType(1), 1)])
+
+        return sig, codegen
+
+    @intrinsic
+    def _tap_logits_8(typingctx, slab, r0, r1, r2, r3, w0, w1, w2, w3, out, offset):
+        # out[offset:offset + 8] = (((0 + w0 slab[r0]) + w1 slab[r1]) + w2 slab[r2]) + w3 slab[r3]
+        # over a row of 8 heads: 4 vector FMAs. slab [P, 8], out 1-D, both float32.
+        if not (_float32_array(slab, 2) and _float32_array(out, 1)):
+            return None
+        sig = numba.types.void(slab, r0, r1, r2, r3, w0, w1, w2, w3, out, offset)
+
+        def codegen(context, builder, signature, args):
+            def arg(k, ty):
+                return context.cast(builder, args[k], signature.args[k], ty)
+
+            acc = ir.Constant(_V8, [0.0] * 8)
+            for k in range(4):
+                row = _element_pointer(context, builder, signature.args[0], args[0],
+                                       arg(1 + k, numba.types.int64), ir.Constant(_I64, 0))
+                acc = _fma8(builder, _splat8(builder, arg(5 + k, numba.types.float32)),
+                            builder.load(_as_vector(builder, row), align=4), acc)
+            dest = context.make_array(signature.args[9])(context, builder, args[9])
+            target = builder.gep(dest.data, [arg(10, numba.types.int64)])
+            builder.store(acc, _as_vector(builder, target), align=4)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    @intrinsic
+    def _add_scaled_16(typingctx, acc, offset, c, values, row):
+        # acc[offset:offset + 16] += c * values[row, offset:offset + 16]: 2 vector FMAs.
+        # acc 1-D, values [P, C], both float32.
+        if not (_float32_array(acc, 1) and _float32_array(values, 2)):
+            return None
+        sig = numba.types.void(acc, offset, c, values, row)
+
+        def codegen(context, builder, signature, args):
+            def arg(k, ty):
+                return context.cast(builder, args[k], signature.args[k], ty)
+
+            off = arg(1, numba.types.int64)
+            scale = _splat8(builder, arg(2, numba.types.float32))
+            src = _element_pointer(context, builder, signature.args[3], args[3],
+                                   arg(4, numba.types.int64), off)
+            dest = builder.gep(context.make_array(signature.args[0])(context, builder,
+                                                                     args[0]).data, [off])
+            for half in (0, 8):
+                step = [ir.Constant(_I64, half)]
+                vals = builder.load(_as_vector(builder, builder.gep(src, step)), align=4)
+                target = _as_vector(builder, builder.gep(dest, step))
+                builder.store(_fma8(builder, scale, vals, builder.load(target, align=4)),
+                              target, align=4)
+            return context.get_dummy_value()
 
         return sig, codegen
 
@@ -110,9 +197,10 @@ def _taps(pos, tidx, tw, map_h, map_w):  # pragma: no cover
 
 
 def _attend_tile(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
-                 map_w, nh, hd):  # pragma: no cover
+                 map_w, nh, hd, rows_of_8):  # pragma: no cover
     # One query q, hypotheses b0 .. b0 + nbt - 1: slab [P, H] the query's score map, values
-    # [P, C], pos [B, Q, D, 2], out [B, Q, C]; nh = H heads of hd = C / H channels each. Scratch:
+    # [P, C], pos [B, Q, D, 2], out [B, Q, C]; nh = H heads of hd = C / H channels each
+    # (rows_of_8: nh is 8 and the logits are computed 8 heads at once). Scratch:
     # tidx, tw [BT, D, 4]; lbuf and bits [D * BT * H] (the logits of the tile, [D, nbt, H] in
     # their first D * nbt * H entries); mx, ssum [BT * H].
     # The softmax runs over the tile's (hypothesis, head) columns at once: per sample d a
@@ -140,13 +228,16 @@ def _attend_tile(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, b
             w1 = bt_w[d, 1]
             w2 = bt_w[d, 2]
             w3 = bt_w[d, 3]
-            for h in range(nh):
-                acc = np.float32(0.0)
-                acc += w0 * slab[r0, h]
-                acc += w1 * slab[r1, h]
-                acc += w2 * slab[r2, h]
-                acc += w3 * slab[r3, h]
-                lrow[h] = acc
+            if rows_of_8:
+                _tap_logits_8(slab, r0, r1, r2, r3, w0, w1, w2, w3, flat, (d * nbt + b) * 8)
+            else:
+                for h in range(nh):
+                    acc = np.float32(0.0)
+                    acc += w0 * slab[r0, h]
+                    acc += w1 * slab[r1, h]
+                    acc += w2 * slab[r2, h]
+                    acc += w3 * slab[r3, h]
+                    lrow[h] = acc
     for j in range(w):
         mx[j] = rows[0, j]
         ssum[j] = 0.0
@@ -193,8 +284,11 @@ def _attend_tile(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, b
                             c = wgt[h] * wt
                             if c != 0.0:
                                 o = h * hd
-                                for k in range(hd):
-                                    acc[o + k] += c * values[r, o + k]
+                                if rows_of_8 and hd == 16:
+                                    _add_scaled_16(acc, o, c, values, r)
+                                else:
+                                    for k in range(hd):
+                                        acc[o + k] += c * values[r, o + k]
 
 
 def _attend_official(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
@@ -202,14 +296,14 @@ def _attend_official(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssu
     # The official model's 8 heads x 16 channels as constants (the tile inlined): the head and
     # channel loops then unroll into whole-vector operations (1.2x the kernel, BENCHMARKS.md).
     _attend_inline(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
-                   map_w, 8, 16)
+                   map_w, 8, 16, True)
 
 
 def _attend_any(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
                 map_w):  # pragma: no cover
     nh = slab.shape[1]
     _attend_inline(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
-                   map_w, nh, values.shape[1] // nh)
+                   map_w, nh, values.shape[1] // nh, False)
 
 
 def _attend_dispatch(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
