@@ -22,7 +22,7 @@ from fsnet_jax.models import epipolar_cpu_kernel
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures
 from fsnet_jax.preprocessing import preprocess
 from fsnet_jax.selection import best_index, predicted_max_error
-from fsnet_jax.xla_options import scoring_cpu_options
+from fsnet_jax.xla_options import CPU_WITHOUT_YNNPACK, scoring_cpu_options
 
 
 class BestHypothesis(NamedTuple):
@@ -55,8 +55,10 @@ def _vector2(value: Any, name: str) -> np.ndarray:
 
 # Query rows per step of the CPU head's epipolar update (`FSNet.head`'s update_rows): with the
 # update's intermediates in cache, the head is faster in one batched regressor than in groups
-# of 8 hypotheses (BENCHMARKS.md, issue 13).
+# of 8 hypotheses (BENCHMARKS.md, issue 13). 512 with YNNPACK's matmuls (AVX-512 Xeon); with
+# XLA's own, a whole direction of a hypothesis at the official size (1.04x, AMD EPYC, session 11).
 _CPU_UPDATE_ROWS = 512
+_CPU_UPDATE_ROWS_WITHOUT_YNNPACK = 1024
 # Hypotheses per host-kernel call (whole chunks): each query's score-map slab is read from
 # memory once for all of them (BENCHMARKS.md, issue 13).
 _HOST_KERNEL_HYPOTHESES = 64
@@ -69,14 +71,18 @@ def _compiled_functions(model: FSNet):
     cpu = jax.default_backend() == "cpu"
     # On the CPU, the library for dots and convolutions that measured faster on this kind of CPU
     # (`xla_options.cpu_library_options`).
-    jit = functools.partial(jax.jit, compiler_options=scoring_cpu_options() if cpu else None)
+    options = scoring_cpu_options() if cpu else None
+    jit = functools.partial(jax.jit, compiler_options=options)
     encode = jit(lambda v, a, b: jax.tree.map(
         lambda x: x[0], model.apply(v, a, b, method=FSNet.encode)))
     score = jit(lambda v, pair, f, geo: model.apply(v, pair, f, geo, method=FSNet.score))
     samples = jit(lambda v, f, geo: model.apply(v, f, geo, method=FSNet.hypothesis_samples))
     # Only the host path calls `head`; the update on tiles of query rows is faster on the CPU,
     # one batched program elsewhere (a host kernel forced on an accelerator).
-    rows = _CPU_UPDATE_ROWS if cpu else None
+    rows = None
+    if cpu:
+        rows = (_CPU_UPDATE_ROWS_WITHOUT_YNNPACK if options == CPU_WITHOUT_YNNPACK
+                else _CPU_UPDATE_ROWS)
     head = jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok, update_rows=rows,
                                                        method=FSNet.head))
     return encode, score, samples, head
@@ -245,15 +251,15 @@ class FSNetScorer:
         return out
 
     def _host_messages(self, pair: PairFeatures, in_b: jnp.ndarray, in_a: jnp.ndarray
-                       ) -> tuple[jnp.ndarray, jnp.ndarray]:
+                       ) -> tuple[np.ndarray, np.ndarray]:
         """The host kernel's attention messages [N, Q, C] of both directions of N hypotheses
-        (positions [N, Q, D, 2] in B's and in A's map)."""
+        (positions [N, Q, D, 2] in B's and in A's map), as host arrays: each chunk's slice is
+        copied into JAX once, by its head's call (slicing JAX arrays would copy it twice)."""
         s = self.model.map_size
         ab, ba = pair.ctx_ab, pair.ctx_ba
-        msg_a, msg_b = epipolar_cpu_kernel.epipolar_attend_cpu(
+        return epipolar_cpu_kernel.epipolar_attend_cpu(
             (np.asarray(ab.scores), np.asarray(ab.values), _read_only(in_b)),
             (np.asarray(ba.scores), np.asarray(ba.values), _read_only(in_a)), (s, s))
-        return jnp.asarray(msg_a), jnp.asarray(msg_b)
 
     def score_preprocessed(self, image_a: Any, image_b: Any, fundamentals: Any, disp_a: Any,
                            scale_a: Any, disp_b: Any, scale_b: Any, progress: bool = False
