@@ -25,6 +25,8 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable, Mapping
 
+from fsnet_jax.errors import InputError
+
 CPU_FAST_COMPILE_OPTIONS: dict[str, int | bool] = {
     "xla_backend_optimization_level": 0,
     "xla_cpu_use_fusion_emitters": False,
@@ -87,7 +89,7 @@ def cpu_library_options(flags: Iterable[str] | None, xla_flags: str = "",
         sets it for `FSNetScorer`.
     """
     if choice not in ("auto", "on", "off"):
-        raise ValueError(f"{YNNPACK_ENV} must be 'auto', 'on' or 'off', got {choice!r}")
+        raise InputError(f"{YNNPACK_ENV} must be 'auto', 'on' or 'off', got {choice!r}")
     name = next(iter(CPU_WITHOUT_YNNPACK))
     if any(entry.split("=", 1)[0] == f"--{name}" for entry in xla_flags.split()):
         return {}
