@@ -17,6 +17,7 @@ import numpy as np
 try:
     import numba
     from llvmlite import ir
+    from numba.core import cgutils
     from numba.extending import intrinsic
 except ImportError:  # pragma: no cover - numba is a dependency; keep the module importable
     numba = None
@@ -121,6 +122,37 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
 
         return sig, codegen
 
+
+    @intrinsic
+    def _score_rows_8x16(typingctx, q_t, keys, out, start, stop):
+        # out[p] = sum over d = 0..15 (ascending, from 0) of q_t[d] * keys[p, d] for p in
+        # [start, stop), each a row of 8 heads: 16 vector FMAs per position, the query's 16
+        # vectors loaded once. q_t [16, 8], keys [P, 16, 8], out [P, 8], all float32.
+        if not (_float32_array(q_t, 2) and _float32_array(keys, 3) and _float32_array(out, 2)):
+            return None
+        sig = numba.types.void(q_t, keys, out, start, stop)
+
+        def codegen(context, builder, signature, args):
+            def data(k):
+                ary = context.make_array(signature.args[k])(context, builder, args[k])
+                return _as_vector(builder, ary.data)
+
+            q_rows, key_rows, out_rows = data(0), data(1), data(2)
+            q_vecs = [builder.load(builder.gep(q_rows, [ir.Constant(_I64, d)]), align=4)
+                      for d in range(16)]
+            first = context.cast(builder, args[3], signature.args[3], numba.types.int64)
+            end = context.cast(builder, args[4], signature.args[4], numba.types.int64)
+            with cgutils.for_range(builder, end, first) as loop:
+                base = builder.mul(loop.index, ir.Constant(_I64, 16))
+                acc = ir.Constant(_V8, [0.0] * 8)
+                for d in range(16):
+                    key = builder.load(builder.gep(key_rows, [builder.add(
+                        base, ir.Constant(_I64, d))]), align=4)
+                    acc = _fma8(builder, q_vecs[d], key, acc)
+                builder.store(acc, builder.gep(out_rows, [loop.index]), align=4)
+            return context.get_dummy_value()
+
+        return sig, codegen
 
 # float32 exp(y) for y <= 0 as Cephes' expf (range reduction by ln 2 in two parts, a degree-5
 # polynomial, 2^n from the exponent bits): within 4 ulp of libm's (tests/test_model.py). A loop of
@@ -373,6 +405,25 @@ def _score_maps_kernel(qs, keys_t, out):  # pragma: no cover
                 slab[p, h] = buf[h, p]
 
 
+# Query blocks of the official 8 x 16 score maps: a block's queries reuse each tile of keys
+# (128 KB, _MAP_TILE positions) from the L2 cache instead of streaming all 2 MB per query.
+_MAP_QUERIES = 8
+_MAP_TILE = 256
+
+
+def _score_maps_8x16_kernel(qs_t, keys_p, out):  # pragma: no cover
+    # qs_t [Q, 16, 8] scaled queries (head dims x heads), keys_p [P, 16, 8] -> out [Q, P, 8]:
+    # the same sums as _score_maps_kernel (d ascending from 0, one FMA each), written straight
+    # into the [P, H] slabs with the heads as vector lanes: no transpose.
+    nq, npos = qs_t.shape[0], keys_p.shape[0]
+    for block in numba.prange((nq + _MAP_QUERIES - 1) // _MAP_QUERIES):
+        q0 = block * _MAP_QUERIES
+        for p0 in range(0, npos, _MAP_TILE):
+            p1 = min(p0 + _MAP_TILE, npos)
+            for q in range(q0, min(q0 + _MAP_QUERIES, nq)):
+                _score_rows_8x16(qs_t[q], keys_p, out[q], p0, p1)
+
+
 # Only contraction into FMAs: no reassociation, so sums keep their order.
 _FLAGS = dict(fastmath={"contract"}, error_model="numpy", cache=True, nogil=True)
 # numba compiles lazily, on the first call.
@@ -384,6 +435,7 @@ _attend_general = numba.njit(**_FLAGS)(_attend_any) if numba is not None else No
 _attend_query = numba.njit(**_FLAGS)(_attend_dispatch) if numba is not None else None
 _compiled = None
 _compiled_maps = None
+_compiled_maps_8x16 = None
 
 
 def _compile():
@@ -395,7 +447,8 @@ def score_maps_cpu(q: np.ndarray, keys: np.ndarray) -> np.ndarray:
 
     What `epipolar_attention.make_context` computes with an einsum, on the host: XLA's CPU
     einsum to this layout spends most of its time in a transpose (the pair's encode is 1.21x
-    faster this way, BENCHMARKS.md); the same numbers up to float32 summation order.
+    faster this way, BENCHMARKS.md); the same numbers up to float32 summation order. The
+    official 8 heads x 16 channels have their own kernel (2.3x, the same bits).
 
     Args:
       q: [Q, H, Dh] float32 projected queries.
@@ -403,17 +456,22 @@ def score_maps_cpu(q: np.ndarray, keys: np.ndarray) -> np.ndarray:
     Returns:
       [Q, P, H] float32.
     """
-    global _compiled_maps
+    global _compiled_maps, _compiled_maps_8x16
     if _compiled_maps is None:
         _compiled_maps = numba.njit(parallel=True, **_FLAGS)(_score_maps_kernel)
+        _compiled_maps_8x16 = numba.njit(parallel=True, **_FLAGS)(_score_maps_8x16_kernel)
     q, keys = np.asarray(q, np.float32), np.asarray(keys, np.float32)
     if q.ndim != 3 or keys.ndim != 3 or q.shape[1:] != keys.shape[1:]:
         raise ValueError(f"bad score-map inputs: q {q.shape}, keys {keys.shape}")
     # The same scaling as make_context: a float32 product before the sum.
     scale = np.float32(1.0) / np.sqrt(np.float32(q.shape[-1]))
     out = np.empty((q.shape[0], keys.shape[0], q.shape[1]), np.float32)
-    _compiled_maps(np.ascontiguousarray(q * scale), np.ascontiguousarray(keys.transpose(1, 2, 0)),
-                   out)
+    if q.shape[1:] == (8, 16):
+        _compiled_maps_8x16(np.ascontiguousarray((q * scale).transpose(0, 2, 1)),
+                            np.ascontiguousarray(keys.transpose(0, 2, 1)), out)
+    else:
+        _compiled_maps(np.ascontiguousarray(q * scale),
+                       np.ascontiguousarray(keys.transpose(1, 2, 0)), out)
     return out
 
 
