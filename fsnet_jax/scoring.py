@@ -56,12 +56,20 @@ def _vector2(value: Any, name: str) -> np.ndarray:
 # Query rows per step of the CPU head's epipolar update (`FSNet.head`'s update_rows): with the
 # update's intermediates in cache, the head is faster in one batched regressor than in groups
 # of 8 hypotheses (BENCHMARKS.md, issue 13). 512 with YNNPACK's matmuls (AVX-512 Xeon); with
-# XLA's own, a whole direction of a hypothesis at the official size (1.04x, AMD EPYC, session 11).
+# XLA's own, a whole direction of a hypothesis at the official size (1.04x, AMD EPYC, session 11),
+# where the scorer chose them (`scoring_cpu_options`; an XLA_FLAGS choice keeps 512).
 _CPU_UPDATE_ROWS = 512
 _CPU_UPDATE_ROWS_WITHOUT_YNNPACK = 1024
 # Hypotheses per host-kernel call (whole chunks): each query's score-map slab is read from
 # memory once for all of them (BENCHMARKS.md, issue 13).
 _HOST_KERNEL_HYPOTHESES = 64
+
+
+def cpu_update_rows(options: dict[str, Any]) -> int:
+    """Query rows per step of the CPU head's epipolar update for the scoring programs'
+    compiler `options` (`xla_options.scoring_cpu_options`)."""
+    return (_CPU_UPDATE_ROWS_WITHOUT_YNNPACK if options == CPU_WITHOUT_YNNPACK
+            else _CPU_UPDATE_ROWS)
 
 
 @functools.lru_cache(maxsize=16)
@@ -79,10 +87,7 @@ def _compiled_functions(model: FSNet):
     samples = jit(lambda v, f, geo: model.apply(v, f, geo, method=FSNet.hypothesis_samples))
     # Only the host path calls `head`; the update on tiles of query rows is faster on the CPU,
     # one batched program elsewhere (a host kernel forced on an accelerator).
-    rows = None
-    if cpu:
-        rows = (_CPU_UPDATE_ROWS_WITHOUT_YNNPACK if options == CPU_WITHOUT_YNNPACK
-                else _CPU_UPDATE_ROWS)
+    rows = cpu_update_rows(options) if cpu else None
     head = jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok, update_rows=rows,
                                                        method=FSNet.head))
     return encode, score, samples, head
@@ -250,7 +255,7 @@ class FSNetScorer:
             out.append(self._head(self.variables, slim, *messages[i % per_call]))
         return out
 
-    def _host_messages(self, pair: PairFeatures, in_b: jnp.ndarray, in_a: jnp.ndarray
+    def _host_messages(self, pair: PairFeatures, in_b: np.ndarray, in_a: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray]:
         """The host kernel's attention messages [N, Q, C] of both directions of N hypotheses
         (positions [N, Q, D, 2] in B's and in A's map), as host arrays: each chunk's slice is

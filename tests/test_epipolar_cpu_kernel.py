@@ -98,6 +98,7 @@ def test_every_head_gets_the_messages_it_gets_alone_across_head_masks():
 
     for h in (0, 1, 62, 63, 64, 69):
         alone_ab, alone_ba = kernel.epipolar_attend_cpu(one_head(ab, h), one_head(ba, h), MAP_HW)
+        assert np.any(alone_ab != 0) and np.any(alone_ba != 0)
         np.testing.assert_array_equal(alone_ab, msg_ab[..., h * hd:(h + 1) * hd])
         np.testing.assert_array_equal(alone_ba, msg_ba[..., h * hd:(h + 1) * hd])
 
@@ -116,3 +117,13 @@ def test_official_score_maps_match_the_general_kernel():
                           np.ascontiguousarray(keys.transpose(1, 2, 0)), want)
     assert got.shape == (11, 300, 8) and np.isfinite(got).all()
     np.testing.assert_array_equal(got, want)
+
+
+def test_inconsistent_shapes_are_refused():
+    # The compiled kernel does no bounds checks, so shapes that disagree must not reach it.
+    rng = np.random.default_rng(5)
+    scores, values, pos = _direction(rng, 2, 3, 9, 2, 6)
+    for bad in ((scores, values[:-1], pos), (scores[:-1], values, pos),
+                (scores, values[:, :5], pos), (scores, values, pos[:, :, :0])):
+        with pytest.raises(ValueError, match="bad kernel inputs"):
+            kernel.epipolar_attend_cpu(bad, bad, MAP_HW)

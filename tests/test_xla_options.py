@@ -12,12 +12,14 @@ import pytest
 from fsnet_testing import random_variables, tiny_config
 
 from fsnet_jax import scoring
+from fsnet_jax.models.fsnet import FSNet
 from fsnet_jax.xla_options import (
     CPU_FAST_COMPILE_OPTIONS,
     CPU_WITHOUT_YNNPACK,
     as_xla_flags,
     cpu_flags,
     cpu_library_options,
+    scoring_cpu_options,
     with_xla_flags,
 )
 
@@ -54,8 +56,10 @@ def test_cpu_library_choice_follows_the_cpu_and_respects_the_caller(tmp_path):
     assert cpu_library_options(None) == {}  # unknown CPU: XLA's default
     assert cpu_library_options(avx2 | {"avx512f"}, choice="off") == CPU_WITHOUT_YNNPACK
     assert cpu_library_options(avx2, choice="on") == {}
-    # The caller's own XLA_FLAGS setting stands, whatever it is.
+    # The caller's own XLA_FLAGS setting stands, whatever it is; other flags change nothing.
     assert cpu_library_options(avx2, "--xla_cpu_experimental_ynn_fusion_type=x --other=1") == {}
+    assert cpu_library_options(avx2, "--other=1 --xla_cpu_experimental_ynn_fusion") == (
+        CPU_WITHOUT_YNNPACK)
     with pytest.raises(ValueError, match="FSNET_JAX_YNNPACK"):
         cpu_library_options(avx2, choice="yes")
     info = tmp_path / "cpuinfo"
@@ -66,18 +70,32 @@ def test_cpu_library_choice_follows_the_cpu_and_respects_the_caller(tmp_path):
     assert cpu_flags(str(tmp_path / "missing")) is None
 
 
+def test_the_environment_sets_the_choice(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "")
+    monkeypatch.setenv("FSNET_JAX_YNNPACK", "off")
+    assert scoring_cpu_options() == CPU_WITHOUT_YNNPACK
+    monkeypatch.setenv("FSNET_JAX_YNNPACK", "on")
+    assert scoring_cpu_options() == {}
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=")
+    monkeypatch.setenv("FSNET_JAX_YNNPACK", "off")
+    assert scoring_cpu_options() == {}  # XLA_FLAGS already says it
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the options apply on the CPU only")
 def test_the_scorer_compiles_with_the_chosen_options(monkeypatch):
     """The scoring programs get `scoring_cpu_options()`: an option XLA does not know fails
-    their compilation; and XLA knows the YNNPACK option's name."""
+    their compilation, and XLA knows the YNNPACK option's name. Without YNNPACK the CPU head's
+    update runs on 1024-row tiles."""
     assert float(jax.jit(lambda x: x + 1, compiler_options=dict(CPU_WITHOUT_YNNPACK))(
         jnp.zeros(()))) == 1.0
     config = tiny_config()
     image = np.zeros((1, config.image_size, config.image_size, 3), np.float32)
+    model = FSNet.from_config(config, score_maps=False)
+    # The uncached builder, so that the process' cached programs stay as they are.
+    build = scoring._compiled_functions.__wrapped__
     monkeypatch.setattr(scoring, "scoring_cpu_options", lambda: {"xla_no_such_option": 1})
-    scoring._compiled_functions.cache_clear()
-    try:
-        scorer = scoring.FSNetScorer(config, random_variables(config, seed=0))
-        with pytest.raises(Exception, match="xla_no_such_option"):
-            scorer.encode(image, image)
-    finally:
-        scoring._compiled_functions.cache_clear()  # later tests compile with the real options
+    encode = build(model)[0]
+    with pytest.raises(Exception, match="xla_no_such_option"):
+        encode(random_variables(config, seed=0), image, image)
+    assert scoring.cpu_update_rows({}) == 512
+    assert scoring.cpu_update_rows(CPU_WITHOUT_YNNPACK) == 1024

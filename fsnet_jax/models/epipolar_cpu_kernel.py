@@ -122,7 +122,6 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
 
         return sig, codegen
 
-
     @intrinsic
     def _score_rows_8x16(typingctx, q_t, keys, out, start, stop):
         # out[p] = sum over d = 0..15 (ascending, from 0) of q_t[d] * keys[p, d] for p in
@@ -153,6 +152,7 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
             return context.get_dummy_value()
 
         return sig, codegen
+
 
 # float32 exp(y) for y <= 0 as Cephes' expf (range reduction by ln 2 in two parts, a degree-5
 # polynomial, 2^n from the exponent bits): within 4 ulp of libm's (tests/test_model.py). A loop of
@@ -229,10 +229,10 @@ def _taps(pos, tidx, tw, map_h, map_w):  # pragma: no cover
 
 
 def _attend_tile(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, bits, map_h,
-                 map_w, nh, hd, rows_of_8):  # pragma: no cover
+                 map_w, nh, hd, official):  # pragma: no cover
     # One query q, hypotheses b0 .. b0 + nbt - 1: slab [P, H] the query's score map, values
     # [P, C], pos [B, Q, D, 2], out [B, Q, C]; nh = H heads of hd = C / H channels each
-    # (rows_of_8: nh is 8 and the logits are computed 8 heads at once). Scratch:
+    # (official: nh = 8 and hd = 16, whose logits and value updates are vector FMAs). Scratch:
     # tidx, tw [BT, D, 4]; lbuf and bits [D * BT * H] (the logits of the tile, [D, nbt, H] in
     # their first D * nbt * H entries); mx, ssum [BT * H].
     # The softmax runs over the tile's (hypothesis, head) columns at once: per sample d a
@@ -260,7 +260,7 @@ def _attend_tile(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, b
             w1 = bt_w[d, 1]
             w2 = bt_w[d, 2]
             w3 = bt_w[d, 3]
-            if rows_of_8:
+            if official:
                 _tap_logits_8(slab, r0, r1, r2, r3, w0, w1, w2, w3, flat, (d * nbt + b) * 8)
             else:
                 for h in range(nh):
@@ -303,20 +303,20 @@ def _attend_tile(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, b
                 mask = np.uint64(0)
                 for h in range(h0, min(h0 + 64, nh)):
                     mask |= np.uint64(wgt[h] != 0.0) << np.uint64(h - h0)
-                if mask == 0:
+                if mask == np.uint64(0):
                     continue
                 for t in range(4):
                     wt = bt_w[d, t]
                     if wt != 0.0:
                         r = bt_idx[d, t]
                         left = mask
-                        while left != 0:
+                        while left != np.uint64(0):
                             h = h0 + _count_trailing_zeros(left)
                             left &= left - np.uint64(1)
                             c = wgt[h] * wt
                             if c != 0.0:
                                 o = h * hd
-                                if rows_of_8 and hd == 16:
+                                if official:
                                     _add_scaled_16(acc, o, c, values, r)
                                 else:
                                     for k in range(hd):
@@ -434,8 +434,11 @@ _attend_8x16 = numba.njit(**_FLAGS)(_attend_official) if numba is not None else 
 _attend_general = numba.njit(**_FLAGS)(_attend_any) if numba is not None else None
 _attend_query = numba.njit(**_FLAGS)(_attend_dispatch) if numba is not None else None
 _compiled = None
-_compiled_maps = None
-_compiled_maps_8x16 = None
+# numba compiles these on their first call (parallel, so not inlined into another function).
+_compiled_maps = (numba.njit(parallel=True, **_FLAGS)(_score_maps_kernel)
+                  if numba is not None else None)
+_compiled_maps_8x16 = (numba.njit(parallel=True, **_FLAGS)(_score_maps_8x16_kernel)
+                       if numba is not None else None)
 
 
 def _compile():
@@ -456,10 +459,6 @@ def score_maps_cpu(q: np.ndarray, keys: np.ndarray) -> np.ndarray:
     Returns:
       [Q, P, H] float32.
     """
-    global _compiled_maps, _compiled_maps_8x16
-    if _compiled_maps is None:
-        _compiled_maps = numba.njit(parallel=True, **_FLAGS)(_score_maps_kernel)
-        _compiled_maps_8x16 = numba.njit(parallel=True, **_FLAGS)(_score_maps_8x16_kernel)
     q, keys = np.asarray(q, np.float32), np.asarray(keys, np.float32)
     if q.ndim != 3 or keys.ndim != 3 or q.shape[1:] != keys.shape[1:]:
         raise ValueError(f"bad score-map inputs: q {q.shape}, keys {keys.shape}")
@@ -497,10 +496,14 @@ def epipolar_attend_cpu(ab: tuple[np.ndarray, ...], ba: tuple[np.ndarray, ...],
         _compiled = _compile()
     args, outs = [], []
     for scores, values, pos in (ab, ba):
+        # The compiled code does no bounds checks: shapes that disagree would read out of bounds.
         if (scores.ndim != 3 or values.ndim != 2 or pos.ndim != 4 or pos.shape[-1] != 2
-                or scores.shape[1] != map_hw[0] * map_hw[1]):
-            raise ValueError(f"bad kernel inputs: scores {scores.shape}, values {values.shape}, "
-                             f"positions {pos.shape}, map {map_hw}")
+                or scores.shape[1] != map_hw[0] * map_hw[1] or values.shape[0] != scores.shape[1]
+                or scores.shape[0] != pos.shape[1] or scores.shape[2] < 1
+                or values.shape[1] % scores.shape[2] or pos.shape[2] < 1):
+            raise ValueError(f"bad kernel inputs: scores {scores.shape} (expected [Q, P, H]), "
+                             f"values {values.shape} ([P, H * head_dim]), positions {pos.shape} "
+                             f"([B, Q, D >= 1, 2]), map {map_hw} (P = H * W)")
         args += [np.ascontiguousarray(scores, np.float32), np.ascontiguousarray(values, np.float32),
                  np.ascontiguousarray(pos, np.float32)]
         outs.append(np.empty((pos.shape[0], pos.shape[1], values.shape[1]), np.float32))
