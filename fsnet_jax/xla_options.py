@@ -57,7 +57,8 @@ def with_xla_flags(current: str, options: Mapping[str, int | bool]) -> str:
 # pair's encode 1.23x and the per-hypothesis head 1.38x faster without YNNPACK; on a 2-core Intel
 # Xeon (Skylake-SP, AVX-512) no consistent difference for the encode (0.97-1.10x over three
 # runs, session 9) and the head's update slower without it (session 3).
-CPU_WITHOUT_YNNPACK: dict[str, int | bool | str] = {"xla_cpu_experimental_ynn_fusion_type": ""}
+YNNPACK_OPTION = "xla_cpu_experimental_ynn_fusion_type"
+CPU_WITHOUT_YNNPACK: dict[str, int | bool | str] = {YNNPACK_OPTION: ""}
 
 YNNPACK_ENV = "FSNET_JAX_YNNPACK"
 
@@ -90,8 +91,7 @@ def cpu_library_options(flags: Iterable[str] | None, xla_flags: str = "",
     """
     if choice not in ("auto", "on", "off"):
         raise InputError(f"{YNNPACK_ENV} must be 'auto', 'on' or 'off', got {choice!r}")
-    name = next(iter(CPU_WITHOUT_YNNPACK))
-    if any(entry.split("=", 1)[0] == f"--{name}" for entry in xla_flags.split()):
+    if any(entry.split("=", 1)[0] == f"--{YNNPACK_OPTION}" for entry in xla_flags.split()):
         return {}
     if choice == "auto":
         flags = frozenset(flags or ())

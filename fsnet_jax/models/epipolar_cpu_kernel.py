@@ -58,6 +58,14 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
     def _as_vector(builder, pointer):
         return builder.bitcast(pointer, _V8.as_pointer())
 
+    def _arg(context, builder, signature, args, k, ty):
+        # Argument k of an intrinsic's call, cast to the numba type ty.
+        return context.cast(builder, args[k], signature.args[k], ty)
+
+    def _data(context, builder, signature, args, k):
+        # float* to the first element of array argument k.
+        return context.make_array(signature.args[k])(context, builder, args[k]).data
+
     @intrinsic
     def _count_trailing_zeros(typingctx, x):
         # x: uint64, nonzero -> the index of its lowest set bit (LLVM's cttz: one instruction).
@@ -79,7 +87,7 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
 
         def codegen(context, builder, signature, args):
             def arg(k, ty):
-                return context.cast(builder, args[k], signature.args[k], ty)
+                return _arg(context, builder, signature, args, k, ty)
 
             acc = ir.Constant(_V8, [0.0] * 8)
             for k in range(4):
@@ -87,8 +95,8 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
                                        arg(1 + k, numba.types.int64), ir.Constant(_I64, 0))
                 acc = _fma8(builder, _splat8(builder, arg(5 + k, numba.types.float32)),
                             builder.load(_as_vector(builder, row), align=4), acc)
-            dest = context.make_array(signature.args[9])(context, builder, args[9])
-            target = builder.gep(dest.data, [arg(10, numba.types.int64)])
+            target = builder.gep(_data(context, builder, signature, args, 9),
+                                 [arg(10, numba.types.int64)])
             builder.store(acc, _as_vector(builder, target), align=4)
             return context.get_dummy_value()
 
@@ -104,14 +112,13 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
 
         def codegen(context, builder, signature, args):
             def arg(k, ty):
-                return context.cast(builder, args[k], signature.args[k], ty)
+                return _arg(context, builder, signature, args, k, ty)
 
             off = arg(1, numba.types.int64)
             scale = _splat8(builder, arg(2, numba.types.float32))
             src = _element_pointer(context, builder, signature.args[3], args[3],
                                    arg(4, numba.types.int64), off)
-            dest = builder.gep(context.make_array(signature.args[0])(context, builder,
-                                                                     args[0]).data, [off])
+            dest = builder.gep(_data(context, builder, signature, args, 0), [off])
             for half in (0, 8):
                 step = [ir.Constant(_I64, half)]
                 vals = builder.load(_as_vector(builder, builder.gep(src, step)), align=4)
@@ -132,15 +139,12 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
         sig = numba.types.void(q_t, keys, out, start, stop)
 
         def codegen(context, builder, signature, args):
-            def data(k):
-                ary = context.make_array(signature.args[k])(context, builder, args[k])
-                return _as_vector(builder, ary.data)
-
-            q_rows, key_rows, out_rows = data(0), data(1), data(2)
+            q_rows, key_rows, out_rows = (
+                _as_vector(builder, _data(context, builder, signature, args, k)) for k in range(3))
             q_vecs = [builder.load(builder.gep(q_rows, [ir.Constant(_I64, d)]), align=4)
                       for d in range(16)]
-            first = context.cast(builder, args[3], signature.args[3], numba.types.int64)
-            end = context.cast(builder, args[4], signature.args[4], numba.types.int64)
+            first, end = (_arg(context, builder, signature, args, k, numba.types.int64)
+                          for k in (3, 4))
             with cgutils.for_range(builder, end, first) as loop:
                 base = builder.mul(loop.index, ir.Constant(_I64, 16))
                 acc = ir.Constant(_V8, [0.0] * 8)
@@ -433,16 +437,12 @@ _attend_inline = numba.njit(inline="always", **_FLAGS)(_attend_tile) if numba is
 _attend_8x16 = numba.njit(**_FLAGS)(_attend_official) if numba is not None else None
 _attend_general = numba.njit(**_FLAGS)(_attend_any) if numba is not None else None
 _attend_query = numba.njit(**_FLAGS)(_attend_dispatch) if numba is not None else None
-_compiled = None
-# numba compiles these on their first call (parallel, so not inlined into another function).
+# The parallel entry points, compiled on their first call too.
+_compiled = numba.njit(parallel=True, **_FLAGS)(_kernel) if numba is not None else None
 _compiled_maps = (numba.njit(parallel=True, **_FLAGS)(_score_maps_kernel)
                   if numba is not None else None)
 _compiled_maps_8x16 = (numba.njit(parallel=True, **_FLAGS)(_score_maps_8x16_kernel)
                        if numba is not None else None)
-
-
-def _compile():
-    return numba.njit(parallel=True, **_FLAGS)(_kernel)
 
 
 def score_maps_cpu(q: np.ndarray, keys: np.ndarray) -> np.ndarray:
@@ -491,9 +491,6 @@ def epipolar_attend_cpu(ab: tuple[np.ndarray, ...], ba: tuple[np.ndarray, ...],
     Returns:
       (messages_ab, messages_ba), [B, Q, C] float32 each (heads concatenated).
     """
-    global _compiled
-    if _compiled is None:
-        _compiled = _compile()
     args, outs = [], []
     for scores, values, pos in (ab, ba):
         # The compiled code does no bounds checks: shapes that disagree would read out of bounds.
