@@ -11,8 +11,9 @@ the extractor and every call of the shared attention layers, with the per-pair c
 (projections and score maps), as traced from `FSNet.encode`; counts each one's multiply-adds
 analytically; times each one's XLA op alone (jit, best of --repeats) and, for the k x k
 convolutions, the same convolution as one patch-matrix product (`layers.conv_as_patch_matmul`),
-alternated with XLA's; measures the best float32 matmul rate of XLA's dot and of numpy (OpenBLAS)
-on large squares; and times the encode of `--baseline`'s scorer and the working tree's, alternated
+alternated with XLA's (every piece compiled with the scorer's compiler options, `scorer_jit`);
+measures the best float32 matmul rate of XLA's dot and of numpy (OpenBLAS) on large squares;
+and times the encode of `--baseline`'s scorer and the working tree's, alternated
 (`score_speed.py`'s workers). It reports the floor = the encode's FLOPs / the best matmul rate,
 against both measured encodes: whether a 2x faster encode is possible without changing the
 arithmetic. Elementwise work (BatchNorm, ReLU, the FPN's upsampling) is not counted.
@@ -40,6 +41,14 @@ from fsnet_jax.models import epipolar_cpu_kernel  # noqa: E402
 from fsnet_jax.models.fsnet import FSNet  # noqa: E402
 from fsnet_jax.models.layers import Conv2d, conv_as_patch_matmul, conv_xla  # noqa: E402
 from fsnet_jax.models.transformer import EncoderLayer  # noqa: E402
+from fsnet_jax.xla_options import scoring_cpu_options  # noqa: E402
+
+
+def scorer_jit(fn):
+    """`jax.jit(fn)` compiled as `FSNetScorer` compiles its programs on the CPU (its per-program
+    `compiler_options`: on AVX2 CPUs without AVX-512, XLA's own dots and convolutions instead of
+    YNNPACK), so that the pieces timed here are the ones the scorer runs."""
+    return jax.jit(fn, compiler_options=scoring_cpu_options())
 
 
 def best_time(fns: dict, repeats: int) -> dict:
@@ -86,9 +95,9 @@ def time_conv(c: dict, rng: np.random.Generator, repeats: int) -> dict:
     x = jnp.asarray(rng.normal(size=c["x"]), jnp.float32)
     kern = jnp.asarray(rng.normal(size=(c["k"], c["k"], c["x"][-1], c["cout"])) * 0.05,
                        jnp.float32)
-    fns = {"xla": jax.jit(lambda x, k, s=c["stride"]: conv_xla(x, k, s))}
+    fns = {"xla": scorer_jit(lambda x, k, s=c["stride"]: conv_xla(x, k, s))}
     if c["k"] > 1:
-        fns["patch_matmul"] = jax.jit(lambda x, k, s=c["stride"]: conv_as_patch_matmul(x, k, s))
+        fns["patch_matmul"] = scorer_jit(lambda x, k, s=c["stride"]: conv_as_patch_matmul(x, k, s))
     return best_time({n: (lambda f=f: f(x, kern)) for n, f in fns.items()}, repeats)
 
 
@@ -144,7 +153,7 @@ def main() -> int:
             x = jnp.asarray(rng.normal(size=c["x"]), jnp.float32)
             src = jnp.asarray(rng.normal(size=c["source"]), jnp.float32)
             params = layer.init(jax.random.PRNGKey(0), x, src)
-            f = jax.jit(layer.apply)
+            f = scorer_jit(layer.apply)
             t = best_time({"xla": lambda f=f, p=params, x=x, s=src: f(p, x, s)}, r)
             macs = attention_macs(c, config.num_heads)
             shape = f"L {c['x'][1]}, S {c['source'][1]}, C {c['x'][2]}"
@@ -172,7 +181,7 @@ def main() -> int:
     a = rng.normal(size=(n, n)).astype(np.float32)
     b = rng.normal(size=(n, n)).astype(np.float32)
     ja, jb = jnp.asarray(a), jnp.asarray(b)
-    dot = jax.jit(jnp.matmul)
+    dot = scorer_jit(jnp.matmul)
     t = best_time({"xla_dot": lambda: dot(ja, jb), "numpy": lambda: a @ b}, r)
     matmul = {k: round(2 * n ** 3 / v / 1e9, 2) for k, v in t.items()}
     best_rate = max(matmul.values())

@@ -15,7 +15,10 @@ convolution, a dot (matmul) or other (elementwise, layout copies, reductions), f
 inside its fusion. Prints and optionally writes a JSON report: ms per (part, kind), the sum of
 the ops against the program's wall time, and the `--top` slowest ops with their shapes. (The
 host score maps, the rest of the scorer's encode, are not in this program; see
-benchmarks/encode_floor.py.)
+benchmarks/encode_floor.py.) The program is compiled with XLA's default libraries (YNNPACK),
+not with the scorer's `xla_options.scoring_cpu_options`: XLA's own (Eigen) convolutions and
+dots run asynchronously and emit no per-op trace event, so with YNNPACK off only the
+elementwise fusions could be attributed.
 """
 
 from __future__ import annotations

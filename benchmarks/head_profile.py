@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import score_speed  # noqa: E402
-from encode_floor import best_time, conv_macs, emit, time_conv, traced_convs  # noqa: E402
+from encode_floor import best_time, conv_macs, emit, scorer_jit, time_conv, traced_convs  # noqa: E402
 
 from fsnet_jax import scoring  # noqa: E402
 from fsnet_jax.models.error_regressor import PreActBlock  # noqa: E402
@@ -58,7 +58,7 @@ def update_steps(model: FSNet):
                     y = ctx.queries[None] + epi.norm2(y)
                 outs.append(y)
             return outs
-        return jax.jit(lambda v, p, a, b: model.apply(v, p, a, b, method=f))
+        return scorer_jit(lambda v, p, a, b: model.apply(v, p, a, b, method=f))
 
     return {name: cut(i + 1) for i, name in
             enumerate(("merge", "+ norm1", "+ mlp_0 + relu", "+ mlp_2", "+ norm2 + residual"))}
@@ -80,7 +80,7 @@ def regressor_steps(model: FSNet, variables: dict):
             for i in range(blocks):
                 x = PreActBlock(widths[i], 2, eps).apply(block_vars(v, i), x)
             return x
-        return jax.jit(f)
+        return scorer_jit(f)
 
     return {name: cut(i + 1) for i, name in
             enumerate(("resblock1", "+ resblock2", "+ resblock3", "+ resblock4", "+ heads"))}

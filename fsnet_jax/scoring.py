@@ -7,6 +7,7 @@ any number of hypotheses compiles once per chunk size.
 from __future__ import annotations
 
 import functools
+import os
 import warnings
 from collections.abc import Iterable
 from typing import Any, NamedTuple
@@ -72,6 +73,26 @@ def cpu_update_rows(options: dict[str, Any]) -> int:
             else _CPU_UPDATE_ROWS)
 
 
+WINOGRAD_ENV = "FSNET_JAX_WINOGRAD"
+
+
+def cpu_winograd(options: dict[str, Any], dtype: str, choice: str = "auto") -> bool:
+    """Whether the CPU scorer's extractor uses Winograd 3x3 convolutions (`FSNet.winograd`).
+
+    Args:
+      options: the scoring programs' compiler options (`xla_options.scoring_cpu_options`).
+      dtype: the model config's dtype; Winograd is float32 only.
+      choice: 'auto' (on where the programs use XLA's own convolutions, `CPU_WITHOUT_YNNPACK`:
+        there the pair's encode measured 1.33x faster, BENCHMARKS.md issue 13 session 12; with
+        YNNPACK not measured, so off), 'on' or 'off'. `FSNET_JAX_WINOGRAD` sets it.
+    """
+    if choice not in ("auto", "on", "off"):
+        raise InputError(f"{WINOGRAD_ENV} must be 'auto', 'on' or 'off', got {choice!r}")
+    if dtype != "float32" or choice == "off":
+        return False
+    return choice == "on" or options == CPU_WITHOUT_YNNPACK
+
+
 @functools.lru_cache(maxsize=16)
 def _compiled_functions(model: FSNet):
     """The jitted phases of `model`, shared by every scorer of the same architecture (so a second
@@ -122,6 +143,9 @@ class FSNetScorer:
       epipolar_kernel: 'auto' (the fused host kernel of `fsnet_jax.models.epipolar_cpu_kernel`
         when JAX runs on the CPU, otherwise the pure-JAX path), 'host' or 'xla'. Both give the
         same numbers; XLA's CPU gathers are too slow for the per-hypothesis sampling.
+
+    On the CPU, the extractor's 3x3 convolutions use Winograd's algorithm where it measured
+    faster (`cpu_winograd`; `FSNET_JAX_WINOGRAD=on|off|auto`, read when a scorer is made).
     """
 
     def __init__(self, config: ml_collections.ConfigDict, variables: dict[str, Any],
@@ -135,7 +159,9 @@ class FSNetScorer:
         if jax.default_backend() == "cpu":
             # Without it every call page-faults its buffers in afresh (see fsnet_jax.cpu_memory).
             keep_freed_memory_mapped()
-        self.model = FSNet.from_config(config, score_maps=score_maps)
+        winograd = jax.default_backend() == "cpu" and cpu_winograd(
+            scoring_cpu_options(), str(config.dtype), os.environ.get(WINOGRAD_ENV, "auto"))
+        self.model = FSNet.from_config(config, score_maps=score_maps, winograd=winograd)
         self.variables = variables
         self.chunk_size = int(chunk_size)
         if epipolar_kernel == "auto":
@@ -149,7 +175,7 @@ class FSNetScorer:
             # The host path makes the score maps itself (`epipolar_cpu_kernel.score_maps_cpu`),
             # so XLA's encode leaves them out.
             self._encode = _compiled_functions(
-                FSNet.from_config(config, score_maps=False))[0]
+                FSNet.from_config(config, score_maps=False, winograd=winograd))[0]
 
     @property
     def image_size(self) -> int:

@@ -18,6 +18,7 @@ from fsnet_testing import official_fixture
 import fsnet_jax
 from fsnet_jax.models.fsnet import FSNet, Geometry, hypothesis_positions
 from fsnet_jax.preprocessing import preprocess
+from fsnet_jax.scoring import WINOGRAD_ENV
 
 ILL_CONDITIONED = (61, 62)
 
@@ -52,9 +53,10 @@ def test_config_is_the_official_one(fixture):
     assert config.to_dict() == fsnet_jax.official_model_config().to_dict()
 
 
-def test_extractor(fixture):
+@pytest.mark.parametrize("winograd", [False, True])
+def test_extractor(fixture, winograd):
     _, ref, config, variables = fixture
-    model = FSNet.from_config(config)
+    model = FSNet.from_config(config, winograd=winograd)
     images = np.concatenate([nhwc(ref["image_a"]), nhwc(ref["image_b"])])
     feats = jax.jit(lambda v, x: model.apply(v, x, method=lambda m, x: m.extractor(x)))(
         variables, images)
@@ -136,8 +138,11 @@ def check_pose_errors(got, expected, rows):
                                        err_msg=f"hypothesis {row}")
 
 
-def test_pose_errors_default_scorer(fixture):
+@pytest.mark.parametrize("winograd", ["off", "on"])
+def test_pose_errors_default_scorer(fixture, winograd, monkeypatch):
+    """Both settings of the CPU scorer's Winograd convolutions, whichever this CPU's default."""
     _, ref, config, variables = fixture
+    monkeypatch.setenv(WINOGRAD_ENV, winograd)
     scorer = fsnet_jax.FSNetScorer(config, variables)
     got = scorer.score_preprocessed(nhwc(ref["image_a"]), nhwc(ref["image_b"]),
                                     ref["fundamentals"], ref["disp_a"][0], ref["scale_a"][0],

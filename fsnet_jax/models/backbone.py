@@ -12,19 +12,22 @@ from fsnet_jax.models.layers import batch_norm, conv, upsample2x_align_corners
 
 
 class BasicBlock(nn.Module):
-    """ResNet BasicBlock: conv3x3-BN-ReLU-conv3x3-BN, a 1x1 conv + BN shortcut when strided."""
+    """ResNet BasicBlock: conv3x3-BN-ReLU-conv3x3-BN, a 1x1 conv + BN shortcut when strided.
+    `winograd`: as in `Conv2d`."""
 
     features: int
     stride: int = 1
     eps: float = 1e-5
     dtype: Any = jnp.float32
+    winograd: bool = False
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool = False) -> jnp.ndarray:
         """x: [B, H, W, Cin] -> [B, H / stride, W / stride, features]."""
-        y = conv(self.features, 3, self.stride, name="conv1", dtype=self.dtype)(x)
+        y = conv(self.features, 3, self.stride, name="conv1", dtype=self.dtype,
+                 winograd=self.winograd)(x)
         y = nn.relu(batch_norm(train, self.eps, "bn1", self.dtype)(y))
-        y = conv(self.features, 3, name="conv2", dtype=self.dtype)(y)
+        y = conv(self.features, 3, name="conv2", dtype=self.dtype, winograd=self.winograd)(y)
         y = batch_norm(train, self.eps, "bn2", self.dtype)(y)
         if self.stride != 1:
             x = conv(self.features, 1, self.stride, name="downsample_conv", dtype=self.dtype)(x)
@@ -39,6 +42,7 @@ class ResNetFPN(nn.Module):
       initial_dim: channels of the 7x7 stride-2 stem.
       block_dims: widths of layer1..layer4 (strides 1, 2, 2, 2).
       out_dim: output channels (d_model).
+      winograd: the 3x3 stride-1 convolutions as `layers.conv3x3_winograd_rows` (see `Conv2d`).
     """
 
     initial_dim: int = 128
@@ -46,6 +50,7 @@ class ResNetFPN(nn.Module):
     out_dim: int = 128
     eps: float = 1e-5
     dtype: Any = jnp.float32
+    winograd: bool = False
 
     @nn.compact
     def __call__(self, images: jnp.ndarray, train: bool = False) -> jnp.ndarray:
@@ -55,8 +60,9 @@ class ResNetFPN(nn.Module):
         x = nn.relu(batch_norm(train, self.eps, "bn1", d)(x))
         feats = []
         for i, (dim, stride) in enumerate(zip(self.block_dims, (1, 2, 2, 2), strict=True)):
-            x = BasicBlock(dim, stride, self.eps, d, name=f"layer{i + 1}_0")(x, train)
-            x = BasicBlock(dim, 1, self.eps, d, name=f"layer{i + 1}_1")(x, train)
+            x = BasicBlock(dim, stride, self.eps, d, self.winograd, name=f"layer{i + 1}_0")(
+                x, train)
+            x = BasicBlock(dim, 1, self.eps, d, self.winograd, name=f"layer{i + 1}_1")(x, train)
             feats.append(x)
         _, x2, x3, x4 = feats
         _, _, b2, b3 = self.block_dims
@@ -71,7 +77,7 @@ class ResNetFPN(nn.Module):
 
     def _smooth(self, x: jnp.ndarray, mid: int, out: int, name: str, train: bool) -> jnp.ndarray:
         # conv3x3 - BN - LeakyReLU(0.01) - conv3x3, the FPN merge block.
-        x = conv(mid, 3, name=f"{name}_conv0", dtype=self.dtype)(x)
+        x = conv(mid, 3, name=f"{name}_conv0", dtype=self.dtype, winograd=self.winograd)(x)
         x = batch_norm(train, self.eps, f"{name}_bn1", self.dtype)(x)
         x = nn.leaky_relu(x, 0.01)
-        return conv(out, 3, name=f"{name}_conv3", dtype=self.dtype)(x)
+        return conv(out, 3, name=f"{name}_conv3", dtype=self.dtype, winograd=self.winograd)(x)

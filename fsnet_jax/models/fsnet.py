@@ -96,20 +96,27 @@ class FSNet(nn.Module):
     attention_eps: float = 1e-6
     dtype: str = "float32"
     score_maps: bool = True
+    winograd: bool = False
 
     @classmethod
-    def from_config(cls, config: ml_collections.ConfigDict, score_maps: bool = True) -> FSNet:
+    def from_config(cls, config: ml_collections.ConfigDict, score_maps: bool = True,
+                    winograd: bool = False) -> FSNet:
         """The module for a model config (`fsnet_jax.config.official_model_config` fields).
 
         `score_maps` chooses how the epipolar logits are computed (same numbers either way):
         per-pair score maps (fastest for scoring many hypotheses per pair, Q x P x H floats per
         pair and direction) or gathered keys (less memory, e.g. training with many pairs per batch).
+        `winograd` computes the float32 3x3 stride-1 convolutions (extractor and regressor)
+        with half the multiplies (`layers.conv3x3_winograd_rows`; the same parameters, float32
+        rounding a few times larger): faster with XLA's own CPU convolutions, where
+        `FSNetScorer` chooses it.
         """
         validate_model_config(config)
-        names = {f.name for f in dataclasses.fields(cls)} - {"parent", "name", "score_maps"}
+        names = ({f.name for f in dataclasses.fields(cls)}
+                 - {"parent", "name", "score_maps", "winograd"})
         kwargs = {k: (tuple(config[k]) if isinstance(config[k], (list, tuple)) else config[k])
                   for k in names}
-        return cls(**kwargs, score_maps=score_maps)
+        return cls(**kwargs, score_maps=score_maps, winograd=winograd)
 
     @property
     def map_size(self) -> int:
@@ -118,13 +125,14 @@ class FSNet(nn.Module):
     def setup(self) -> None:
         dt = _dtype(self.dtype)
         self.extractor = ResNetFPN(self.initial_dim, self.block_dims, self.d_model,
-                                   self.batch_norm_eps, dt)
+                                   self.batch_norm_eps, dt, self.winograd)
         self.layers = [
             EncoderLayer(self.d_model, self.num_heads, self.attention, self.layer_norm_eps,
                          self.attention_eps, dt)
             for _ in self.layer_names
         ]
-        self.rel_err = PoseErrorRegressor(self.regressor_dim, self.batch_norm_eps, dt)
+        self.rel_err = PoseErrorRegressor(self.regressor_dim, self.batch_norm_eps, dt,
+                                          self.winograd)
 
     # ----------------------------------------------------------------------------------------
     # Per pair.

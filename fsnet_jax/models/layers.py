@@ -7,6 +7,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class Conv2d(nn.Module):
@@ -19,6 +20,10 @@ class Conv2d(nn.Module):
     XLA's CPU convolution is pathologically slow on tiny maps with many channels (about 1 GFLOP/s
     for 3x3 512->512 on 2x2 maps, measured), so outputs of at most 16 pixels are computed as
     patches x matrix products instead; both give the same numbers.
+
+    With `winograd`, a float32 3x3 stride-1 conv on a larger map is `conv3x3_winograd_rows`
+    (half the multiplies, float32 rounding a few times larger; the CPU scorer's choice, see
+    `FSNetScorer`). The parameters are the same either way.
     """
 
     features: int
@@ -26,6 +31,7 @@ class Conv2d(nn.Module):
     stride: int = 1
     use_bias: bool = False
     dtype: Any = jnp.float32
+    winograd: bool = False
 
     @nn.compact
     def __call__(self, x: jnp.ndarray) -> jnp.ndarray:
@@ -38,6 +44,8 @@ class Conv2d(nn.Module):
         ho, wo = conv_output_size(h, k, s), conv_output_size(w, k, s)
         if ho * wo <= 16 and k > 1:
             y = conv_as_patch_matmul(x, kernel, s)
+        elif self.winograd and k == 3 and s == 1 and x.dtype == jnp.float32:
+            y = conv3x3_winograd_rows(x, kernel)
         else:
             y = conv_xla(x, kernel, s)
         if self.use_bias:
@@ -76,10 +84,82 @@ def conv_as_patch_matmul(x: jnp.ndarray, kernel: jnp.ndarray, stride: int) -> jn
     return y.reshape(b, ho, wo, kernel.shape[-1])
 
 
+# Winograd's minimal filtering F(4, 3) (Lavin & Gray, "Fast Algorithms for Convolutional Neural
+# Networks", CVPR 2016) with the interpolation points 0, 1, -1, 2, -2 and infinity: 4 outputs of a
+# 3-tap filter from 6 products instead of 12. Rows: the 6 transformed inputs (BT), filter taps
+# (G) and the 4 outputs (AT). Exact in real arithmetic; in float32 the transforms' coefficients
+# (up to 8 and 1/24) make the rounding error about 7x that of the direct sum (BENCHMARKS.md,
+# issue 13, session 12).
+_WINOGRAD_F43_BT = np.array([[4, 0, -5, 0, 1, 0],
+                             [0, -4, -4, 1, 1, 0],
+                             [0, 4, -4, -1, 1, 0],
+                             [0, -2, -1, 2, 1, 0],
+                             [0, 2, -1, -2, 1, 0],
+                             [0, 4, 0, -5, 0, 1]], np.float32)
+_WINOGRAD_F43_G = np.array([[1 / 4, 0, 0],
+                            [-1 / 6, -1 / 6, -1 / 6],
+                            [-1 / 6, 1 / 6, -1 / 6],
+                            [1 / 24, 1 / 12, 1 / 6],
+                            [1 / 24, -1 / 12, 1 / 6],
+                            [0, 0, 1]], np.float32)
+_WINOGRAD_F43_AT = np.array([[1, 1, 1, 1, 1, 0],
+                             [0, 1, -1, 2, -2, 0],
+                             [0, 1, 1, 4, 4, 0],
+                             [0, 1, -1, 8, -8, 1]], np.float32)
+
+
+def _weighted_sum(weights: np.ndarray, terms: list[jnp.ndarray]) -> jnp.ndarray:
+    """sum_i weights[i] * terms[i] with the zero weights skipped and +-1 as adds (the transforms'
+    weights are small integers and fractions: XLA fuses each sum into one elementwise pass)."""
+    total = None
+    for weight, term in zip(weights.tolist(), terms, strict=True):
+        if weight == 0:
+            continue
+        term = term if weight == 1 else -term if weight == -1 else weight * term
+        total = term if total is None else total + term
+    return total
+
+
+def conv3x3_winograd_rows(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
+    """The 3x3 stride-1 conv of `conv_xla` with Winograd's F(4, 3) along the rows.
+
+    Each output row is the sum over the kernel's three rows of 1-D convolutions along the width;
+    F(4, 3) computes those for 4 output columns at once from 6 transformed inputs, so the conv
+    becomes 6 convolutions with 3x1 kernels on maps of a quarter of the width: 4.5 instead of
+    9 multiply-adds per output and channel pair. On a 2-core AMD EPYC (XLA's own convolutions)
+    the extractor's 3x3 convolutions ran 1.2x (128 x 128 maps) to 2x (64 x 64, 256 channels)
+    faster (BENCHMARKS.md, issue 13, session 12).
+
+    Args:
+      x: [B, H, W, Cin]; kernel: [3, 3, Cin, Cout] (HWIO).
+    Returns:
+      [B, H, W, Cout], as `conv_xla(x, kernel, 1)` up to float32 rounding (relative error a few
+      1e-6 of the output's scale).
+    """
+    if kernel.shape[:2] != (3, 3):
+        raise ValueError(f"conv3x3_winograd_rows needs a 3x3 kernel, got {kernel.shape}")
+    b, h, w, _ = x.shape
+    cout = kernel.shape[-1]
+    tiles = -(-w // 4)
+    # The kernel's taps along the width, transformed: [6, 3, 1, Cin, Cout] (6 kernels of 3x1).
+    filters = jnp.einsum("ua,yaio->uyio", _WINOGRAD_F43_G.astype(kernel.dtype), kernel)[:, :, None]
+    # One pixel of padding on each side, as the conv has, and zeros up to whole tiles of 4.
+    xp = jnp.pad(x, ((0, 0), (1, 1), (1, 1 + 4 * tiles - w), (0, 0)))
+    # Input column a of tile t is xp column 4t + a: 6 strided views [B, H + 2, tiles, Cin].
+    columns = [xp[:, :, a:a + 4 * (tiles - 1) + 1:4] for a in range(6)]
+    transformed = [_weighted_sum(row, columns) for row in _WINOGRAD_F43_BT]
+    products = [jax.lax.conv_general_dilated(v, f, (1, 1), "VALID",
+                                             dimension_numbers=("NHWC", "HWIO", "NHWC"))
+                for v, f in zip(transformed, filters, strict=True)]
+    outputs = [_weighted_sum(row, products) for row in _WINOGRAD_F43_AT]  # 4 x [B, H, tiles, Co]
+    y = jnp.stack(outputs, axis=3).reshape(b, h, 4 * tiles, cout)
+    return y[:, :, :w]
+
+
 def conv(features: int, kernel: int, stride: int = 1, bias: bool = False, name: str | None = None,
-         dtype: Any = jnp.float32) -> Conv2d:
+         dtype: Any = jnp.float32, winograd: bool = False) -> Conv2d:
     """A `Conv2d` (PyTorch padding) with a short call signature."""
-    return Conv2d(features, kernel, stride, bias, dtype, name=name)
+    return Conv2d(features, kernel, stride, bias, dtype, winograd, name=name)
 
 
 def batch_norm(train: bool, eps: float, name: str | None = None, dtype: Any = jnp.float32

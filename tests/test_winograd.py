@@ -1,0 +1,117 @@
+"""Winograd 3x3 convolutions (`layers.conv3x3_winograd_rows`) and the scorer's choice of them."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from fsnet_testing import random_fundamentals, random_images, random_variables, tiny_config
+
+from fsnet_jax import scoring
+from fsnet_jax.errors import InputError
+from fsnet_jax.models.fsnet import FSNet, Geometry
+from fsnet_jax.models.layers import Conv2d, conv3x3_winograd_rows
+from fsnet_jax.scoring import FSNetScorer, cpu_winograd
+from fsnet_jax.xla_options import CPU_WITHOUT_YNNPACK
+
+
+def direct_conv_float64(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """The 3x3 stride-1 conv with one pixel of zero padding, summed in float64 by NumPy."""
+    b, h, w, _ = x.shape
+    xp = np.pad(x.astype(np.float64), ((0, 0), (1, 1), (1, 1), (0, 0)))
+    out = np.zeros((b, h, w, kernel.shape[-1]))
+    for dy in range(3):
+        for dx in range(3):
+            out += xp[:, dy:dy + h, dx:dx + w] @ kernel[dy, dx].astype(np.float64)
+    return out
+
+
+@pytest.mark.parametrize("shape", [(2, 12, 16, 8, 5), (1, 7, 13, 3, 4), (1, 5, 1, 2, 3),
+                                   (3, 9, 6, 16, 16), (1, 4, 10, 64, 32)])
+def test_winograd_conv_is_the_conv(shape):
+    """Every output pixel, also where the width is not a multiple of the 4-column tiles (the
+    padding columns must not leak in). float32 Winograd F(4, 3) rounds a few times worse than
+    the direct sum (its transforms weigh inputs by up to 5 and outputs by up to 8): measured
+    about 2e-6 of the output's scale at 256 channels; a wrong transform entry is off by O(1)."""
+    b, h, w, cin, cout = shape
+    rng = np.random.default_rng(sum(shape))
+    x = rng.normal(size=(b, h, w, cin)).astype(np.float32)
+    kernel = (rng.normal(size=(3, 3, cin, cout)) / np.sqrt(9 * cin)).astype(np.float32)
+    expected = direct_conv_float64(x, kernel)
+    got = np.asarray(jax.jit(conv3x3_winograd_rows)(x, kernel))
+    assert got.shape == expected.shape and got.dtype == np.float32
+    np.testing.assert_allclose(got, expected, rtol=0, atol=2e-5 * np.abs(expected).max())
+
+
+def test_winograd_needs_a_3x3_kernel():
+    with pytest.raises(ValueError, match="3x3 kernel"):
+        conv3x3_winograd_rows(jnp.zeros((1, 4, 4, 2)), jnp.zeros((5, 5, 2, 2)))
+
+
+def test_conv2d_uses_winograd_only_for_float32_3x3_stride_1_convs_on_larger_maps():
+    """Same parameters with and without it; outputs close where it applies and the same bits
+    everywhere else (strides, other kernel sizes, tiny outputs, bfloat16)."""
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.normal(size=(2, 8, 8, 6)), jnp.float32)
+    cases = [(3, 1, jnp.float32, False), (3, 2, jnp.float32, True), (1, 1, jnp.float32, True),
+             (7, 1, jnp.float32, True), (3, 1, jnp.bfloat16, True)]
+    for k, stride, dtype, same_bits in cases:
+        plain, wino = (Conv2d(5, k, stride, dtype=dtype, winograd=flag) for flag in (False, True))
+        params = plain.init(jax.random.PRNGKey(k), x)
+        assert (jax.tree.structure(wino.init(jax.random.PRNGKey(k), x))
+                == jax.tree.structure(params))
+        y0, y1 = (np.asarray(m.apply(params, x), np.float32) for m in (plain, wino))
+        if same_bits:
+            np.testing.assert_array_equal(y1, y0, err_msg=f"k={k} stride={stride} {dtype}")
+        else:
+            assert not np.array_equal(y1, y0)  # Winograd did run: other rounding
+            np.testing.assert_allclose(y1, y0, rtol=0, atol=2e-5 * np.abs(y0).max())
+    tiny = jnp.asarray(rng.normal(size=(1, 4, 4, 6)), jnp.float32)  # 16 outputs: patch matmul
+    params = Conv2d(5, 3).init(jax.random.PRNGKey(0), tiny)
+    np.testing.assert_array_equal(Conv2d(5, 3, winograd=True).apply(params, tiny),
+                                  Conv2d(5, 3).apply(params, tiny))
+
+
+def test_the_choice_follows_the_library_dtype_and_setting():
+    assert cpu_winograd(CPU_WITHOUT_YNNPACK, "float32") is True
+    assert cpu_winograd({}, "float32") is False  # with YNNPACK: not measured faster
+    assert cpu_winograd({}, "float32", "on") is True
+    assert cpu_winograd(CPU_WITHOUT_YNNPACK, "float32", "off") is False
+    assert cpu_winograd(CPU_WITHOUT_YNNPACK, "bfloat16", "on") is False
+    with pytest.raises(InputError, match="FSNET_JAX_WINOGRAD"):
+        cpu_winograd({}, "float32", "yes")
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the choice applies on the CPU only")
+def test_the_scorer_reads_the_setting_and_scores_the_same_up_to_rounding(monkeypatch):
+    config = tiny_config()
+    variables = random_variables(config, seed=3)
+    a, b = random_images(80, seed=4, height=64)
+    fs = random_fundamentals(12, seed=5)
+    scores = {}
+    for setting in ("off", "on"):
+        monkeypatch.setenv(scoring.WINOGRAD_ENV, setting)
+        scorer = FSNetScorer(config, variables, chunk_size=8)
+        assert scorer.model.winograd is (setting == "on")
+        scores[setting] = scorer.score_images(a, b, fs)
+    assert np.all(np.isfinite(scores["on"]))
+    # Outputs of tens of degrees; float32 rounding through the network moves them by ~1e-5.
+    np.testing.assert_allclose(scores["on"], scores["off"], rtol=0, atol=1e-3)
+    monkeypatch.setenv(scoring.WINOGRAD_ENV, "sometimes")
+    with pytest.raises(InputError, match="FSNET_JAX_WINOGRAD"):
+        FSNetScorer(config, variables)
+
+
+def test_the_model_has_the_same_variables_with_winograd():
+    """Checkpoints load into either: the flag changes only how the convolutions are computed."""
+    config = tiny_config()
+    s = config.image_size
+    img = jnp.zeros((1, s, s, 3))
+    geo = Geometry(*(jnp.zeros((1, 2)) for _ in range(4)))
+    shapes = []
+    for flag in (False, True):
+        model = FSNet.from_config(config, winograd=flag)
+        shapes.append(jax.eval_shape(
+            lambda m=model: m.init(jax.random.PRNGKey(0), img, img, jnp.eye(3)[None], geo)))
+    assert shapes[0] == shapes[1]
