@@ -10,13 +10,16 @@ About 4 minutes on one core (two scorer workers compile first). For the official
 the extractor and every call of the shared attention layers, with the per-pair context
 (projections and score maps), as traced from `FSNet.encode`; counts each one's multiply-adds
 analytically; times each one's XLA op alone (jit, best of --repeats) and, for the k x k
-convolutions, the same convolution as one patch-matrix product (`layers.conv_as_patch_matmul`),
+convolutions, the same convolution as one patch-matrix product (`layers.conv_as_patch_matmul`)
+and, for the 3x3 stride-1 ones, as Winograd's F(4, 3) (`layers.conv3x3_winograd_rows`),
 alternated with XLA's (every piece compiled with the scorer's compiler options, `scorer_jit`);
 measures the best float32 matmul rate of XLA's dot and of numpy (OpenBLAS) on large squares;
 and times the encode of `--baseline`'s scorer and the working tree's, alternated
 (`score_speed.py`'s workers). It reports the floor = the encode's FLOPs / the best matmul rate,
-against both measured encodes: whether a 2x faster encode is possible without changing the
-arithmetic. Elementwise work (BatchNorm, ReLU, the FPN's upsampling) is not counted.
+against both measured encodes, with the direct convolutions' multiply-adds and with the half of
+them that Winograd's convolutions need: whether a 2x faster encode is possible at this
+arithmetic. Elementwise work (BatchNorm, ReLU, the FPN's upsampling, Winograd's transforms) is
+not counted.
 """
 
 from __future__ import annotations
@@ -39,8 +42,14 @@ import score_speed  # noqa: E402  (the workers and the fixture set-up)
 
 from fsnet_jax.models import epipolar_cpu_kernel  # noqa: E402
 from fsnet_jax.models.fsnet import FSNet  # noqa: E402
-from fsnet_jax.models.layers import Conv2d, conv_as_patch_matmul, conv_xla  # noqa: E402
+from fsnet_jax.models.layers import (  # noqa: E402
+    Conv2d,
+    conv3x3_winograd_rows,
+    conv_as_patch_matmul,
+    conv_xla,
+)
 from fsnet_jax.models.transformer import EncoderLayer  # noqa: E402
+from fsnet_jax.scoring import WINOGRAD_ENV, cpu_winograd  # noqa: E402
 from fsnet_jax.xla_options import scoring_cpu_options  # noqa: E402
 
 
@@ -89,15 +98,24 @@ def traced_convs(fn) -> list[dict]:
     return [c for c in traced_calls(fn) if c["kind"] == "conv"]
 
 
+def winograd_applies(c: dict) -> bool:
+    """Whether `Conv2d(winograd=True)` computes this traced conv with
+    `conv3x3_winograd_rows` (3x3, stride 1, more than 16 output pixels)."""
+    return c["k"] == 3 and c["stride"] == 1 and c["x"][1] * c["x"][2] > 16
+
+
 def time_conv(c: dict, rng: np.random.Generator, repeats: int) -> dict:
     """Best seconds of a traced conv (`traced_calls`) on random inputs, alternated: XLA's
-    convolution and, for k > 1, the same as one patch-matrix product."""
+    convolution, for k > 1 the same as one patch-matrix product, and where it applies as
+    Winograd's F(4, 3) (`layers.conv3x3_winograd_rows`)."""
     x = jnp.asarray(rng.normal(size=c["x"]), jnp.float32)
     kern = jnp.asarray(rng.normal(size=(c["k"], c["k"], c["x"][-1], c["cout"])) * 0.05,
                        jnp.float32)
     fns = {"xla": scorer_jit(lambda x, k, s=c["stride"]: conv_xla(x, k, s))}
     if c["k"] > 1:
         fns["patch_matmul"] = scorer_jit(lambda x, k, s=c["stride"]: conv_as_patch_matmul(x, k, s))
+    if winograd_applies(c):
+        fns["winograd"] = scorer_jit(conv3x3_winograd_rows)
     return best_time({n: (lambda f=f: f(x, kern)) for n, f in fns.items()}, repeats)
 
 
@@ -208,9 +226,18 @@ def main() -> int:
     conv_total = sum(x["macs"] for x in rows if x["kind"] == "conv")
     att_total = sum(x["macs"] for x in rows if x["kind"] == "attention")
     total_flop = 2 * (conv_total + att_total + ctx_macs + maps_macs)
+    # Winograd's F(4, 3) along the rows: 6 products per 4 outputs for each of the 3 kernel rows,
+    # half the direct conv's multiply-adds.
+    winograd_saved = sum(x["macs"] // 2 for x in rows if "winograd" in x["ms"])
     best_layer_ms = sum(min(x["ms"].values()) for x in rows)
-    xla_layer_ms = sum(x["ms"].get("xla", x["ms"].get("host_kernel")) for x in rows)
+    # The variant the scorer runs: Winograd where it chooses it (`scoring.cpu_winograd`).
+    scorer_winograd = cpu_winograd(scoring_cpu_options(), "float32",
+                                   os.environ.get(WINOGRAD_ENV, "auto"))
+    encode_variant = ["winograd", "xla", "host_kernel"] if scorer_winograd else ["xla",
+                                                                               "host_kernel"]
+    encode_layer_ms = sum(next(x["ms"][k] for k in encode_variant if k in x["ms"]) for x in rows)
     floor_ms = 1e3 * total_flop / (best_rate * 1e9)
+    floor_winograd_ms = 1e3 * (total_flop - 2 * winograd_saved) / (best_rate * 1e9)
     report = {
         "machine": score_speed._machine(),
         "command": " ".join(sys.argv),
@@ -225,14 +252,20 @@ def main() -> int:
                   "shared_attention_layers": round(2e-9 * att_total, 3),
                   "epipolar_context_projections": round(2e-9 * ctx_macs, 3),
                   "score_maps": round(2e-9 * maps_macs, 3),
-                  "total": round(1e-9 * total_flop, 3)},
-        "ms": {"sum_of_layers_as_in_encode": round(xla_layer_ms, 1),
+                  "total": round(1e-9 * total_flop, 3),
+                  "total_with_winograd_convs": round(1e-9 * (total_flop - 2 * winograd_saved),
+                                                     3)},
+        "scorer_uses_winograd": scorer_winograd,
+        "ms": {"sum_of_layers_as_in_encode": round(encode_layer_ms, 1),
                "sum_of_layers_best_variant": round(best_layer_ms, 1),
                "floor_at_best_matmul_rate": round(floor_ms, 1),
+               "floor_at_best_matmul_rate_with_winograd_convs": round(floor_winograd_ms, 1),
                "encode_baseline": round(1e3 * enc["baseline"], 1),
                "encode_current": round(1e3 * enc["current"], 1)},
         "baseline": args.baseline,
         "floor_speedup_possible_vs_baseline": round(1e3 * enc["baseline"] / floor_ms, 2),
+        "floor_with_winograd_speedup_possible_vs_baseline": round(
+            1e3 * enc["baseline"] / floor_winograd_ms, 2),
         "load_average": os.getloadavg(),
     }
     emit(report, args.out)
