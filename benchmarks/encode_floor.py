@@ -46,7 +46,9 @@ from fsnet_jax.models.layers import (  # noqa: E402
     Conv2d,
     conv3x3_winograd_rows,
     conv_as_patch_matmul,
+    conv_output_size,
     conv_xla,
+    winograd_applies,
 )
 from fsnet_jax.models.transformer import EncoderLayer  # noqa: E402
 from fsnet_jax.scoring import WINOGRAD_ENV, cpu_winograd  # noqa: E402
@@ -98,12 +100,6 @@ def traced_convs(fn) -> list[dict]:
     return [c for c in traced_calls(fn) if c["kind"] == "conv"]
 
 
-def winograd_applies(c: dict) -> bool:
-    """Whether `Conv2d(winograd=True)` computes this traced conv with
-    `conv3x3_winograd_rows` (3x3, stride 1, more than 16 output pixels)."""
-    return c["k"] == 3 and c["stride"] == 1 and c["x"][1] * c["x"][2] > 16
-
-
 def time_conv(c: dict, rng: np.random.Generator, repeats: int) -> dict:
     """Best seconds of a traced conv (`traced_calls`) on random inputs, alternated: XLA's
     convolution, for k > 1 the same as one patch-matrix product, and where it applies as
@@ -114,7 +110,8 @@ def time_conv(c: dict, rng: np.random.Generator, repeats: int) -> dict:
     fns = {"xla": scorer_jit(lambda x, k, s=c["stride"]: conv_xla(x, k, s))}
     if c["k"] > 1:
         fns["patch_matmul"] = scorer_jit(lambda x, k, s=c["stride"]: conv_as_patch_matmul(x, k, s))
-    if winograd_applies(c):
+    ho, wo = (conv_output_size(n, c["k"], c["stride"]) for n in c["x"][1:3])
+    if winograd_applies(c["k"], c["stride"], ho * wo, jnp.float32):
         fns["winograd"] = scorer_jit(conv3x3_winograd_rows)
     return best_time({n: (lambda f=f: f(x, kern)) for n, f in fns.items()}, repeats)
 

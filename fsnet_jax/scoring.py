@@ -23,7 +23,7 @@ from fsnet_jax.models import epipolar_cpu_kernel
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures
 from fsnet_jax.preprocessing import preprocess
 from fsnet_jax.selection import best_index, predicted_max_error
-from fsnet_jax.xla_options import CPU_WITHOUT_YNNPACK, scoring_cpu_options
+from fsnet_jax.xla_options import scoring_cpu_options, uses_xla_own_kernels
 
 
 class BestHypothesis(NamedTuple):
@@ -58,7 +58,7 @@ def _vector2(value: Any, name: str) -> np.ndarray:
 # update's intermediates in cache, the head is faster in one batched regressor than in groups
 # of 8 hypotheses (BENCHMARKS.md, issue 13). 512 with YNNPACK's matmuls (AVX-512 Xeon); with
 # XLA's own, a whole direction of a hypothesis at the official size (1.04x, AMD EPYC, session 11),
-# where the scorer chose them (`scoring_cpu_options`; an XLA_FLAGS choice keeps 512).
+# (`xla_options.uses_xla_own_kernels`: the scorer's choice or one made in XLA_FLAGS).
 _CPU_UPDATE_ROWS = 512
 _CPU_UPDATE_ROWS_WITHOUT_YNNPACK = 1024
 # Hypotheses per host-kernel call (whole chunks): each query's score-map slab is read from
@@ -66,31 +66,35 @@ _CPU_UPDATE_ROWS_WITHOUT_YNNPACK = 1024
 _HOST_KERNEL_HYPOTHESES = 64
 
 
-def cpu_update_rows(options: dict[str, Any]) -> int:
+def cpu_update_rows(options: dict[str, Any], xla_flags: str = "") -> int:
     """Query rows per step of the CPU head's epipolar update for the scoring programs'
-    compiler `options` (`xla_options.scoring_cpu_options`)."""
-    return (_CPU_UPDATE_ROWS_WITHOUT_YNNPACK if options == CPU_WITHOUT_YNNPACK
+    compiler `options` (`xla_options.scoring_cpu_options`) under the process' `xla_flags`."""
+    return (_CPU_UPDATE_ROWS_WITHOUT_YNNPACK if uses_xla_own_kernels(options, xla_flags)
             else _CPU_UPDATE_ROWS)
 
 
 WINOGRAD_ENV = "FSNET_JAX_WINOGRAD"
 
 
-def cpu_winograd(options: dict[str, Any], dtype: str, choice: str = "auto") -> bool:
-    """Whether the CPU scorer's extractor uses Winograd 3x3 convolutions (`FSNet.winograd`).
+def cpu_winograd(options: dict[str, Any], dtype: str, choice: str = "auto",
+                 xla_flags: str = "") -> bool:
+    """Whether the CPU scorer computes the 3x3 stride-1 convolutions of the extractor and the
+    regressor with Winograd's algorithm (`FSNet.winograd`).
 
     Args:
       options: the scoring programs' compiler options (`xla_options.scoring_cpu_options`).
       dtype: the model config's dtype; Winograd is float32 only.
-      choice: 'auto' (on where the programs use XLA's own convolutions, `CPU_WITHOUT_YNNPACK`:
-        there the pair's encode measured 1.33x faster, BENCHMARKS.md issue 13 session 12; with
-        YNNPACK not measured, so off), 'on' or 'off'. `FSNET_JAX_WINOGRAD` sets it.
+      choice: 'auto' (on where the programs use XLA's own convolutions,
+        `xla_options.uses_xla_own_kernels` under `xla_flags`: there the encode's XLA program
+        measured 1.33x faster, BENCHMARKS.md issue 13 session 12; with YNNPACK not measured,
+        so off), 'on' or 'off'. `FSNET_JAX_WINOGRAD` sets it.
+      xla_flags: the process' XLA_FLAGS.
     """
     if choice not in ("auto", "on", "off"):
         raise InputError(f"{WINOGRAD_ENV} must be 'auto', 'on' or 'off', got {choice!r}")
     if dtype != "float32" or choice == "off":
         return False
-    return choice == "on" or options == CPU_WITHOUT_YNNPACK
+    return choice == "on" or uses_xla_own_kernels(options, xla_flags)
 
 
 @functools.lru_cache(maxsize=16)
@@ -108,7 +112,7 @@ def _compiled_functions(model: FSNet):
     samples = jit(lambda v, f, geo: model.apply(v, f, geo, method=FSNet.hypothesis_samples))
     # Only the host path calls `head`; the update on tiles of query rows is faster on the CPU,
     # one batched program elsewhere (a host kernel forced on an accelerator).
-    rows = cpu_update_rows(options) if cpu else None
+    rows = cpu_update_rows(options, os.environ.get("XLA_FLAGS", "")) if cpu else None
     head = jit(lambda v, pair, ma, mb, ok: model.apply(v, pair, ma, mb, ok, update_rows=rows,
                                                        method=FSNet.head))
     return encode, score, samples, head
@@ -144,8 +148,9 @@ class FSNetScorer:
         when JAX runs on the CPU, otherwise the pure-JAX path), 'host' or 'xla'. Both give the
         same numbers; XLA's CPU gathers are too slow for the per-hypothesis sampling.
 
-    On the CPU, the extractor's 3x3 convolutions use Winograd's algorithm where it measured
-    faster (`cpu_winograd`; `FSNET_JAX_WINOGRAD=on|off|auto`, read when a scorer is made).
+    On the CPU, the 3x3 stride-1 convolutions of the extractor and the regressor use
+    Winograd's algorithm where it measured faster (`cpu_winograd`;
+    `FSNET_JAX_WINOGRAD=on|off|auto`, read when a scorer is made).
     """
 
     def __init__(self, config: ml_collections.ConfigDict, variables: dict[str, Any],
@@ -159,8 +164,10 @@ class FSNetScorer:
         if jax.default_backend() == "cpu":
             # Without it every call page-faults its buffers in afresh (see fsnet_jax.cpu_memory).
             keep_freed_memory_mapped()
-        winograd = jax.default_backend() == "cpu" and cpu_winograd(
-            scoring_cpu_options(), str(config.dtype), os.environ.get(WINOGRAD_ENV, "auto"))
+        # Read (and checked) on every backend; only the CPU programs use it.
+        winograd = cpu_winograd(scoring_cpu_options(), str(config.dtype),
+                                os.environ.get(WINOGRAD_ENV, "auto"),
+                                os.environ.get("XLA_FLAGS", "")) and jax.default_backend() == "cpu"
         self.model = FSNet.from_config(config, score_maps=score_maps, winograd=winograd)
         self.variables = variables
         self.chunk_size = int(chunk_size)

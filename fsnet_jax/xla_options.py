@@ -99,6 +99,21 @@ def cpu_library_options(flags: Iterable[str] | None, xla_flags: str = "",
     return dict(CPU_WITHOUT_YNNPACK) if choice == "off" else {}
 
 
+def uses_xla_own_kernels(options: Mapping[str, int | bool | str], xla_flags: str = "") -> bool:
+    """Whether CPU programs compiled with `options` run XLA's own (Eigen) dots and convolutions
+    rather than YNNPACK's: a YNNPACK option in `xla_flags` (the process' XLA_FLAGS; the last one
+    counts) decides, an empty value meaning XLA's own; otherwise `options` do
+    (`CPU_WITHOUT_YNNPACK`)."""
+    setting = None
+    for entry in xla_flags.split():
+        name, _, value = entry.partition("=")
+        if name == f"--{YNNPACK_OPTION}":
+            setting = value.strip("'\"")
+    if setting is not None:
+        return setting == ""
+    return dict(options) == CPU_WITHOUT_YNNPACK
+
+
 def scoring_cpu_options() -> dict[str, int | bool | str]:
     """`cpu_library_options` for this machine and process (CPU flags, XLA_FLAGS and
     FSNET_JAX_YNNPACK)."""

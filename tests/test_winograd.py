@@ -13,7 +13,7 @@ from fsnet_jax.errors import InputError
 from fsnet_jax.models.fsnet import FSNet, Geometry
 from fsnet_jax.models.layers import Conv2d, conv3x3_winograd_rows
 from fsnet_jax.scoring import FSNetScorer, cpu_winograd
-from fsnet_jax.xla_options import CPU_WITHOUT_YNNPACK
+from fsnet_jax.xla_options import CPU_WITHOUT_YNNPACK, YNNPACK_OPTION
 
 
 def direct_conv_float64(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:
@@ -28,12 +28,13 @@ def direct_conv_float64(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("shape", [(2, 12, 16, 8, 5), (1, 7, 13, 3, 4), (1, 5, 1, 2, 3),
-                                   (3, 9, 6, 16, 16), (1, 4, 10, 64, 32)])
+                                   (3, 9, 6, 16, 16), (1, 4, 10, 64, 32), (2, 1, 9, 4, 6)])
 def test_winograd_conv_is_the_conv(shape):
     """Every output pixel, also where the width is not a multiple of the 4-column tiles (the
-    padding columns must not leak in). float32 Winograd F(4, 3) rounds a few times worse than
-    the direct sum (its transforms weigh inputs by up to 5 and outputs by up to 8): measured
-    about 2e-6 of the output's scale at 256 channels; a wrong transform entry is off by O(1)."""
+    padding columns must not leak in) or is below one tile. float32 Winograd F(4, 3) rounds a
+    few times worse than the direct sum (its transforms weigh inputs by up to 5 and outputs by
+    up to 8): measured up to 5e-6 of the output's largest magnitude at 256 channels (direct:
+    1.6e-6), 2e-6 at 64; a wrong transform entry, offset or crop is off by O(1)."""
     b, h, w, cin, cout = shape
     rng = np.random.default_rng(sum(shape))
     x = rng.normal(size=(b, h, w, cin)).astype(np.float32)
@@ -76,6 +77,8 @@ def test_conv2d_uses_winograd_only_for_float32_3x3_stride_1_convs_on_larger_maps
 def test_the_choice_follows_the_library_dtype_and_setting():
     assert cpu_winograd(CPU_WITHOUT_YNNPACK, "float32") is True
     assert cpu_winograd({}, "float32") is False  # with YNNPACK: not measured faster
+    # YNNPACK turned off in XLA_FLAGS (the scorer then adds no option of its own).
+    assert cpu_winograd({}, "float32", xla_flags=f"--{YNNPACK_OPTION}=") is True
     assert cpu_winograd({}, "float32", "on") is True
     assert cpu_winograd(CPU_WITHOUT_YNNPACK, "float32", "off") is False
     assert cpu_winograd(CPU_WITHOUT_YNNPACK, "bfloat16", "on") is False
@@ -94,6 +97,9 @@ def test_the_scorer_reads_the_setting_and_scores_the_same_up_to_rounding(monkeyp
         monkeypatch.setenv(scoring.WINOGRAD_ENV, setting)
         scorer = FSNetScorer(config, variables, chunk_size=8)
         assert scorer.model.winograd is (setting == "on")
+        # The host path's encode (a model without score maps) gets the same setting.
+        assert scorer._encode is scoring._compiled_functions(FSNet.from_config(
+            config, score_maps=False, winograd=setting == "on"))[0]
         scores[setting] = scorer.score_images(a, b, fs)
     assert np.all(np.isfinite(scores["on"]))
     # Outputs of tens of degrees; float32 rounding through the network moves them by ~1e-5.

@@ -16,10 +16,12 @@ from fsnet_jax.models.fsnet import FSNet
 from fsnet_jax.xla_options import (
     CPU_FAST_COMPILE_OPTIONS,
     CPU_WITHOUT_YNNPACK,
+    YNNPACK_OPTION,
     as_xla_flags,
     cpu_flags,
     cpu_library_options,
     scoring_cpu_options,
+    uses_xla_own_kernels,
     with_xla_flags,
 )
 
@@ -99,3 +101,16 @@ def test_the_scorer_compiles_with_the_chosen_options(monkeypatch):
         encode(random_variables(config, seed=0), image, image)
     assert scoring.cpu_update_rows({}) == 512
     assert scoring.cpu_update_rows(CPU_WITHOUT_YNNPACK) == 1024
+    # A choice made in XLA_FLAGS counts as well (there the scorer adds no option).
+    assert scoring.cpu_update_rows({}, f"--{YNNPACK_OPTION}=") == 1024
+    assert scoring.cpu_update_rows({}, f"--{YNNPACK_OPTION}=dot,conv") == 512
+
+
+def test_which_kernels_the_programs_use():
+    assert uses_xla_own_kernels(CPU_WITHOUT_YNNPACK)
+    assert not uses_xla_own_kernels({})
+    assert uses_xla_own_kernels({}, f"--xla_cpu_enable_fast_math=false --{YNNPACK_OPTION}=")
+    assert uses_xla_own_kernels({}, f"--{YNNPACK_OPTION}=''")
+    assert not uses_xla_own_kernels(CPU_WITHOUT_YNNPACK, f"--{YNNPACK_OPTION}=dot")
+    # The last setting counts.
+    assert uses_xla_own_kernels({}, f"--{YNNPACK_OPTION}=dot --{YNNPACK_OPTION}=")

@@ -44,7 +44,7 @@ class Conv2d(nn.Module):
         ho, wo = conv_output_size(h, k, s), conv_output_size(w, k, s)
         if ho * wo <= 16 and k > 1:
             y = conv_as_patch_matmul(x, kernel, s)
-        elif self.winograd and k == 3 and s == 1 and x.dtype == jnp.float32:
+        elif self.winograd and winograd_applies(k, s, ho * wo, x.dtype):
             y = conv3x3_winograd_rows(x, kernel)
         else:
             y = conv_xla(x, kernel, s)
@@ -52,6 +52,12 @@ class Conv2d(nn.Module):
             y = y + self.param("bias", nn.initializers.zeros, (self.features,),
                                jnp.float32).astype(self.dtype)
         return y
+
+
+def winograd_applies(kernel: int, stride: int, out_pixels: int, dtype: Any) -> bool:
+    """Whether `Conv2d(winograd=True)` computes a conv with `conv3x3_winograd_rows`: float32
+    3x3 stride-1 convs with more than 16 output pixels (smaller ones are patch matmuls)."""
+    return kernel == 3 and stride == 1 and out_pixels > 16 and jnp.dtype(dtype) == jnp.float32
 
 
 def conv_output_size(size: int, kernel: int, stride: int) -> int:
@@ -88,8 +94,8 @@ def conv_as_patch_matmul(x: jnp.ndarray, kernel: jnp.ndarray, stride: int) -> jn
 # Networks", CVPR 2016) with the interpolation points 0, 1, -1, 2, -2 and infinity: 4 outputs of a
 # 3-tap filter from 6 products instead of 12. Rows: the 6 transformed inputs (BT), filter taps
 # (G) and the 4 outputs (AT). Exact in real arithmetic; in float32 the transforms' coefficients
-# (up to 8 and 1/24) make the rounding error about 7x that of the direct sum (BENCHMARKS.md,
-# issue 13, session 12).
+# (up to 8 and 1/24) make the rounding error 3-7x that of the direct sum on random inputs
+# (BENCHMARKS.md, issue 13, session 12; tests/test_winograd.py).
 _WINOGRAD_F43_BT = np.array([[4, 0, -5, 0, 1, 0],
                              [0, -4, -4, 1, 1, 0],
                              [0, 4, -4, -1, 1, 0],
@@ -131,10 +137,11 @@ def conv3x3_winograd_rows(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
     faster (BENCHMARKS.md, issue 13, session 12).
 
     Args:
-      x: [B, H, W, Cin]; kernel: [3, 3, Cin, Cout] (HWIO).
+      x: [B, H, W, Cin]; kernel: [3, 3, Cin, Cout] (HWIO); float32 (`Conv2d` uses it for
+        float32 only: in bfloat16 the transforms' rounding would dominate).
     Returns:
-      [B, H, W, Cout], as `conv_xla(x, kernel, 1)` up to float32 rounding (relative error a few
-      1e-6 of the output's scale).
+      [B, H, W, Cout], as `conv_xla(x, kernel, 1)` up to float32 rounding (a few 1e-6 of the
+      output's largest magnitude).
     """
     if kernel.shape[:2] != (3, 3):
         raise ValueError(f"conv3x3_winograd_rows needs a 3x3 kernel, got {kernel.shape}")
