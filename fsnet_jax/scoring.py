@@ -57,8 +57,8 @@ def _vector2(value: Any, name: str) -> np.ndarray:
 # Query rows per step of the CPU head's epipolar update (`FSNet.head`'s update_rows): with the
 # update's intermediates in cache, the head is faster in one batched regressor than in groups
 # of 8 hypotheses (BENCHMARKS.md, issue 13). 512 with YNNPACK's matmuls (AVX-512 Xeon); with
-# XLA's own, a whole direction of a hypothesis at the official size (1.04x, AMD EPYC, session 11),
-# (`xla_options.uses_xla_own_kernels`: the scorer's choice or one made in XLA_FLAGS).
+# XLA's own (`xla_options.uses_xla_own_kernels`: the scorer's choice or one made in XLA_FLAGS),
+# a whole direction of a hypothesis at the official size (1.04x, AMD EPYC, session 11).
 _CPU_UPDATE_ROWS = 512
 _CPU_UPDATE_ROWS_WITHOUT_YNNPACK = 1024
 # Hypotheses per host-kernel call (whole chunks): each query's score-map slab is read from
