@@ -78,8 +78,8 @@ WINOGRAD_ENV = "FSNET_JAX_WINOGRAD"
 
 def cpu_winograd(options: dict[str, Any], dtype: str, choice: str = "auto",
                  xla_flags: str = "") -> bool:
-    """Whether the CPU scorer computes the 3x3 stride-1 convolutions of the extractor and the
-    regressor with Winograd's algorithm (`FSNet.winograd`).
+    """Whether the CPU scorer computes the extractor's 3x3 stride-1 convolutions with
+    Winograd's algorithm (`FSNet.winograd`).
 
     Args:
       options: the scoring programs' compiler options (`xla_options.scoring_cpu_options`).
@@ -148,9 +148,9 @@ class FSNetScorer:
         when JAX runs on the CPU, otherwise the pure-JAX path), 'host' or 'xla'. Both give the
         same numbers; XLA's CPU gathers are too slow for the per-hypothesis sampling.
 
-    On the CPU, the 3x3 stride-1 convolutions of the extractor and the regressor use
-    Winograd's algorithm where it measured faster (`cpu_winograd`;
-    `FSNET_JAX_WINOGRAD=on|off|auto`, read when a scorer is made).
+    On the CPU, the extractor's 3x3 stride-1 convolutions use Winograd's algorithm where it
+    measured faster (`cpu_winograd`; `FSNET_JAX_WINOGRAD=on|off|auto`, read when a scorer is
+    made).
     """
 
     def __init__(self, config: ml_collections.ConfigDict, variables: dict[str, Any],

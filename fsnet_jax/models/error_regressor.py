@@ -11,14 +11,12 @@ from fsnet_jax.models.layers import batch_norm, conv
 
 
 class PreActBlock(nn.Module):
-    """Pre-activation BasicBlock; the strided 1x1 shortcut is applied to ReLU(BN(x)), not to x.
-    `winograd`: as in `layers.Conv2d`."""
+    """Pre-activation BasicBlock; the strided 1x1 shortcut is applied to ReLU(BN(x)), not to x."""
 
     features: int
     stride: int = 2
     eps: float = 1e-5
     dtype: Any = jnp.float32
-    winograd: bool = False
 
     @nn.compact
     def __call__(self, x: jnp.ndarray, train: bool = False) -> jnp.ndarray:
@@ -30,7 +28,7 @@ class PreActBlock(nn.Module):
             shortcut = x
         out = conv(self.features, 3, self.stride, name="conv1", dtype=self.dtype)(a)
         out = nn.relu(batch_norm(train, self.eps, "bn2", self.dtype)(out))
-        out = conv(self.features, 3, name="conv2", dtype=self.dtype, winograd=self.winograd)(out)
+        out = conv(self.features, 3, name="conv2", dtype=self.dtype)(out)
         return out + shortcut
 
 
@@ -57,7 +55,6 @@ class PoseErrorRegressor(nn.Module):
     dim: int = 512
     eps: float = 1e-5
     dtype: Any = jnp.float32
-    winograd: bool = False  # the 3x3 stride-1 convolutions as in `layers.Conv2d`
 
     @nn.compact
     def __call__(self, feats: jnp.ndarray, train: bool = False) -> jnp.ndarray:
@@ -66,8 +63,7 @@ class PoseErrorRegressor(nn.Module):
         x, n = feats, feats.shape[0] // 2
         widths = (64, 128, 256, self.dim)
         for i, width in enumerate(widths):
-            x = PreActBlock(width, 2, self.eps, self.dtype, self.winograd,
-                            name=f"resblock{i + 1}")(x, train)
+            x = PreActBlock(width, 2, self.eps, self.dtype, name=f"resblock{i + 1}")(x, train)
         v = x.astype(jnp.float32).mean(axis=(1, 2)).astype(self.dtype)
         v = jnp.maximum(v[:n], v[n:])
         err_t = ErrorHead(self.dim, self.dtype, name="flat_conv")(v)

@@ -106,10 +106,11 @@ class FSNet(nn.Module):
         `score_maps` chooses how the epipolar logits are computed (same numbers either way):
         per-pair score maps (fastest for scoring many hypotheses per pair, Q x P x H floats per
         pair and direction) or gathered keys (less memory, e.g. training with many pairs per batch).
-        `winograd` computes the float32 3x3 stride-1 convolutions (extractor and regressor)
-        with half the multiplies (`layers.conv3x3_winograd_rows`; the same parameters, float32
-        rounding a few times larger): faster with XLA's own CPU convolutions, where
-        `FSNetScorer` chooses it.
+        `winograd` computes the extractor's float32 3x3 stride-1 convolutions with half the
+        multiplies (`layers.conv3x3_winograd_rows`; the same parameters, float32 rounding a few
+        times larger): faster with XLA's own CPU convolutions, where `FSNetScorer` chooses it.
+        (The regressor's keep the direct convolution: there Winograd measured no clear gain,
+        1.02x [0.98, 1.06] per hypothesis, for a second of compilation.)
         """
         validate_model_config(config)
         names = ({f.name for f in dataclasses.fields(cls)}
@@ -131,8 +132,7 @@ class FSNet(nn.Module):
                          self.attention_eps, dt)
             for _ in self.layer_names
         ]
-        self.rel_err = PoseErrorRegressor(self.regressor_dim, self.batch_norm_eps, dt,
-                                          self.winograd)
+        self.rel_err = PoseErrorRegressor(self.regressor_dim, self.batch_norm_eps, dt)
 
     # ----------------------------------------------------------------------------------------
     # Per pair.
