@@ -229,7 +229,8 @@ def main() -> int:
     best_layer_ms = sum(min(x["ms"].values()) for x in rows)
     # The variant the scorer runs: Winograd where it chooses it (`scoring.cpu_winograd`).
     scorer_winograd = cpu_winograd(scoring_cpu_options(), "float32",
-                                   os.environ.get(WINOGRAD_ENV, "auto"))
+                                   os.environ.get(WINOGRAD_ENV, "auto"),
+                                   os.environ.get("XLA_FLAGS", ""))
     encode_variant = ["winograd", "xla", "host_kernel"] if scorer_winograd else ["xla",
                                                                                "host_kernel"]
     encode_layer_ms = sum(next(x["ms"][k] for k in encode_variant if k in x["ms"]) for x in rows)

@@ -10,7 +10,9 @@ computes one chunk's real head inputs (the host kernel's messages) and times, ji
 --repeats: the whole head as `FSNetScorer` runs it; the epipolar update cut after each step
 (merge, norm1, mlp_0 + ReLU, mlp_2, norm2 + residual; both directions); the regressor cut after
 each residual block and its MLP heads; and each of the regressor's convolutions alone, as XLA's
-convolution and as one patch-matrix product (`layers.conv_as_patch_matmul`), alternated. Every
+convolution, as one patch-matrix product (`layers.conv_as_patch_matmul`) and, for the 3x3
+stride-1 ones, as Winograd's F(4, 3) (`layers.conv3x3_winograd_rows`, which the scorer uses in
+the extractor only), alternated. Every
 piece is reported with its multiply-adds (analytic), ms per hypothesis and achieved GFLOP/s.
 """
 

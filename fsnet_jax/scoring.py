@@ -23,7 +23,7 @@ from fsnet_jax.models import epipolar_cpu_kernel
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures
 from fsnet_jax.preprocessing import preprocess
 from fsnet_jax.selection import best_index, predicted_max_error
-from fsnet_jax.xla_options import scoring_cpu_options, uses_xla_own_kernels
+from fsnet_jax.xla_options import check_choice, scoring_cpu_options, uses_xla_own_kernels
 
 
 class BestHypothesis(NamedTuple):
@@ -90,9 +90,7 @@ def cpu_winograd(options: dict[str, Any], dtype: str, choice: str = "auto",
         so off), 'on' or 'off'. `FSNET_JAX_WINOGRAD` sets it.
       xla_flags: the process' XLA_FLAGS.
     """
-    if choice not in ("auto", "on", "off"):
-        raise InputError(f"{WINOGRAD_ENV} must be 'auto', 'on' or 'off', got {choice!r}")
-    if dtype != "float32" or choice == "off":
+    if check_choice(WINOGRAD_ENV, choice) == "off" or dtype != "float32":
         return False
     return choice == "on" or uses_xla_own_kernels(options, xla_flags)
 

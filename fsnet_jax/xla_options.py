@@ -76,6 +76,25 @@ def cpu_flags(cpuinfo: str = "/proc/cpuinfo") -> frozenset[str] | None:
     return None
 
 
+def check_choice(variable: str, choice: str) -> str:
+    """`choice` if it is 'auto', 'on' or 'off' (the settings of FSNET_JAX_YNNPACK and
+    FSNET_JAX_WINOGRAD); otherwise an InputError naming `variable`."""
+    if choice not in ("auto", "on", "off"):
+        raise InputError(f"{variable} must be 'auto', 'on' or 'off', got {choice!r}")
+    return choice
+
+
+def _flag_value(xla_flags: str, option: str) -> str | None:
+    """The value that `xla_flags` (an XLA_FLAGS string) gives `--option` (the last one counts,
+    quotes stripped; '' for an empty value); None where it does not set it."""
+    value = None
+    for entry in xla_flags.split():
+        name, _, setting = entry.partition("=")
+        if name == f"--{option}":
+            value = setting.strip("'\"")
+    return value
+
+
 def cpu_library_options(flags: Iterable[str] | None, xla_flags: str = "",
                         choice: str = "auto") -> dict[str, int | bool | str]:
     """Per-program compiler options for the CPU scoring programs: {} (YNNPACK, XLA's default)
@@ -89,9 +108,8 @@ def cpu_library_options(flags: Iterable[str] | None, xla_flags: str = "",
         slower; XLA's default elsewhere), 'on' (XLA's default) or 'off'. `FSNET_JAX_YNNPACK`
         sets it for `FSNetScorer`.
     """
-    if choice not in ("auto", "on", "off"):
-        raise InputError(f"{YNNPACK_ENV} must be 'auto', 'on' or 'off', got {choice!r}")
-    if any(entry.split("=", 1)[0] == f"--{YNNPACK_OPTION}" for entry in xla_flags.split()):
+    check_choice(YNNPACK_ENV, choice)
+    if _flag_value(xla_flags, YNNPACK_OPTION) is not None:
         return {}
     if choice == "auto":
         flags = frozenset(flags or ())
@@ -104,11 +122,7 @@ def uses_xla_own_kernels(options: Mapping[str, int | bool | str], xla_flags: str
     rather than YNNPACK's: a YNNPACK option in `xla_flags` (the process' XLA_FLAGS; the last one
     counts) decides, an empty value meaning XLA's own; otherwise `options` do
     (`CPU_WITHOUT_YNNPACK`)."""
-    setting = None
-    for entry in xla_flags.split():
-        name, _, value = entry.partition("=")
-        if name == f"--{YNNPACK_OPTION}":
-            setting = value.strip("'\"")
+    setting = _flag_value(xla_flags, YNNPACK_OPTION)
     if setting is not None:
         return setting == ""
     return dict(options) == CPU_WITHOUT_YNNPACK
