@@ -49,6 +49,7 @@ from fsnet_jax.models.layers import (  # noqa: E402
     conv_output_size,
     conv_xla,
     winograd_applies,
+    winograd_filters,
 )
 from fsnet_jax.models.transformer import EncoderLayer  # noqa: E402
 from fsnet_jax.scoring import WINOGRAD_ENV, cpu_winograd  # noqa: E402
@@ -111,9 +112,12 @@ def time_conv(c: dict, rng: np.random.Generator, repeats: int) -> dict:
     if c["k"] > 1:
         fns["patch_matmul"] = scorer_jit(lambda x, k, s=c["stride"]: conv_as_patch_matmul(x, k, s))
     ho, wo = (conv_output_size(n, c["k"], c["stride"]) for n in c["x"][1:3])
+    args = {n: kern for n in fns}
     if winograd_applies(c["k"], c["stride"], ho * wo, jnp.float32):
+        # Filters transformed beforehand, as the scorer does (`fsnet.with_winograd_filters`).
         fns["winograd"] = scorer_jit(conv3x3_winograd_rows)
-    return best_time({n: (lambda f=f: f(x, kern)) for n, f in fns.items()}, repeats)
+        args["winograd"] = winograd_filters(kern)
+    return best_time({n: (lambda f=f, a=args[n]: f(x, a)) for n, f in fns.items()}, repeats)
 
 
 def emit(report: dict, out: str | None) -> None:

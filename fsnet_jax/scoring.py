@@ -20,7 +20,7 @@ import numpy as np
 from fsnet_jax.cpu_memory import keep_freed_memory_mapped
 from fsnet_jax.errors import InputError
 from fsnet_jax.models import epipolar_cpu_kernel
-from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures
+from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures, with_winograd_filters
 from fsnet_jax.preprocessing import preprocess
 from fsnet_jax.selection import best_index, predicted_max_error
 from fsnet_jax.xla_options import check_choice, scoring_cpu_options, uses_xla_own_kernels
@@ -183,6 +183,19 @@ class FSNetScorer:
                 FSNet.from_config(config, score_maps=False, winograd=winograd))[0]
 
     @property
+    def variables(self) -> dict[str, Any]:
+        """The model's {'params', 'batch_stats'}; assigning new ones (e.g. a training run's
+        validation) also recomputes what the encode derives from them once."""
+        return self._variables
+
+    @variables.setter
+    def variables(self, variables: dict[str, Any]) -> None:
+        self._variables = variables
+        # The Winograd convolutions' transformed kernels, once per set of weights rather than
+        # in every encode (`fsnet.with_winograd_filters`).
+        self._encode_variables = with_winograd_filters(self.model, variables)
+
+    @property
     def image_size(self) -> int:
         return int(self.config.image_size)
 
@@ -195,7 +208,7 @@ class FSNetScorer:
             if tuple(np.shape(img)) != (1, s, s, 3):
                 raise InputError(f"{name}: expected a preprocessed [1, {s}, {s}, 3] float32 NHWC "
                                  f"image, got shape {tuple(np.shape(img))}")
-        pair = self._encode(self.variables, jnp.asarray(image_a, jnp.float32),
+        pair = self._encode(self._encode_variables, jnp.asarray(image_a, jnp.float32),
                             jnp.asarray(image_b, jnp.float32))
         if self.epipolar_kernel == "host":
             pair = pair._replace(**{name: ctx._replace(

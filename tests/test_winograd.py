@@ -10,8 +10,14 @@ from fsnet_testing import random_fundamentals, random_images, random_variables, 
 
 from fsnet_jax import scoring
 from fsnet_jax.errors import InputError
-from fsnet_jax.models.fsnet import FSNet, Geometry
-from fsnet_jax.models.layers import Conv2d, conv3x3_winograd_rows
+from fsnet_jax.models.fsnet import FSNet, Geometry, with_winograd_filters
+from fsnet_jax.models.layers import (
+    WINOGRAD_FILTERS,
+    Conv2d,
+    conv3x3_winograd_rows,
+    winograd_filters,
+)
+from fsnet_jax.preprocessing import preprocess
 from fsnet_jax.scoring import FSNetScorer, cpu_winograd
 from fsnet_jax.xla_options import CPU_WITHOUT_YNNPACK, YNNPACK_OPTION
 
@@ -40,14 +46,19 @@ def test_winograd_conv_is_the_conv(shape):
     x = rng.normal(size=(b, h, w, cin)).astype(np.float32)
     kernel = (rng.normal(size=(3, 3, cin, cout)) / np.sqrt(9 * cin)).astype(np.float32)
     expected = direct_conv_float64(x, kernel)
-    got = np.asarray(jax.jit(conv3x3_winograd_rows)(x, kernel))
+    got = np.asarray(jax.jit(conv3x3_winograd_rows)(x, winograd_filters(kernel)))
     assert got.shape == expected.shape and got.dtype == np.float32
     np.testing.assert_allclose(got, expected, rtol=0, atol=2e-5 * np.abs(expected).max())
 
 
-def test_winograd_needs_a_3x3_kernel():
+def test_winograd_needs_a_3x3_kernel_and_its_six_filters():
     with pytest.raises(ValueError, match="3x3 kernel"):
-        conv3x3_winograd_rows(jnp.zeros((1, 4, 4, 2)), jnp.zeros((5, 5, 2, 2)))
+        winograd_filters(jnp.zeros((5, 5, 2, 2)))
+    filters = winograd_filters(jnp.zeros((3, 3, 2, 2)))
+    with pytest.raises(ValueError, match="6 \\[3, 1, Cin, Cout\\] kernels"):
+        conv3x3_winograd_rows(jnp.zeros((1, 4, 4, 2)), filters[:5])
+    with pytest.raises(ValueError, match="6 \\[3, 1, Cin, Cout\\] kernels"):
+        conv3x3_winograd_rows(jnp.zeros((1, 4, 4, 2)), (jnp.zeros((3, 3, 2, 2)),) * 6)
 
 
 def test_conv2d_uses_winograd_only_for_float32_3x3_stride_1_convs_on_larger_maps():
@@ -121,3 +132,60 @@ def test_the_model_has_the_same_variables_with_winograd():
         shapes.append(jax.eval_shape(
             lambda m=model: m.init(jax.random.PRNGKey(0), img, img, jnp.eye(3)[None], geo)))
     assert shapes[0] == shapes[1]
+
+
+def _tiny_model_and_images(winograd: bool = True):
+    config = tiny_config()
+    a, b = (jnp.asarray(preprocess(x, config.image_size).image)
+            for x in random_images(96, seed=6, height=72))
+    return FSNet.from_config(config, winograd=winograd), random_variables(config, seed=7), a, b
+
+
+def test_the_precomputed_filters_are_those_of_the_winograd_convolutions():
+    """`with_winograd_filters` holds filters for exactly the convolutions that use Winograd
+    (tiny model: 3x3 stride-1 convs on maps above 16 pixels, not layer4's 4x4 maps nor the
+    strided first convs of layer2-4), equal to the kernels' own transforms."""
+    model, variables, _, _ = _tiny_model_and_images()
+    filters = with_winograd_filters(model, variables)[WINOGRAD_FILTERS]["extractor"]
+    convs = {f"{block}/{name}" for block, sub in filters.items()
+             for name in (sub if "filters" not in sub else [""])}
+    assert convs == {"layer1_0/conv1", "layer1_0/conv2", "layer1_1/conv1", "layer1_1/conv2",
+                     "layer2_0/conv2", "layer2_1/conv1", "layer2_1/conv2", "layer3_0/conv2",
+                     "layer3_1/conv1", "layer3_1/conv2", "layer2_outconv2_conv0/",
+                     "layer2_outconv2_conv3/", "layer3_outconv2_conv0/",
+                     "layer3_outconv2_conv3/"}
+    kernel = variables["params"]["extractor"]["layer3_1"]["conv2"]["kernel"]
+    for got, expected in zip(filters["layer3_1"]["conv2"]["filters"], winograd_filters(kernel),
+                             strict=True):
+        np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-7)
+    plain = FSNet.from_config(tiny_config())
+    assert with_winograd_filters(plain, variables) is variables
+
+
+def test_encoding_reads_the_precomputed_filters_and_matches_computing_them_inline():
+    model, variables, a, b = _tiny_model_and_images()
+    prepared = with_winograd_filters(model, variables)
+    encode = jax.jit(lambda v: model.apply(v, a, b, method=FSNet.encode))
+    inline, precomputed = encode(variables), encode(prepared)
+    for x, y in zip(jax.tree.leaves(inline), jax.tree.leaves(precomputed), strict=True):
+        # The same transform, compiled in another program: float32 rounding at most.
+        np.testing.assert_allclose(y, x, rtol=0, atol=1e-5 * np.abs(x).max())
+    zeroed = {**prepared, WINOGRAD_FILTERS: jax.tree.map(jnp.zeros_like,
+                                                         prepared[WINOGRAD_FILTERS])}
+    assert not np.allclose(encode(zeroed).feat_a, precomputed.feat_a)  # they are what it uses
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the choice applies on the CPU only")
+def test_the_scorer_recomputes_the_filters_when_given_new_weights(monkeypatch):
+    """A scorer reused with other weights (training's validation, the sweep report) must not
+    encode with the filters of the old ones."""
+    monkeypatch.setenv(scoring.WINOGRAD_ENV, "on")
+    config = tiny_config()
+    a, b = random_images(80, seed=8, height=64)
+    fs = random_fundamentals(8, seed=9)
+    reused = FSNetScorer(config, random_variables(config, seed=10), chunk_size=8)
+    reused.score_images(a, b, fs)
+    new = random_variables(config, seed=11)
+    reused.variables = new
+    np.testing.assert_array_equal(reused.score_images(a, b, fs),
+                                  FSNetScorer(config, new, chunk_size=8).score_images(a, b, fs))

@@ -9,6 +9,7 @@ them in jit-compiled, chunked functions.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, NamedTuple
 
 import flax.linen as nn
@@ -25,6 +26,7 @@ from fsnet_jax.models.epipolar_sampling import (
     query_grid,
 )
 from fsnet_jax.models.error_regressor import PoseErrorRegressor
+from fsnet_jax.models.layers import WINOGRAD_FILTERS
 from fsnet_jax.models.transformer import EncoderLayer, run_shared_layers
 
 
@@ -351,3 +353,33 @@ def hypothesis_positions(fundamental: jnp.ndarray, geometry: Geometry, *, map_si
     in_a = epipolar_line_samples(fundamental.T, grid, geometry.disp_b, gb, geometry.disp_a, ga, hw,
                                  num_samples, spacing_net / geometry.scale_a[0])
     return in_b, in_a
+
+
+def with_winograd_filters(model: FSNet, variables: dict[str, Any]) -> dict[str, Any]:
+    """`variables` plus the transformed kernels of the extractor's Winograd convolutions
+    (`layers.winograd_filters`, collection `layers.WINOGRAD_FILTERS`), for applying `model`
+    with the same parameters many times: without them every call recomputes them from the
+    kernels (small [6, 3] x [3, 9 Cin Cout] products and their transposes, which XLA's CPU
+    dots run slowly), and the pair encoding's XLA program took 1.03-1.06x as long on a 2-core
+    CPU (BENCHMARKS.md, issue 13, session 13). They are derived data: recompute them whenever the
+    parameters change. `variables` unchanged where `model` uses no Winograd convolution.
+    """
+    if not model.winograd:
+        return variables
+    computed = _winograd_filter_program(model)(variables)
+    return {**variables, WINOGRAD_FILTERS: computed} if computed else variables
+
+
+@functools.lru_cache(maxsize=16)
+def _winograd_filter_program(model: FSNet):
+    """The jitted computation of `with_winograd_filters`, compiled once per architecture."""
+    s = model.image_size
+
+    def filters(variables: dict[str, Any]) -> dict[str, Any]:
+        # Only the filters are returned, so XLA removes the convolutions themselves; the
+        # extractor's own code decides which convolutions have filters (`layers.Conv2d`).
+        _, extra = model.apply(variables, jnp.zeros((1, s, s, 3), jnp.float32),
+                               method=lambda m, x: m.extractor(x), mutable=[WINOGRAD_FILTERS])
+        return extra.get(WINOGRAD_FILTERS, {})
+
+    return jax.jit(filters)

@@ -9,6 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+# The variable collection of the Winograd convolutions' transformed kernels (`Conv2d`): derived
+# from the parameters, so never trained or saved; a scorer computes it once per set of weights.
+WINOGRAD_FILTERS = "winograd_filters"
+
 
 class Conv2d(nn.Module):
     """A square conv with PyTorch's symmetric padding (k // 2 on every side), NHWC / HWIO.
@@ -23,7 +27,10 @@ class Conv2d(nn.Module):
 
     With `winograd`, a float32 3x3 stride-1 conv on a larger map is `conv3x3_winograd_rows`
     (half the multiplies, float32 rounding a few times larger; the CPU scorer's choice, see
-    `FSNetScorer`). The parameters are the same either way.
+    `FSNetScorer`). The parameters are the same either way. Its transformed kernels
+    (`winograd_filters`) are computed from the kernel on every call unless the variables hold
+    them in the `WINOGRAD_FILTERS` collection (`fsnet.with_winograd_filters`, which gets them
+    from this module in an apply with that collection mutable).
     """
 
     features: int
@@ -45,7 +52,13 @@ class Conv2d(nn.Module):
         if ho * wo <= 16 and k > 1:
             y = conv_as_patch_matmul(x, kernel, s)
         elif self.winograd and winograd_applies(k, s, ho * wo, x.dtype):
-            y = conv3x3_winograd_rows(x, kernel)
+            if self.has_variable(WINOGRAD_FILTERS, "filters"):
+                filters = self.get_variable(WINOGRAD_FILTERS, "filters")
+            else:
+                filters = winograd_filters(kernel)
+                if self.is_mutable_collection(WINOGRAD_FILTERS) and not self.is_initializing():
+                    self.put_variable(WINOGRAD_FILTERS, "filters", filters)
+            y = conv3x3_winograd_rows(x, filters)
         else:
             y = conv_xla(x, kernel, s)
         if self.use_bias:
@@ -126,7 +139,22 @@ def _weighted_sum(weights: np.ndarray, terms: list[jnp.ndarray]) -> jnp.ndarray:
     return total
 
 
-def conv3x3_winograd_rows(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
+def winograd_filters(kernel: jnp.ndarray) -> tuple[jnp.ndarray, ...]:
+    """The transformed kernels of `conv3x3_winograd_rows`: the kernel's taps along the width
+    through Winograd's F(4, 3) filter transform.
+
+    Args:
+      kernel: [3, 3, Cin, Cout] (HWIO).
+    Returns:
+      6 kernels of [3, 1, Cin, Cout] (3x1, HWIO), one per transformed input column.
+    """
+    if kernel.shape[:2] != (3, 3):
+        raise ValueError(f"winograd_filters needs a 3x3 kernel, got {kernel.shape}")
+    transformed = jnp.einsum("ua,yaio->uyio", _WINOGRAD_F43_G.astype(kernel.dtype), kernel)
+    return tuple(transformed[u][:, None] for u in range(6))
+
+
+def conv3x3_winograd_rows(x: jnp.ndarray, filters: tuple[jnp.ndarray, ...]) -> jnp.ndarray:
     """The 3x3 stride-1 conv of `conv_xla` with Winograd's F(4, 3) along the rows.
 
     Each output row is the sum over the kernel's three rows of 1-D convolutions along the width;
@@ -137,19 +165,19 @@ def conv3x3_winograd_rows(x: jnp.ndarray, kernel: jnp.ndarray) -> jnp.ndarray:
     faster (BENCHMARKS.md, issue 13, session 12).
 
     Args:
-      x: [B, H, W, Cin]; kernel: [3, 3, Cin, Cout] (HWIO); float32 (`Conv2d` uses it for
-        float32 only: in bfloat16 the transforms' rounding would dominate).
+      x: [B, H, W, Cin]; filters: `winograd_filters(kernel)` of a [3, 3, Cin, Cout] (HWIO)
+        kernel, 6 x [3, 1, Cin, Cout]; float32 (`Conv2d` uses it for float32 only: in bfloat16
+        the transforms' rounding would dominate).
     Returns:
       [B, H, W, Cout], as `conv_xla(x, kernel, 1)` up to float32 rounding (a few 1e-6 of the
       output's largest magnitude).
     """
-    if kernel.shape[:2] != (3, 3):
-        raise ValueError(f"conv3x3_winograd_rows needs a 3x3 kernel, got {kernel.shape}")
+    if len(filters) != 6 or any(f.shape[:2] != (3, 1) for f in filters):
+        raise ValueError("conv3x3_winograd_rows needs the 6 [3, 1, Cin, Cout] kernels of "
+                         f"winograd_filters, got shapes {[tuple(f.shape) for f in filters]}")
     b, h, w, _ = x.shape
-    cout = kernel.shape[-1]
+    cout = filters[0].shape[-1]
     tiles = -(-w // 4)
-    # The kernel's taps along the width, transformed: [6, 3, 1, Cin, Cout] (6 kernels of 3x1).
-    filters = jnp.einsum("ua,yaio->uyio", _WINOGRAD_F43_G.astype(kernel.dtype), kernel)[:, :, None]
     # One pixel of padding on each side, as the conv has, and zeros up to whole tiles of 4.
     xp = jnp.pad(x, ((0, 0), (1, 1), (1, 1 + 4 * tiles - w), (0, 0)))
     # Input column a of tile t is xp column 4t + a: 6 strided views [B, H + 2, tiles, Cin].
