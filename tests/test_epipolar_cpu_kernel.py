@@ -103,19 +103,21 @@ def test_every_head_gets_the_messages_it_gets_alone_across_head_masks():
         np.testing.assert_array_equal(alone_ba, msg_ba[..., h * hd:(h + 1) * hd])
 
 
-def test_official_score_maps_match_the_general_kernel():
+@pytest.mark.parametrize("queries, positions", [(11, 300), (13, 301), (4, 2), (1, 1)])
+def test_official_score_maps_match_the_general_kernel(queries, positions):
     # The 8 heads x 16 channels score maps (heads as vector lanes, written straight into the
-    # [P, H] slabs, in query blocks and position tiles) are bitwise those of the general kernel;
-    # 11 queries and 300 positions leave partial blocks and tiles.
+    # [P, H] slabs, in query blocks and position tiles, 4 queries x 2 positions at a time) are
+    # bitwise those of the general kernel; the sizes leave partial query blocks (8) and
+    # sub-blocks (4), partial position tiles (256) and an odd position after the pairs.
     rng = np.random.default_rng(4)
-    q = rng.normal(size=(11, 8, 16)).astype(np.float32)
-    keys = rng.normal(size=(300, 8, 16)).astype(np.float32)
+    q = rng.normal(size=(queries, 8, 16)).astype(np.float32)
+    keys = rng.normal(size=(positions, 8, 16)).astype(np.float32)
     got = kernel.score_maps_cpu(q, keys)
     want = np.full_like(got, np.nan)
     scale = np.float32(1.0) / np.sqrt(np.float32(16))
     kernel._compiled_maps(np.ascontiguousarray(q * scale),
                           np.ascontiguousarray(keys.transpose(1, 2, 0)), want)
-    assert got.shape == (11, 300, 8) and np.isfinite(got).all()
+    assert got.shape == (queries, positions, 8) and np.isfinite(got).all()
     np.testing.assert_array_equal(got, want)
 
 

@@ -158,6 +158,63 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
         return sig, codegen
 
 
+    def _score_rows_block(n_queries: int, n_positions: int):
+        """An intrinsic (qs_t, keys, out, start, groups): _score_rows_8x16 for n_queries
+        queries at once over n_positions * groups positions from start. qs_t [n_queries, 16,
+        8], keys [P, 16, 8], out [n_queries, P, 8] (C-contiguous slices of the kernel's
+        arrays). Each position's 16 key vectors are loaded once for all the queries, and
+        n_queries * n_positions accumulators are in flight, so the FMAs do not wait on one
+        chain and no query's 16 vectors need to stay in the 16 ymm registers. Every output is
+        the same chain as in _score_rows_8x16 (d ascending from 0): the same bits."""
+
+        @intrinsic
+        def score_rows(typingctx, qs_t, keys, out, start, groups):
+            if not (_float32_array(qs_t, 3) and _float32_array(keys, 3)
+                    and _float32_array(out, 3)):
+                return None
+            sig = numba.types.void(qs_t, keys, out, start, groups)
+
+            def codegen(context, builder, signature, args):
+                q_rows, key_rows = (_as_vector(builder, _data(context, builder, signature, args,
+                                                              k)) for k in (0, 1))
+                out_arr = context.make_array(signature.args[2])(context, builder, args[2])
+                # Vectors (of 8 heads) per query in out: P positions.
+                npos = builder.extract_value(out_arr.shape, 1)
+                out_rows = _as_vector(builder, out_arr.data)
+                first, count = (_arg(context, builder, signature, args, k, numba.types.int64)
+                                for k in (3, 4))
+                with cgutils.for_range(builder, count) as loop:
+                    p = builder.add(first, builder.mul(loop.index, ir.Constant(_I64, n_positions)))
+                    accs = [[ir.Constant(_V8, [0.0] * 8) for _ in range(n_positions)]
+                            for _ in range(n_queries)]
+                    for d in range(16):
+                        qv = [builder.load(builder.gep(q_rows, [ir.Constant(_I64, 16 * i + d)]),
+                                           align=4) for i in range(n_queries)]
+                        for j in range(n_positions):
+                            row = builder.add(builder.mul(builder.add(p, ir.Constant(_I64, j)),
+                                                          ir.Constant(_I64, 16)),
+                                              ir.Constant(_I64, d))
+                            key = builder.load(builder.gep(key_rows, [row]), align=4)
+                            for i in range(n_queries):
+                                accs[i][j] = _fma8(builder, qv[i], key, accs[i][j])
+                    for i in range(n_queries):
+                        base = builder.mul(ir.Constant(_I64, i), npos)
+                        for j in range(n_positions):
+                            at = builder.add(base, builder.add(p, ir.Constant(_I64, j)))
+                            builder.store(accs[i][j], builder.gep(out_rows, [at]), align=4)
+                return context.get_dummy_value()
+
+            return sig, codegen
+
+        return score_rows
+
+    # 4 queries x 2 positions: the score maps 1.37-1.44x faster than one query at a time
+    # (paired medians, 15 rounds; 2 x 4: 1.30-1.34x, 3 x 4: 1.27x, 2 x 6: 1.13x, 8 x 1: 1.17x,
+    # 8 x 2 and 1 x 8 slower: BENCHMARKS.md, issue 13, session 13).
+    _MAP_BLOCK_QUERIES, _MAP_BLOCK_POSITIONS = 4, 2
+    _score_rows_4x2 = _score_rows_block(_MAP_BLOCK_QUERIES, _MAP_BLOCK_POSITIONS)
+
+
 # float32 exp(y) for y <= 0 as Cephes' expf (range reduction by ln 2 in two parts, a degree-5
 # polynomial, 2^n from the exponent bits): within 4 ulp of libm's (tests/test_model.py). A loop of
 # these vectorises where a loop of np.exp calls (libm's expf, one call per element) does not: that
@@ -424,8 +481,17 @@ def _score_maps_8x16_kernel(qs_t, keys_p, out):  # pragma: no cover
         q0 = block * _MAP_QUERIES
         for p0 in range(0, npos, _MAP_TILE):
             p1 = min(p0 + _MAP_TILE, npos)
-            for q in range(q0, min(q0 + _MAP_QUERIES, nq)):
-                _score_rows_8x16(qs_t[q], keys_p, out[q], p0, p1)
+            q1 = min(q0 + _MAP_QUERIES, nq)
+            groups = (p1 - p0) // _MAP_BLOCK_POSITIONS
+            whole = p0 + groups * _MAP_BLOCK_POSITIONS
+            blocks_end = q0 + (q1 - q0) // _MAP_BLOCK_QUERIES * _MAP_BLOCK_QUERIES
+            for q in range(q0, blocks_end, _MAP_BLOCK_QUERIES):
+                _score_rows_4x2(qs_t[q:q + _MAP_BLOCK_QUERIES], keys_p,
+                                out[q:q + _MAP_BLOCK_QUERIES], p0, groups)
+            # The positions after the last whole group, and the queries after the last whole block,
+            # one query at a time.
+            for q in range(q0, q1):
+                _score_rows_8x16(qs_t[q], keys_p, out[q], whole if q < blocks_end else p0, p1)
 
 
 # Only contraction into FMAs: no reassociation, so sums keep their order.
