@@ -134,18 +134,18 @@ def test_the_model_has_the_same_variables_with_winograd():
     assert shapes[0] == shapes[1]
 
 
-def _tiny_model_and_images(winograd: bool = True):
+def _tiny_winograd_model_and_images():
     config = tiny_config()
     a, b = (jnp.asarray(preprocess(x, config.image_size).image)
             for x in random_images(96, seed=6, height=72))
-    return FSNet.from_config(config, winograd=winograd), random_variables(config, seed=7), a, b
+    return FSNet.from_config(config, winograd=True), random_variables(config, seed=7), a, b
 
 
 def test_the_precomputed_filters_are_those_of_the_winograd_convolutions():
     """`with_winograd_filters` holds filters for exactly the convolutions that use Winograd
     (tiny model: 3x3 stride-1 convs on maps above 16 pixels, not layer4's 4x4 maps nor the
     strided first convs of layer2-4), equal to the kernels' own transforms."""
-    model, variables, _, _ = _tiny_model_and_images()
+    model, variables, _, _ = _tiny_winograd_model_and_images()
     filters = with_winograd_filters(model, variables)[WINOGRAD_FILTERS]["extractor"]
     convs = {f"{block}/{name}" for block, sub in filters.items()
              for name in (sub if "filters" not in sub else [""])}
@@ -163,7 +163,7 @@ def test_the_precomputed_filters_are_those_of_the_winograd_convolutions():
 
 
 def test_encoding_reads_the_precomputed_filters_and_matches_computing_them_inline():
-    model, variables, a, b = _tiny_model_and_images()
+    model, variables, a, b = _tiny_winograd_model_and_images()
     prepared = with_winograd_filters(model, variables)
     encode = jax.jit(lambda v: model.apply(v, a, b, method=FSNet.encode))
     inline, precomputed = encode(variables), encode(prepared)
