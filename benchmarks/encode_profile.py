@@ -3,7 +3,7 @@
     export PYTHONPATH=$PWD NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \\
         XLA_FLAGS=--xla_cpu_multi_thread_eigen=false
     taskset -c 0 nice -n 5 python benchmarks/encode_profile.py [--repeats 2] [--top 30] \\
-        [--out benchmarks/results/encode_profile.json]
+        [--as-scorer] [--out benchmarks/results/encode_profile.json]
 
 About 1 minute on one core. It compiles the XLA half of `FSNetScorer.encode` (official
 configuration, fixture checkpoint, the host path's program: no score maps) as the scorer does,
@@ -15,10 +15,13 @@ convolution, a dot (matmul) or other (elementwise, layout copies, reductions), f
 inside its fusion. Prints and optionally writes a JSON report: ms per (part, kind), the sum of
 the ops against the program's wall time, and the `--top` slowest ops with their shapes. (The
 host score maps, the rest of the scorer's encode, are not in this program; see
-benchmarks/encode_floor.py.) The program is compiled with XLA's default libraries (YNNPACK),
-not with the scorer's `xla_options.scoring_cpu_options`: XLA's own (Eigen) convolutions and
-dots run asynchronously and emit no per-op trace event, so with YNNPACK off only the
-elementwise fusions could be attributed.
+benchmarks/encode_floor.py.) By default the program is compiled with XLA's default libraries
+(YNNPACK), not with the scorer's `xla_options.scoring_cpu_options`: XLA's own (Eigen)
+convolutions and dots run asynchronously and emit no per-op trace event. `--as-scorer` compiles
+it as the scorer does (its compiler options, its Winograd choice and its variables, with the
+precomputed Winograd filters): then only the fusions and small ops are attributed, which is how
+session 13 found the filter transforms that every encode recomputed (BENCHMARKS.md, issue 13).
+Small ops are inflated by the tracing: read their sum as an upper bound.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import score_speed  # noqa: E402  (the fixture set-up)
 
 from fsnet_jax.models.fsnet import FSNet  # noqa: E402
+from fsnet_jax.xla_options import scoring_cpu_options  # noqa: E402
 
 _OP_LINE = re.compile(r"\s*(?:ROOT )?%([\w.\-]+) = (\S+) (\w+)\((.*?)\), (.*)")
 
@@ -95,16 +99,24 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--top", type=int, default=30)
+    parser.add_argument("--as-scorer", action="store_true",
+                        help="compile with the scorer's options, Winograd choice and variables")
     parser.add_argument("--out")
     args = parser.parse_args()
     config, scorer, _, img_a, img_b, _, _ = score_speed._setup(
         str(score_speed.FIXTURE / "fsnet_random_weights.pth"), "float32", "auto", 16, 16)
-    model = FSNet.from_config(config, score_maps=False)
-    compiled = jax.jit(lambda v, a, b: model.apply(v, a, b, method=FSNet.encode)).lower(
-        scorer.variables, img_a, img_b).compile()
+    if args.as_scorer:
+        # The host path's encode program, its compiler options and variables, as the scorer has.
+        model, variables = scorer.model.clone(score_maps=False), scorer._encode_variables
+        options = scoring_cpu_options()
+    else:
+        model = FSNet.from_config(config, score_maps=False)
+        variables, options = scorer.variables, None
+    compiled = jax.jit(lambda v, a, b: model.apply(v, a, b, method=FSNet.encode),
+                       compiler_options=options).lower(variables, img_a, img_b).compile()
 
     def run():
-        return compiled(scorer.variables, img_a, img_b)
+        return compiled(variables, img_a, img_b)
 
     jax.block_until_ready(run())
     wall = float("inf")
@@ -119,6 +131,7 @@ def main() -> int:
     report = {
         "machine": score_speed._machine(),
         "command": " ".join(sys.argv),
+        "as_scorer": args.as_scorer,
         "xla_flags": os.environ["XLA_FLAGS"],
         "load_average": os.getloadavg(),
         "program_wall_ms_best": round(wall * 1000, 1),
