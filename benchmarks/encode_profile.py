@@ -48,7 +48,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import score_speed  # noqa: E402  (the fixture set-up)
 
 from fsnet_jax.models.fsnet import FSNet  # noqa: E402
-from fsnet_jax.xla_options import scoring_cpu_options  # noqa: E402
 
 _OP_LINE = re.compile(r"\s*(?:ROOT )?%([\w.\-]+) = (\S+) (\w+)\((.*?)\), (.*)")
 
@@ -106,14 +105,13 @@ def main() -> int:
     config, scorer, _, img_a, img_b, _, _ = score_speed._setup(
         str(score_speed.FIXTURE / "fsnet_random_weights.pth"), "float32", "auto", 16, 16)
     if args.as_scorer:
-        # The host path's encode program, its compiler options and variables, as the scorer has.
-        model, variables = scorer.model.clone(score_maps=False), scorer._encode_variables
-        options = scoring_cpu_options()
+        # The scorer's own jitted encode (host path: no score maps) and the variables it uses.
+        encode, variables = scorer._encode, scorer._encode_variables
     else:
         model = FSNet.from_config(config, score_maps=False)
-        variables, options = scorer.variables, None
-    compiled = jax.jit(lambda v, a, b: model.apply(v, a, b, method=FSNet.encode),
-                       compiler_options=options).lower(variables, img_a, img_b).compile()
+        encode = jax.jit(lambda v, a, b: model.apply(v, a, b, method=FSNet.encode))
+        variables = scorer.variables
+    compiled = encode.lower(variables, img_a, img_b).compile()
 
     def run():
         return compiled(variables, img_a, img_b)

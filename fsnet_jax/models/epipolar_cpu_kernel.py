@@ -129,43 +129,15 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
 
         return sig, codegen
 
-    @intrinsic
-    def _score_rows_8x16(typingctx, q_t, keys, out, start, stop):
-        # out[p] = sum over d = 0..15 (ascending, from 0) of q_t[d] * keys[p, d] for p in
-        # [start, stop), each a row of 8 heads: 16 vector FMAs per position, the query's 16
-        # vectors loaded once. q_t [16, 8], keys [P, 16, 8], out [P, 8], all float32.
-        if not (_float32_array(q_t, 2) and _float32_array(keys, 3) and _float32_array(out, 2)):
-            return None
-        sig = numba.types.void(q_t, keys, out, start, stop)
-
-        def codegen(context, builder, signature, args):
-            q_rows, key_rows, out_rows = (
-                _as_vector(builder, _data(context, builder, signature, args, k)) for k in range(3))
-            q_vecs = [builder.load(builder.gep(q_rows, [ir.Constant(_I64, d)]), align=4)
-                      for d in range(16)]
-            first, end = (_arg(context, builder, signature, args, k, numba.types.int64)
-                          for k in (3, 4))
-            with cgutils.for_range(builder, end, first) as loop:
-                base = builder.mul(loop.index, ir.Constant(_I64, 16))
-                acc = ir.Constant(_V8, [0.0] * 8)
-                for d in range(16):
-                    key = builder.load(builder.gep(key_rows, [builder.add(
-                        base, ir.Constant(_I64, d))]), align=4)
-                    acc = _fma8(builder, q_vecs[d], key, acc)
-                builder.store(acc, builder.gep(out_rows, [loop.index]), align=4)
-            return context.get_dummy_value()
-
-        return sig, codegen
-
-
     def _score_rows_block(n_queries: int, n_positions: int):
-        """An intrinsic (qs_t, keys, out, start, groups): _score_rows_8x16 for n_queries
-        queries at once over n_positions * groups positions from start. qs_t [n_queries, 16,
-        8], keys [P, 16, 8], out [n_queries, P, 8] (C-contiguous slices of the kernel's
-        arrays). Each position's 16 key vectors are loaded once for all the queries, and
-        n_queries * n_positions accumulators are in flight, so the FMAs do not wait on one
-        chain and no query's 16 vectors need to stay in the 16 ymm registers. Every output is
-        the same chain as in _score_rows_8x16 (d ascending from 0): the same bits."""
+        """An intrinsic (qs_t, keys, out, start, groups): out[i, p] = sum over d = 0..15
+        (ascending, from 0: one FMA chain per output, the general kernel's order) of
+        qs_t[i, d] * keys[p, d], each a row of 8 heads, for the n_queries queries i and the
+        n_positions * groups positions p from start. qs_t [n_queries, 16, 8], keys [P, 16, 8],
+        out [n_queries, P, 8], float32 (C-contiguous slices of the kernel's arrays). Each
+        position's 16 key vectors are loaded once for all the queries, and n_queries *
+        n_positions accumulators are in flight, so the FMAs do not wait on one chain and no
+        query's 16 vectors need to stay in the 16 ymm registers."""
 
         @intrinsic
         def score_rows(typingctx, qs_t, keys, out, start, groups):
@@ -213,6 +185,8 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
     # 8 x 2 and 1 x 8 slower: BENCHMARKS.md, issue 13, session 13).
     _MAP_BLOCK_QUERIES, _MAP_BLOCK_POSITIONS = 4, 2
     _score_rows_4x2 = _score_rows_block(_MAP_BLOCK_QUERIES, _MAP_BLOCK_POSITIONS)
+    # The rest of a tile: one query, one position at a time.
+    _score_rows_1x1 = _score_rows_block(1, 1)
 
 
 # float32 exp(y) for y <= 0 as Cephes' expf (range reduction by ln 2 in two parts, a degree-5
@@ -491,7 +465,8 @@ def _score_maps_8x16_kernel(qs_t, keys_p, out):  # pragma: no cover
             # The positions after the last whole group, and the queries after the last whole block,
             # one query at a time.
             for q in range(q0, q1):
-                _score_rows_8x16(qs_t[q], keys_p, out[q], whole if q < blocks_end else p0, p1)
+                first = whole if q < blocks_end else p0
+                _score_rows_1x1(qs_t[q:q + 1], keys_p, out[q:q + 1], first, p1 - first)
 
 
 # Only contraction into FMAs: no reassociation, so sums keep their order.
