@@ -134,14 +134,15 @@ def conv_macs(c: dict) -> int:
     return b * ho * wo * c["k"] ** 2 * cin * c["cout"]
 
 
-def attention_macs(c: dict, heads: int) -> int:
-    """Projections, linear attention (kv, normaliser, output), merge, MLP of one EncoderLayer."""
-    _, length, ch = c["x"]
+def attention_macs(c: dict) -> int:
+    """Multiply-adds of one EncoderLayer call as `linear_attention_merged_heads` computes them:
+    the q and k projections, the dense [C, C] key-value sums kf^T source, the value projection
+    and merge applied to that matrix, the normaliser, (qf z) times the merged matrix, the MLP;
+    for every image in the batch."""
+    batch, length, ch = c["x"]
     src = c["source"][1]
-    dh = ch // heads
-    return (length * ch * ch + 2 * src * ch * ch + src * heads * dh * dh
-            + length * heads * dh * (dh + 1) + length * ch * ch + length * 2 * ch * 2 * ch
-            + length * 2 * ch * ch)
+    return batch * (length * ch * ch + 2 * src * ch * ch + 2 * ch ** 3 + length * ch
+                    + length * ch * ch + length * 2 * ch * 2 * ch + length * 2 * ch * ch)
 
 
 def main() -> int:
@@ -174,7 +175,7 @@ def main() -> int:
             params = layer.init(jax.random.PRNGKey(0), x, src)
             f = scorer_jit(layer.apply)
             t = best_time({"xla": lambda f=f, p=params, x=x, s=src: f(p, x, s)}, r)
-            macs = attention_macs(c, config.num_heads)
+            macs = attention_macs(c)
             shape = f"L {c['x'][1]}, S {c['source'][1]}, C {c['x'][2]}"
         rows.append({"layer": c["name"], "kind": c["kind"], "shape": shape, "macs": macs,
                      "ms": {k: round(1e3 * v, 3) for k, v in t.items()}})

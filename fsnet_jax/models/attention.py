@@ -2,18 +2,27 @@
 
 `linear_attention` and `full_attention` take per-head arrays without a batch axis ([L, H, Dh]
 queries, [S, H, Dh] keys and values; batch with `jax.vmap`); `linear_attention_merged_heads`
-computes the same as `linear_attention` on batched [B, L, C] arrays with the heads concatenated.
+computes the same as `linear_attention` on batched [B, L, C] arrays with the heads concatenated,
+the value and output projections folded in.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 
 
 def elu_feature_map(x: jnp.ndarray) -> jnp.ndarray:
-    """The positive kernel feature map elu(x) + 1 of linear attention."""
-    return jax.nn.elu(x) + 1.0
+    """The positive kernel feature map elu(x) + 1 of linear attention, elementwise.
+
+    Written as exp(x) for x <= 0 rather than expm1(x) + 1: XLA's CPU expm1 costs twice its exp
+    (a [2, 4096, 128] map: 0.66 against 0.31 ms after its matmul), and exp is within an ulp of
+    e^x where expm1(x) + 1 rounds to multiples of 2^-24 (up to 1.2e-7 off, 0 below -17). The
+    inner `where` keeps the gradient at 0 equal to elu's (1).
+    """
+    return jnp.where(x > 0, x + 1.0, jnp.exp(jnp.where(x > 0, 0.0, x)))
 
 
 def linear_attention(q: jnp.ndarray, k: jnp.ndarray, v: jnp.ndarray, eps: float = 1e-6
@@ -42,32 +51,45 @@ def full_attention(q: jnp.ndarray, k: jnp.ndarray, v: jnp.ndarray) -> jnp.ndarra
     return jnp.einsum("lsh,shv->lhv", weights, v)
 
 
-def linear_attention_merged_heads(q: jnp.ndarray, k: jnp.ndarray, v: jnp.ndarray,
+def linear_attention_merged_heads(q: jnp.ndarray, k: jnp.ndarray, source: jnp.ndarray,
+                                  value_proj: Callable[[jnp.ndarray], jnp.ndarray],
+                                  out_proj: Callable[[jnp.ndarray], jnp.ndarray],
                                   num_heads: int, eps: float = 1e-6) -> jnp.ndarray:
-    """`linear_attention` of every head at once, heads concatenated on the channel axis.
+    """`out_proj` of `linear_attention` of every head at once, values `value_proj(source)`,
+    heads concatenated on the channel axis.
 
     The per-head [Dh, Dh] key-value products are computed as one [C, C] product whose
     off-diagonal blocks (pairs of different heads) are masked to exact zeros, so every product is
     a plain matmul over the [B, L, C] rows as the projections leave them. The per-head layout of
     `linear_attention` costs XLA's CPU backend three transposes per call, more than the 8x
-    multiply-adds of the dense products (BENCHMARKS.md, issue 13); the sums are the same up to
-    float32 rounding.
+    multiply-adds of the dense products (BENCHMARKS.md, issue 13).
+
+    Both projections are linear, so they are applied to [C, C] matrices instead of the S and L
+    rows: kf^T (source Wv) = (kf^T source) Wv, and since each head's normaliser scales only that
+    head's channels and the key-value matrix is block-diagonal in heads, ((qf kv) * z) Wout =
+    (qf * z) (kv Wout). That removes two of the layer's six [rows, C] x [C, C] products (1.16x
+    for a shared layer on the CPU, BENCHMARKS.md issue 13, session 15); the sums are the same up
+    to float32 rounding.
 
     Args:
-      q: [B, L, C] queries; k: [B, S, C] keys; v: [B, S, C] values; C = num_heads * Dh, head h
-        in channels h * Dh ... (h + 1) * Dh - 1.
+      q: [B, L, C] queries; k: [B, S, C] keys; source: [B, S, C] the rows the values are
+        projected from; C = num_heads * Dh, head h in channels h * Dh ... (h + 1) * Dh - 1.
+      value_proj, out_proj: bias-free linear maps of the last axis, [..., C] -> [..., C] (the
+        layer's value projection and its `merge`).
     Returns:
-      [B, L, C], head h of `linear_attention` in head h's channels.
+      [B, L, C]: out_proj of the heads' messages, head h of `linear_attention` in head h's
+      channels.
     """
     b, length, c = q.shape
     head_dim = c // num_heads
     head = jnp.arange(c) // head_dim
     same_head = (head[:, None] == head[None, :]).astype(q.dtype)  # [C, C]
     qf, kf = elu_feature_map(q), elu_feature_map(k)
-    s = v.shape[1]
-    v = v / s  # as in `linear_attention` (the official weights were trained with it)
-    kv = jnp.einsum("bsd,bsv->bdv", kf, v) * same_head
+    s = source.shape[1]
+    # The division by S of `linear_attention` (the official weights were trained with it), on
+    # the small matrices: it keeps fp16/bf16 sums in range as there.
+    kv = value_proj(jnp.einsum("bsd,bse->bde", kf, source) / s) * same_head  # [B, C, C]
     # Each head's normaliser q . sum_s k, a sum over the head's channels (no matmul needed).
     qk = (qf * kf.sum(axis=1)[:, None, :]).reshape(b, length, num_heads, head_dim).sum(-1)
     z = jnp.repeat(1.0 / (qk + eps), head_dim, axis=-1)  # [B, L, C]
-    return jnp.einsum("bld,bdv->blv", qf, kv) * z * s
+    return (qf * z) @ (out_proj(kv) * s)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import flax.linen as nn
@@ -186,9 +187,13 @@ def conv3x3_winograd_rows(x: jnp.ndarray, filters: tuple[jnp.ndarray, ...]) -> j
     products = [jax.lax.conv_general_dilated(v, f, (1, 1), "VALID",
                                              dimension_numbers=("NHWC", "HWIO", "NHWC"))
                 for v, f in zip(transformed, filters, strict=True)]
-    outputs = [_weighted_sum(row, products) for row in _WINOGRAD_F43_AT]  # 4 x [B, H, tiles, Co]
-    y = jnp.stack(outputs, axis=3).reshape(b, h, 4 * tiles, cout)
-    return y[:, :, :w]
+    # The output transform as one broadcast sum over [B, H, tiles, 4, Cout], written in the
+    # output's column order: 4 sums and their stack would be two passes over the output (1.03x
+    # for a BasicBlock on 128 x 128 maps, the same bits; BENCHMARKS.md issue 13, session 15).
+    transform = jnp.asarray(_WINOGRAD_F43_AT, x.dtype)  # [4, 6]
+    terms = [p[:, :, :, None, :] * transform[:, u, None] for u, p in enumerate(products)]
+    y = functools.reduce(jnp.add, terms)
+    return y.reshape(b, h, 4 * tiles, cout)[:, :, :w]
 
 
 def conv(features: int, kernel: int, stride: int = 1, bias: bool = False, name: str | None = None,
@@ -207,26 +212,32 @@ def batch_norm(train: bool, eps: float, name: str | None = None, dtype: Any = jn
 def upsample2x_align_corners(x: jnp.ndarray) -> jnp.ndarray:
     """Bilinear x2 upsampling with align_corners=True semantics.
 
+    Each axis is interpolated from its two nearest input rows, taken with constant indices:
+    the same weights as an [2n, n] interpolation matrix, without the transposes XLA's CPU
+    backend puts around such a matmul (the FPN's two upsamplings 12 -> 8 ms, BENCHMARKS.md
+    issue 13, session 15).
+
     Args:
       x: [B, H, W, C].
     Returns:
       [B, 2H, 2W, C]; corner pixels of input and output coincide.
     """
-    _, h, w, _ = x.shape
-    ah = _interp_matrix(h, 2 * h, x.dtype)
-    aw = _interp_matrix(w, 2 * w, x.dtype)
-    x = jnp.einsum("oh,bhwc->bowc", ah, x)
-    return jnp.einsum("pw,bowc->bopc", aw, x)
+    return _upsample2x_axis(_upsample2x_axis(x, 1), 2)
 
 
-def _interp_matrix(n_in: int, n_out: int, dtype: Any) -> jnp.ndarray:
-    """[n_out, n_in] linear interpolation from output pixel i to input i*(n_in-1)/(n_out-1)."""
-    if n_in == 1:
-        return jnp.ones((n_out, 1), dtype)
-    pos = jnp.arange(n_out, dtype=jnp.float32) * ((n_in - 1) / (n_out - 1))
-    lo = jnp.clip(jnp.floor(pos).astype(jnp.int32), 0, n_in - 2)
-    frac = pos - lo
-    cols = jnp.arange(n_in)
-    m = (cols[None, :] == lo[:, None]) * (1.0 - frac)[:, None] + (
-        cols[None, :] == lo[:, None] + 1) * frac[:, None]
-    return m.astype(dtype)
+def _upsample2x_axis(x: jnp.ndarray, axis: int) -> jnp.ndarray:
+    """Linear x2 interpolation along `axis` (align_corners=True): output i samples input
+    i (n - 1) / (2n - 1)."""
+    n = x.shape[axis]
+    if n == 1:
+        return jnp.repeat(x, 2, axis=axis)
+    # float32 positions, as the interpolation matrix of earlier versions had them.
+    pos = np.arange(2 * n, dtype=np.float32) * np.float32((n - 1) / (2 * n - 1))
+    lo = np.clip(np.floor(pos).astype(np.int32), 0, n - 2)
+    frac = pos - lo.astype(np.float32)
+    shape = [1] * x.ndim
+    shape[axis] = 2 * n
+    w_lo = jnp.asarray((1.0 - frac).reshape(shape), x.dtype)
+    w_hi = jnp.asarray(frac.reshape(shape), x.dtype)
+    return (jnp.take(x, lo, axis=axis, mode="clip") * w_lo
+            + jnp.take(x, lo + 1, axis=axis, mode="clip") * w_hi)

@@ -87,8 +87,12 @@ class EncoderLayer(nn.Module):
         Returns:
           [..., C] x + norm2(mlp([x, norm1(merge(message))])).
         """
-        message = self.norm1(self.merge(message))
-        message = self.mlp_2(nn.relu(self.mlp_0(x, message, x_part=x_mlp)))
+        return self._update_merged(x, self.merge(message), x_mlp)
+
+    def _update_merged(self, x: jnp.ndarray, merged: jnp.ndarray,
+                       x_mlp: jnp.ndarray | None = None) -> jnp.ndarray:
+        """`update` from merge(message), [..., C]."""
+        message = self.mlp_2(nn.relu(self.mlp_0(x, self.norm1(merged), x_part=x_mlp)))
         return x + self.norm2(message)
 
     def __call__(self, x: jnp.ndarray, source: jnp.ndarray) -> jnp.ndarray:
@@ -99,12 +103,16 @@ class EncoderLayer(nn.Module):
         Returns:
           [B, L, C].
         """
-        q, k, v = self.q_proj(x), self.k_proj(source), self.v_proj(source)
+        q, k = self.q_proj(x), self.k_proj(source)
         if self.attention == "linear":
-            message = linear_attention_merged_heads(q, k, v, self.num_heads, self.att_eps)
+            # The value projection and `merge` applied to [C, C] matrices instead of the rows.
+            merged = linear_attention_merged_heads(q, k, source, self.v_proj, self.merge,
+                                                   self.num_heads, self.att_eps)
         else:
-            message = jax.vmap(full_attention)(*map(self.split_heads, (q, k, v)))
-        return self.update(x, message.reshape(*x.shape[:-1], self.d_model))
+            message = jax.vmap(full_attention)(*map(self.split_heads,
+                                                    (q, k, self.v_proj(source))))
+            merged = self.merge(message.reshape(*x.shape[:-1], self.d_model))
+        return self._update_merged(x, merged)
 
 
 def run_shared_layers(layers: Sequence[EncoderLayer], names: Sequence[str], feat_a: jnp.ndarray,
