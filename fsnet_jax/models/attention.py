@@ -86,8 +86,9 @@ def linear_attention_merged_heads(q: jnp.ndarray, k: jnp.ndarray, source: jnp.nd
     same_head = (head[:, None] == head[None, :]).astype(q.dtype)  # [C, C]
     qf, kf = elu_feature_map(q), elu_feature_map(k)
     s = source.shape[1]
-    # The division by S of `linear_attention` (the official weights were trained with it), on
-    # the small matrices: it keeps fp16/bf16 sums in range as there.
+    # The division by S of `linear_attention` (the official weights were trained with it),
+    # here after the sum, on the small matrix: float32 and bfloat16, the model's dtypes, have
+    # the range for the undivided sum (fp16, which the division protects, is not one of them).
     kv = value_proj(jnp.einsum("bsd,bse->bde", kf, source) / s) * same_head  # [B, C, C]
     # Each head's normaliser q . sum_s k, a sum over the head's channels (no matmul needed).
     qk = (qf * kf.sum(axis=1)[:, None, :]).reshape(b, length, num_heads, head_dim).sum(-1)

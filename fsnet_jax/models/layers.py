@@ -231,7 +231,7 @@ def _upsample2x_axis(x: jnp.ndarray, axis: int) -> jnp.ndarray:
     n = x.shape[axis]
     if n == 1:
         return jnp.repeat(x, 2, axis=axis)
-    # float32 positions, as the interpolation matrix of earlier versions had them.
+    # Positions in float32, as the interpolation-matrix form computed them: the same weights.
     pos = np.arange(2 * n, dtype=np.float32) * np.float32((n - 1) / (2 * n - 1))
     lo = np.clip(np.floor(pos).astype(np.int32), 0, n - 2)
     frac = pos - lo.astype(np.float32)
