@@ -20,7 +20,9 @@ def elu_feature_map(x: jnp.ndarray) -> jnp.ndarray:
     Written as exp(x) for x <= 0 rather than expm1(x) + 1: XLA's CPU expm1 costs twice its exp
     (a [2, 4096, 128] map: 0.66 against 0.31 ms after its matmul), and exp is within an ulp of
     e^x where expm1(x) + 1 rounds to multiples of 2^-24 (up to 1.2e-7 off, 0 below -17). The
-    inner `where` keeps the gradient at 0 equal to elu's (1).
+    inner `where` keeps exp from overflowing for large x, whose infinite value would turn the
+    outer `where`'s zero cotangent into a NaN gradient; a `minimum` there would halve the
+    gradient at 0 (elu's is 1).
     """
     return jnp.where(x > 0, x + 1.0, jnp.exp(jnp.where(x > 0, 0.0, x)))
 
@@ -86,9 +88,10 @@ def linear_attention_merged_heads(q: jnp.ndarray, k: jnp.ndarray, source: jnp.nd
     same_head = (head[:, None] == head[None, :]).astype(q.dtype)  # [C, C]
     qf, kf = elu_feature_map(q), elu_feature_map(k)
     s = source.shape[1]
-    # The division by S of `linear_attention` (the official weights were trained with it),
-    # here after the sum, on the small matrix: float32 and bfloat16, the model's dtypes, have
-    # the range for the undivided sum (fp16, which the division protects, is not one of them).
+    # The division by S and the product by S after it cancel; they mirror `linear_attention`
+    # (the official code's order) on the small matrices, where they cost nothing. The sum
+    # itself is undivided here: float32 and bfloat16, the model's dtypes, have the range for
+    # it (fp16, which the official division protects, is not one of them).
     kv = value_proj(jnp.einsum("bsd,bse->bde", kf, source) / s) * same_head  # [B, C, C]
     # Each head's normaliser q . sum_s k, a sum over the head's channels (no matmul needed).
     qk = (qf * kf.sum(axis=1)[:, None, :]).reshape(b, length, num_heads, head_dim).sum(-1)

@@ -227,17 +227,21 @@ def upsample2x_align_corners(x: jnp.ndarray) -> jnp.ndarray:
 
 def _upsample2x_axis(x: jnp.ndarray, axis: int) -> jnp.ndarray:
     """Linear x2 interpolation along `axis` (align_corners=True): output i samples input
-    i (n - 1) / (2n - 1)."""
+    i (n - 1) / (2n - 1). x: [..., n, ...] -> [..., 2n, ...], in x's dtype."""
     n = x.shape[axis]
     if n == 1:
         return jnp.repeat(x, 2, axis=axis)
-    # Positions in float32, as the interpolation-matrix form computed them: the same weights.
+    # Positions and weights in float32 (those of a float32 [2n, n] interpolation matrix).
     pos = np.arange(2 * n, dtype=np.float32) * np.float32((n - 1) / (2 * n - 1))
     lo = np.clip(np.floor(pos).astype(np.int32), 0, n - 2)
     frac = pos - lo.astype(np.float32)
     shape = [1] * x.ndim
     shape[axis] = 2 * n
-    w_lo = jnp.asarray((1.0 - frac).reshape(shape), x.dtype)
-    w_hi = jnp.asarray(frac.reshape(shape), x.dtype)
-    return (jnp.take(x, lo, axis=axis, mode="clip") * w_lo
-            + jnp.take(x, lo + 1, axis=axis, mode="clip") * w_hi)
+    w_lo = jnp.asarray((1.0 - frac).reshape(shape))
+    w_hi = jnp.asarray(frac.reshape(shape))
+    # Summed in float32 whatever x's dtype, as a matmul accumulates: in bfloat16 the rounded
+    # products and sum would be a third less accurate.
+    xf = x.astype(jnp.float32)
+    y = (jnp.take(xf, lo, axis=axis, mode="clip") * w_lo
+         + jnp.take(xf, lo + 1, axis=axis, mode="clip") * w_hi)
+    return y.astype(x.dtype)

@@ -91,7 +91,7 @@ class EncoderLayer(nn.Module):
 
     def _update_merged(self, x: jnp.ndarray, merged: jnp.ndarray,
                        x_mlp: jnp.ndarray | None = None) -> jnp.ndarray:
-        """`update` from merge(message), [..., C]."""
+        """`update` from merged = merge(message), [..., C] -> [..., C]."""
         message = self.mlp_2(nn.relu(self.mlp_0(x, self.norm1(merged), x_part=x_mlp)))
         return x + self.norm2(message)
 
@@ -105,7 +105,8 @@ class EncoderLayer(nn.Module):
         """
         q, k = self.q_proj(x), self.k_proj(source)
         if self.attention == "linear":
-            # The value projection and `merge` applied to [C, C] matrices instead of the rows.
+            # The value projection and `merge` applied to [C, C] matrices instead of the S and
+            # L rows (S, L >> C: two fewer row-sized matmuls).
             merged = linear_attention_merged_heads(q, k, source, self.v_proj, self.merge,
                                                    self.num_heads, self.att_eps)
         else:
