@@ -1,0 +1,31 @@
+"""The estimator's results on a fixed set of inputs are those recorded before its refactors
+(tests/estimator_reference_cases.py): same seed, same samples, same models."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from estimator_reference_cases import FIELDS, REFERENCE, cases, run
+
+CASES = cases()
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return dict(np.load(REFERENCE))
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_results_match_the_recorded_reference(case, reference):
+    name, kind, args, kwargs = case
+    res = run(kind, args, kwargs)
+    for f in FIELDS:
+        want = reference[f"{name}/{f}"]
+        got = getattr(res, f)
+        got = np.asarray(np.nan if got is None else got)
+        if want.dtype == bool or np.issubdtype(want.dtype, np.integer):
+            np.testing.assert_array_equal(got, want, err_msg=f"{name}: {f}")
+        else:
+            # The same arithmetic in the same order: equal to rounding (1e-9 leaves room for a
+            # summation order changed by a refactor, far below any pose difference).
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=f"{name}: {f}")
