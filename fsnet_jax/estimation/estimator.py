@@ -55,14 +55,14 @@ from fsnet_jax.estimation.refinement import (
     robust_lm,
     sampson_signed_batch,
 )
-from fsnet_jax.estimation.scoring import BatchScorer, cheiral_scores
-from fsnet_jax.estimation.solvers import (
-    five_point_batch,
+from fsnet_jax.estimation.sampling import (
     prosac_samples,
     prosac_schedule,
-    seven_point_batch,
+    schedule_size,
     uniform_samples,
 )
+from fsnet_jax.estimation.scoring import BatchScorer, cheiral_scores
+from fsnet_jax.estimation.solvers import five_point_batch, seven_point_batch
 from fsnet_jax.geometry.two_view import normalize_points, pose_from_essential
 
 METHODS = ("magsac", "fsnet_candidates", "fsnet_corresp_filter", "fsnet")
@@ -291,11 +291,6 @@ class _Problem:
     def residuals(self, model: np.ndarray) -> np.ndarray:
         """[M] Sampson distances (pixels) of one model to every correspondence."""
         return _sampson_px(self.pixel(model), self.x0h, self.x1h)
-
-
-def schedule_size(schedule: np.ndarray, drawn: int, s: int) -> int:
-    """PROSAC's subset size after `drawn` draws."""
-    return s + int(np.searchsorted(schedule, drawn, side="left"))
 
 
 def _required_samples(inlier_ratio: float, s: int, confidence: float) -> float:
