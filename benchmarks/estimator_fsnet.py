@@ -10,9 +10,9 @@ size, to regimes of --sizes correspondences (a pair with fewer matches than a re
 left out of it and counted); "all" keeps every match. Every method gets identical inputs:
 
 - `magsac`: the estimator alone (MAGSAC++ scoring, IRLS local optimisation, final LM);
-- `fsnet_candidates`: its 20 best distinct models rescored by FSNet, the one FSNet prefers
+- `fsnet_candidate_filter`: its 20 best distinct models rescored by FSNet, the one FSNet prefers
   refined; `fsnet_corresp_filter`: FSNet chooses when the pair has at most 100 correspondences
-  (identical to `fsnet_candidates` there), MAGSAC++ otherwise; `fsnet`: FSNet scores up to 500
+  (identical to `fsnet_candidate_filter` there), MAGSAC++ otherwise; `fsnet`: FSNet scores up to 500
   sampled hypotheses;
 - peers (optional, `pip install -e ".[peers]"`): OpenCV USAC_MAGSAC and poselib, run as in
   `benchmarks/estimator_peers.py`.
@@ -53,7 +53,7 @@ from fsnet_jax.estimation import estimate_relative_pose
 from fsnet_jax.hypotheses import read_pool_arrays, read_pool_index
 from fsnet_jax.preprocessing import read_image
 
-FSNET_METHODS = ("fsnet_candidates", "fsnet_corresp_filter", "fsnet")
+FSNET_METHODS = ("fsnet_candidate_filter", "fsnet_corresp_filter", "fsnet")
 POOL_KEYS = ("keypoints0", "keypoints1", "K0", "K1", "T_0to1", "image0", "image1")
 
 
@@ -166,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
                    "an official .pth")
     p.add_argument("--sizes", default="25,50,100,all", help="comma list of regime sizes "
                    "(correspondences per pair; 'all' = every match)")
-    p.add_argument("--methods", default="magsac,fsnet_candidates,fsnet_corresp_filter",
+    p.add_argument("--methods", default="magsac,fsnet_candidate_filter,fsnet_corresp_filter",
                    help=f"comma list: magsac, {', '.join(FSNET_METHODS)}, and peers "
                    f"{', '.join(RUNNERS)}")
     p.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",

@@ -209,9 +209,9 @@ def main(argv=None) -> int:
                    "'E:25/0.5,F:200/0.5'): run only these regimes of the --sizes x --outliers "
                    "grid (default: all)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--fsnet-weights", help="also time method fsnet_candidates with these FSNet "
-                   "weights on --fsnet-cases pairs per E regime (random images: with weights not "
-                   "trained on these scenes the rows measure cost only)")
+    p.add_argument("--fsnet-weights", help="also time method fsnet_candidate_filter with these "
+                   "FSNet weights on --fsnet-cases pairs per E regime (random images: with "
+                   "weights not trained on these scenes the rows measure cost only)")
     p.add_argument("--fsnet-cases", type=int, default=2)
     p.add_argument("--out", help="results .json")
     p.add_argument("--reuse-peers", default="", help="comma list of peers whose per-pair results "
@@ -370,7 +370,7 @@ def _merge_records(records: list, files: list[str], methods: list[str]) -> list:
 
 
 def fsnet_cost(args) -> int:
-    """Cost of FSNet in the loop: magsac vs fsnet_candidates on the same pairs and images."""
+    """Cost of FSNet in the loop: magsac vs fsnet_candidate_filter on the same pairs and images."""
     import cv2
 
     import fsnet_jax
@@ -380,11 +380,12 @@ def fsnet_cost(args) -> int:
     rng = np.random.default_rng(args.seed)
     images = [cv2.resize(rng.integers(0, 256, (HEIGHT // 8, WIDTH // 8, 3)).astype(np.uint8),
                          (WIDTH, HEIGHT), interpolation=cv2.INTER_CUBIC) for _ in range(2)]
-    fs = dict(method="fsnet_candidates", scorer=scorer, image0=images[0], image1=images[1])
+    fs = dict(method="fsnet_candidate_filter", scorer=scorer, image0=images[0], image1=images[1])
     t0 = time.perf_counter()
     run_ours(synthetic_pair(rng, 60, 0.5), "E", **fs)
     print(f"FSNet warm-up (compilation) {time.perf_counter() - t0:.1f} s")
-    print("| regime | magsac error | fsnet_candidates error | magsac ms | fsnet_candidates ms |")
+    print("| regime | magsac error | fsnet_candidate_filter error | magsac ms "
+          "| fsnet_candidate_filter ms |")
     print("| --- | --- | --- | --- | --- |")
     for n in [int(s) for s in args.sizes.split(",")]:
         for o in [float(s) for s in args.outliers.split(",")]:

@@ -2,7 +2,7 @@
 
     config, variables = fsnet_jax.load_checkpoint("indoor_fundamentals.pth")
     scorer = fsnet_jax.FSNetScorer(config, variables)
-    errors = scorer.score_images(image_a, image_b, fundamentals)  # [N, 2] (e_t, e_R) degrees
+    errors = scorer.score_images(image0, image1, fundamentals)  # [N, 2] (e_t, e_R) degrees
     best = scorer.best(errors)
     pose = fsnet_jax.estimate_relative_pose(kpts0, kpts1, K0, K1)  # a TwoViewEstimate
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from fsnet_jax.deprecations import renamed_keywords
+
 
 def _line_endpoints(line: np.ndarray, width: int, height: int) -> tuple[tuple, tuple] | None:
     """Where the line a x + b y + c = 0 crosses the image rectangle (pixels), or None."""
@@ -26,13 +28,14 @@ def _line_endpoints(line: np.ndarray, width: int, height: int) -> tuple[tuple, t
     return pts[0], pts[-1]
 
 
-def draw_epipolar_lines(image_a: np.ndarray, image_b: np.ndarray, fundamental: np.ndarray,
+@renamed_keywords(image_a="image0", image_b="image1")
+def draw_epipolar_lines(image0: np.ndarray, image1: np.ndarray, fundamental: np.ndarray,
                         grid: tuple[int, int] = (4, 3), gap: int = 20) -> np.ndarray:
     """Both images side by side: grid points of each image and their epipolar lines in the other.
 
     Args:
-      image_a, image_b: HxWx3 uint8 RGB.
-      fundamental: [3, 3] with x_B^T F x_A = 0, pixels.
+      image0, image1: HxWx3 uint8 RGB.
+      fundamental: [3, 3] with x1^T F x0 = 0, pixels.
       grid: (columns, rows) of query points per image.
       gap: white pixels between the two images.
     Returns:
@@ -40,8 +43,8 @@ def draw_epipolar_lines(image_a: np.ndarray, image_b: np.ndarray, fundamental: n
       with filled circles; points in B and their lines in A with hollow ones, same colour per pair.
     """
     fundamental = np.asarray(fundamental, np.float64)
-    a = cv2.cvtColor(np.ascontiguousarray(image_a), cv2.COLOR_RGB2BGR)
-    b = cv2.cvtColor(np.ascontiguousarray(image_b), cv2.COLOR_RGB2BGR)
+    a = cv2.cvtColor(np.ascontiguousarray(image0), cv2.COLOR_RGB2BGR)
+    b = cv2.cvtColor(np.ascontiguousarray(image1), cv2.COLOR_RGB2BGR)
     rng = np.random.default_rng(0)  # fixed colours: the same picture for the same input
     thickness = max(1, round(max(a.shape[:2] + b.shape[:2]) / 400))
 

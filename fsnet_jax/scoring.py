@@ -20,6 +20,7 @@ import ml_collections
 import numpy as np
 
 from fsnet_jax.cpu_memory import keep_freed_memory_mapped, run_cpu_computations_inline
+from fsnet_jax.deprecations import renamed_keywords
 from fsnet_jax.errors import InputError
 from fsnet_jax.models import epipolar_cpu_kernel
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures, with_winograd_filters
@@ -206,15 +207,16 @@ class FSNetScorer:
 
     # ------------------------------------------------------------------------------------------
 
-    def encode(self, image_a: Any, image_b: Any) -> PairFeatures:
+    @renamed_keywords(image_a="image0", image_b="image1")
+    def encode(self, image0: Any, image1: Any) -> PairFeatures:
         """Per-pair features of two preprocessed [1, S, S, 3] float32 images (no batch axis)."""
         s = self.image_size
-        for name, img in (("image_a", image_a), ("image_b", image_b)):
+        for name, img in (("image0", image0), ("image1", image1)):
             if tuple(np.shape(img)) != (1, s, s, 3):
                 raise InputError(f"{name}: expected a preprocessed [1, {s}, {s}, 3] float32 NHWC "
                                  f"image, got shape {tuple(np.shape(img))}")
-        pair = self._encode(self._encode_variables, jnp.asarray(image_a, jnp.float32),
-                            jnp.asarray(image_b, jnp.float32))
+        pair = self._encode(self._encode_variables, jnp.asarray(image0, jnp.float32),
+                            jnp.asarray(image1, jnp.float32))
         if self.epipolar_kernel == "host":
             pair = pair._replace(**{name: ctx._replace(
                 scores=epipolar_cpu_kernel.score_maps_cpu(np.asarray(ctx.q), np.asarray(ctx.keys)))
@@ -324,47 +326,51 @@ class FSNetScorer:
         return ((np.asarray(ab.scores), np.asarray(ab.values), _read_only(in_b)),
                 (np.asarray(ba.scores), np.asarray(ba.values), _read_only(in_a)), (s, s))
 
-    def score_preprocessed(self, image_a: Any, image_b: Any, fundamentals: Any, disp_a: Any,
-                           scale_a: Any, disp_b: Any, scale_b: Any, progress: bool = False
+    @renamed_keywords(image_a="image0", image_b="image1", disp_a="disp0", scale_a="scale0",
+                      disp_b="disp1", scale_b="scale1")
+    def score_preprocessed(self, image0: Any, image1: Any, fundamentals: Any, disp0: Any,
+                           scale0: Any, disp1: Any, scale1: Any, progress: bool = False
                            ) -> np.ndarray:
         """Scores hypotheses on already preprocessed images.
 
         Args:
-          image_a, image_b: [1, S, S, 3] float32 NHWC, ImageNet-normalised RGB.
+          image0, image1: [1, S, S, 3] float32 NHWC, ImageNet-normalised RGB.
           fundamentals: [N, 3, 3] in ORIGINAL pixels of the images before crop and resize.
-          disp_a, scale_a, disp_b, scale_b: [2] each, the official crop offset (original pixels)
+          disp0, scale0, disp1, scale1: [2] each, the official crop offset (original pixels)
             and resize factor (network pixels per original pixel).
         Returns:
           [N, 2] float32 (translation, rotation) predicted errors, degrees.
         """
-        geometry = Geometry(_vector2(disp_a, "disp_a"), _vector2(scale_a, "scale_a"),
-                            _vector2(disp_b, "disp_b"), _vector2(scale_b, "scale_b"))
+        geometry = Geometry(_vector2(disp0, "disp0"), _vector2(scale0, "scale0"),
+                            _vector2(disp1, "disp1"), _vector2(scale1, "scale1"))
         fs = check_fundamentals(fundamentals)
-        pair = self.encode(image_a, image_b)
+        pair = self.encode(image0, image1)
         return self.score_encoded(pair, fs, geometry, progress)
 
-    def score_images(self, image_a: np.ndarray, image_b: np.ndarray, fundamentals: Any,
+    @renamed_keywords(image_a="image0", image_b="image1")
+    def score_images(self, image0: np.ndarray, image1: np.ndarray, fundamentals: Any,
                      progress: bool = False) -> np.ndarray:
         """Scores hypotheses on raw images.
 
         Args:
-          image_a, image_b: uint8 images of any size: HxWx3 RGB, HxW / HxWx1 grayscale or HxWx4
+          image0, image1: uint8 images of any size: HxWx3 RGB, HxW / HxWx1 grayscale or HxWx4
             RGBA.
-          fundamentals: [N, 3, 3] with x_B^T F x_A = 0 in pixels of these images.
+          fundamentals: [N, 3, 3] with x1^T F x0 = 0 in pixels of these images.
         Returns:
           [N, 2] float32 (translation, rotation) predicted errors, degrees.
         """
         fs = check_fundamentals(fundamentals)
-        pa = preprocess(image_a, self.image_size, "image_a")
-        pb = preprocess(image_b, self.image_size, "image_b")
+        pa = preprocess(image0, self.image_size, "image0")
+        pb = preprocess(image1, self.image_size, "image1")
         return self.score_preprocessed(pa.image, pb.image, fs, pa.disp, pa.scale, pb.disp,
                                        pb.scale, progress)
 
     # ------------------------------------------------------------------------------------------
 
     @staticmethod
-    def essential_to_fundamental(essentials: Any, K_a: Any, K_b: Any) -> np.ndarray:
-        """F = K_b^-T E K_a^-1 for [N, 3, 3] (or [3, 3]) essential matrices; [N, 3, 3] float64."""
+    @renamed_keywords(K_a="K0", K_b="K1")
+    def essential_to_fundamental(essentials: Any, K0: Any, K1: Any) -> np.ndarray:
+        """F = K1^-T E K0^-1 for [N, 3, 3] (or [3, 3]) essential matrices; [N, 3, 3] float64."""
         from fsnet_jax.geometry.two_view import fundamental_from_essential
 
         es = np.asarray(essentials, np.float64)
@@ -372,13 +378,13 @@ class FSNetScorer:
             es = es[None]
         if es.ndim != 3 or es.shape[1:] != (3, 3):
             raise InputError(f"essentials: expected [N, 3, 3], got shape {es.shape}")
-        for name, k in (("K_a", K_a), ("K_b", K_b)):
+        for name, k in (("K0", K0), ("K1", K1)):
             k = np.asarray(k)
             if k.shape != (3, 3) or not np.all(np.isfinite(k)) or abs(np.linalg.det(k)) < 1e-12:
                 raise InputError(f"{name}: expected an invertible, finite 3x3 intrinsics matrix, "
                                  f"got {k.tolist()}")
-        return fundamental_from_essential(es, np.asarray(K_a, np.float64),
-                                          np.asarray(K_b, np.float64))
+        return fundamental_from_essential(es, np.asarray(K0, np.float64),
+                                          np.asarray(K1, np.float64))
 
     @staticmethod
     def best(predictions: Any) -> BestHypothesis:

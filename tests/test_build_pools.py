@@ -211,15 +211,15 @@ def test_hypotheses_and_build_pools_make_the_same_pool_for_a_pair_and_seed(datas
                  "--no-progress"]) == 0
     built = load_pool(pool_path(tmp_path / "bp", "fundamental", r.name))
     files = {}
-    for key, m in (("K-a", r.K0), ("K-b", r.K1), ("T-ab", r.T_0to1)):
+    for key, m in (("K0", r.K0), ("K1", r.K1), ("T-0to1", r.T_0to1)):
         files[key] = tmp_path / f"{key}.txt"
         np.savetxt(files[key], m, fmt="%.17g")
     parser = argparse.ArgumentParser()
     hypotheses_cmd.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args([
-        "hypotheses", "--image-a", r.image0_path, "--image-b", r.image1_path,
-        "--K-a", str(files["K-a"]), "--K-b", str(files["K-b"]), "--T-ab", str(files["T-ab"]),
-        "--depth-a", r.depth0_path, "--depth-b", r.depth1_path,
+        "hypotheses", "--image0", r.image0_path, "--image1", r.image1_path,
+        "--K0", str(files["K0"]), "--K1", str(files["K1"]), "--T-0to1", str(files["T-0to1"]),
+        "--depth0", r.depth0_path, "--depth1", r.depth1_path,
         "--num", "30", "--seed", "5", "--name", r.name, "--out", str(tmp_path / "h.npz")])
     assert args.func(args) == 0
     single = load_pool(tmp_path / "h.npz")

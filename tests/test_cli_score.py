@@ -41,7 +41,7 @@ def run_cli(*args: str) -> int:
 
 def test_score_writes_predictions_and_plot(pair_files, weights, capsys):
     d = pair_files
-    rc = run_cli("score", "--weights", weights, "--image-a", d / "a.png", "--image-b",
+    rc = run_cli("score", "--weights", weights, "--image0", d / "a.png", "--image1",
                  d / "b.jpg", "--fundamentals", d / "F.npy", "--out", d / "r.json", "--plot",
                  d / "lines.png", "--no-progress")
     out, err = capsys.readouterr()
@@ -63,9 +63,9 @@ def test_score_essentials_equals_fundamentals(pair_files, weights, tmp_path):
     es = K.T @ fs @ K
     np.save(tmp_path / "E.npy", es)
     np.save(tmp_path / "F.npy", fs)
-    common = ["score", "--weights", weights, "--image-a", d / "a.png", "--image-b", d / "b.jpg",
+    common = ["score", "--weights", weights, "--image0", d / "a.png", "--image1", d / "b.jpg",
               "--no-progress"]
-    assert run_cli(*common, "--essentials", tmp_path / "E.npy", "--K-a", d / "K.txt", "--K-b",
+    assert run_cli(*common, "--essentials", tmp_path / "E.npy", "--K0", d / "K.txt", "--K1",
                    d / "K.txt", "--out", tmp_path / "e.json") == 0
     assert run_cli(*common, "--fundamentals", tmp_path / "F.npy", "--out",
                    tmp_path / "f.json") == 0
@@ -87,7 +87,7 @@ def test_score_reads_a_pool(pair_files, weights, tmp_path):
                          num=12, seed=0)
     save_pool(tmp_path / "pool.npz", pool)
     d = pair_files
-    assert run_cli("score", "--weights", weights, "--image-a", d / "a.png", "--image-b",
+    assert run_cli("score", "--weights", weights, "--image0", d / "a.png", "--image1",
                    d / "b.jpg", "--fundamentals", tmp_path / "pool.npz", "--out",
                    tmp_path / "r.json", "--no-progress") == 0
     assert json.loads((tmp_path / "r.json").read_text())["num_hypotheses"] == 12
@@ -104,7 +104,7 @@ def test_convert_then_score_with_the_directory(pair_files, weights, tmp_path):
     assert again.returncode == 2 and "already exists" in again.stderr
     fs = np.load(d / "F.npy")[:3]
     np.save(tmp_path / "F.npy", fs)
-    common = ["score", "--image-a", d / "a.png", "--image-b", d / "b.jpg", "--fundamentals",
+    common = ["score", "--image0", d / "a.png", "--image1", d / "b.jpg", "--fundamentals",
               tmp_path / "F.npy", "--no-progress"]
     assert run_cli(*common, "--weights", out, "--out", tmp_path / "dir.json") == 0
     assert run_cli(*common, "--weights", weights, "--out", tmp_path / "pth.json") == 0
@@ -116,14 +116,14 @@ def test_convert_then_score_with_the_directory(pair_files, weights, tmp_path):
                                   "essentials_without_K", "bad_plot_name"])
 def test_bad_input_is_a_clear_error(pair_files, weights, tmp_path, capsys, case):
     d = pair_files
-    args = {"--weights": weights, "--image-a": d / "a.png", "--image-b": d / "b.jpg",
+    args = {"--weights": weights, "--image0": d / "a.png", "--image1": d / "b.jpg",
             "--fundamentals": d / "F.npy"}
     expect = ""
     if case == "missing_image":
-        args["--image-a"], expect = tmp_path / "nope.png", "nope.png"
+        args["--image0"], expect = tmp_path / "nope.png", "nope.png"
     elif case == "corrupt_image":
         (tmp_path / "bad.png").write_bytes(b"not a png")
-        args["--image-b"], expect = tmp_path / "bad.png", "could not be decoded"
+        args["--image1"], expect = tmp_path / "bad.png", "could not be decoded"
     elif case == "bad_shape":
         np.save(tmp_path / "F.npy", np.zeros((4, 3)))
         args["--fundamentals"], expect = tmp_path / "F.npy", "[N, 3, 3]"
@@ -132,7 +132,7 @@ def test_bad_input_is_a_clear_error(pair_files, weights, tmp_path, capsys, case)
         args["--weights"], expect = tmp_path / "w.pth", "w.pth"
     elif case == "essentials_without_K":
         del args["--fundamentals"]
-        args["--essentials"], expect = d / "F.npy", "--K-a"
+        args["--essentials"], expect = d / "F.npy", "--K0"
     elif case == "bad_plot_name":
         args["--plot"], expect = tmp_path / "lines.gif", ".jpg or .png"
     flat = [str(x) for kv in args.items() for x in kv]

@@ -40,8 +40,8 @@ def test_estimate_with_matches_writes_pose_and_plot(tmp_path, monkeypatch):
         np.savetxt(tmp_path / name, K)
     for name, seed in (("a.png", 0), ("b.png", 1)):
         cv2.imwrite(str(tmp_path / name), _texture(seed))
-    code = _cli_in_process("--image-a", "a.png", "--image-b", "b.png", "--matches", "m.npz",
-                           "--K-a", "Ka.txt", "--K-b", "Kb.txt", "--seed", 3, "--out", "r.json",
+    code = _cli_in_process("--image0", "a.png", "--image1", "b.png", "--matches", "m.npz",
+                           "--K0", "Ka.txt", "--K1", "Kb.txt", "--seed", 3, "--out", "r.json",
                            "--plot", "p.jpg", cwd=tmp_path, monkeypatch=monkeypatch)
     assert code == 0
     out = json.loads((tmp_path / "r.json").read_text())
@@ -59,7 +59,7 @@ def test_estimate_with_sift_fundamental(tmp_path, monkeypatch):
     H = np.array([[1.0, 0.02, 12.0], [-0.01, 1.0, 5.0], [0.0, 0.0, 1.0]])
     cv2.imwrite(str(tmp_path / "a.png"), img)
     cv2.imwrite(str(tmp_path / "b.png"), cv2.warpPerspective(img, H, img.shape[1::-1]))
-    code = _cli_in_process("--image-a", "a.png", "--image-b", "b.png", "--out", "r.json",
+    code = _cli_in_process("--image0", "a.png", "--image1", "b.png", "--out", "r.json",
                            cwd=tmp_path, monkeypatch=monkeypatch)
     # A homography makes F degenerate, but the command still writes a complete record.
     out = json.loads((tmp_path / "r.json").read_text())
@@ -68,13 +68,13 @@ def test_estimate_with_sift_fundamental(tmp_path, monkeypatch):
 
 
 def test_estimate_errors_name_the_argument(tmp_path):
-    run = _cli("--image-a", "a.png", "--image-b", "b.png", "--out", "r.json",
+    run = _cli("--image0", "a.png", "--image1", "b.png", "--out", "r.json",
                "--method", "fsnet", cwd=tmp_path)
     assert run.returncode == 2 and "--weights" in run.stderr
     np.savez(tmp_path / "m.npz", keypoints0=np.full((10, 2), np.nan),
              keypoints1=np.zeros((10, 2)))
     cv2.imwrite(str(tmp_path / "a.png"), _texture(0))
-    run = _cli("--image-a", "a.png", "--image-b", "a.png", "--matches", "m.npz", "--out",
+    run = _cli("--image0", "a.png", "--image1", "a.png", "--matches", "m.npz", "--out",
                "r.json", cwd=tmp_path)
     assert run.returncode == 2 and "m.npz" in run.stderr
     assert not (tmp_path / "r.json").exists()
@@ -87,7 +87,7 @@ def test_estimate_magsac_does_not_read_the_weights(tmp_path, monkeypatch, capsys
     np.savez(tmp_path / "m.npz", keypoints0=pair["kpts0"], keypoints1=pair["kpts1"])
     for name, seed in (("a.png", 0), ("b.png", 1)):
         cv2.imwrite(str(tmp_path / name), _texture(seed, (48, 64)))
-    code = _cli_in_process("--image-a", "a.png", "--image-b", "b.png", "--matches", "m.npz",
+    code = _cli_in_process("--image0", "a.png", "--image1", "b.png", "--matches", "m.npz",
                            "--weights", "missing.pth", "--out", "r.json", cwd=tmp_path,
                            monkeypatch=monkeypatch)
     assert code == 0

@@ -206,7 +206,7 @@ def test_hostile_input_names_the_argument():
     with pytest.raises(InputError, match="method"):
         estimate_fundamental(x, x, method="nope")
     with pytest.raises(InputError, match="scorer"):
-        estimate_fundamental(x, x, method="fsnet_candidates")
+        estimate_fundamental(x, x, method="fsnet_candidate_filter")
     with pytest.raises(InputError, match="match_scores"):
         estimate_fundamental(x, x, match_scores=np.ones(3))
     scores = np.ones(20)
@@ -286,7 +286,7 @@ def test_estimator_rows_in_evaluation_beside_the_pool_rows():
     again = PairContext("p", pool, MethodConfig()).run("magsac")
     assert again.index == pool_row.index and again.err_R == pool_row.err_R
     with pytest.raises(InputError, match="weights"):
-        ctx.run("estimator_fsnet_candidates")
+        ctx.run("estimator_fsnet_candidate_filter")
 
 
 def test_estimator_rows_of_a_fundamental_pool_estimate_f(monkeypatch):

@@ -41,18 +41,19 @@ def _two_motions(n_major: int, n_minor: int, seed: int = 0):
 IMAGES = dict(image0=np.zeros((48, 64, 3), np.uint8), image1=np.zeros((48, 64, 3), np.uint8))
 
 
-def test_fsnet_candidates_follow_the_scorer():
+def test_fsnet_candidate_filter_follow_the_scorer():
     x0, x1, K, major, minor = _two_motions(60, 35)
     plain = estimate_relative_pose(x0, x1, K, K)
     assert plain.inlier_mask[:60].mean() > 0.5 and plain.inlier_mask[60:].mean() < 0.2
     stub = PreferModel(minor["F"])
-    res = estimate_relative_pose(x0, x1, K, K, method="fsnet_candidates", scorer=stub, **IMAGES)
+    res = estimate_relative_pose(x0, x1, K, K, method="fsnet_candidate_filter", scorer=stub,
+                                 **IMAGES)
     assert res.success and res.fsnet_used
     assert len(stub.calls) == 1 and 2 <= stub.calls[0] <= 20  # one encoding, k candidates
     assert res.inlier_mask[60:].mean() > 0.5 and res.inlier_mask[:60].mean() < 0.2
     assert res.fsnet_error_t is not None and res.fsnet_error_t < 100.0 * 0.5
     # A scorer that prefers the major motion keeps it.
-    res = estimate_relative_pose(x0, x1, K, K, method="fsnet_candidates",
+    res = estimate_relative_pose(x0, x1, K, K, method="fsnet_candidate_filter",
                                  scorer=PreferModel(major["F"]), **IMAGES)
     assert res.inlier_mask[:60].mean() > 0.5 and res.inlier_mask[60:].mean() < 0.2
 
@@ -80,13 +81,13 @@ def test_fsnet_scores_the_sampled_hypotheses_capped():
     assert res.fsnet_error_t == pytest.approx(stub.predictions[:, 0].min())
 
 
-def test_fsnet_candidates_with_the_fixture_checkpoint():
+def test_fsnet_candidate_filter_with_the_fixture_checkpoint():
     config, variables = fsnet_jax.load_checkpoint(official_fixture() / "fsnet_random_weights.pth")
     scorer = fsnet_jax.FSNetScorer(config, variables, chunk_size=2)
     pair = synthetic_pair(np.random.default_rng(4), 60, 0.3)
     a, b = random_images(64, seed=1, height=48)
     res = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
-                                 method="fsnet_candidates", scorer=scorer, image0=a, image1=b,
+                                 method="fsnet_candidate_filter", scorer=scorer, image0=a, image1=b,
                                  num_candidates=2)
     assert res.success and res.fsnet_used
     assert np.isfinite(res.fsnet_error_t) and np.isfinite(res.fsnet_error_R)
@@ -108,7 +109,7 @@ class NaNScorer:
 
 def test_non_finite_fsnet_predictions_are_null_in_the_json():
     x0, x1, K, _, _ = _two_motions(30, 10)
-    res = estimate_relative_pose(x0, x1, K, K, method="fsnet_candidates", scorer=NaNScorer(),
+    res = estimate_relative_pose(x0, x1, K, K, method="fsnet_candidate_filter", scorer=NaNScorer(),
                                  **IMAGES)
     assert res.success and res.fsnet_used and np.isnan(res.fsnet_error_t)
     text = res.to_json()

@@ -154,7 +154,7 @@ def test_bad_inputs(scorer, images):
     with pytest.raises(InputError, match="disp_a"):
         scorer.score_preprocessed(np.zeros((1, 64, 64, 3)), np.zeros((1, 64, 64, 3)),
                                   np.eye(3)[None], [1, 2, 3], [1, 1], [0, 0], [1, 1])
-    with pytest.raises(InputError, match="image_b"):
+    with pytest.raises(InputError, match="image1"):
         scorer.score_preprocessed(np.zeros((1, 64, 64, 3)), np.zeros((1, 32, 32, 3)),
                                   np.eye(3)[None], [0, 0], [1, 1], [0, 0], [1, 1])
     with pytest.raises(InputError, match="every hypothesis scored NaN"):

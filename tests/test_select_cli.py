@@ -109,9 +109,9 @@ def _write_pair(tmp_path):
 def test_hypotheses_then_select_commands(tmp_path, capsys):
     _write_pair(tmp_path)
     pool_path = tmp_path / "pools" / "pair.npz"
-    common = ["--image-a", tmp_path / "a.png", "--image-b", tmp_path / "b.png",
-              "--K-a", tmp_path / "KA.txt", "--K-b", tmp_path / "KB.txt",
-              "--T-ab", tmp_path / "T.txt", "--matches", tmp_path / "m.npz"]
+    common = ["--image0", tmp_path / "a.png", "--image1", tmp_path / "b.png",
+              "--K0", tmp_path / "KA.txt", "--K1", tmp_path / "KB.txt",
+              "--T-0to1", tmp_path / "T.txt", "--matches", tmp_path / "m.npz"]
     assert _run(["hypotheses", *common, "--num", 40, "--seed", 2, "--out", pool_path,
                  "--index"]) == 0
     assert "40 fundamental hypotheses from 120 correspondences" in capsys.readouterr().out
@@ -148,7 +148,7 @@ def test_hypotheses_with_sift_and_empty_pools(tmp_path, capsys):
     shifted = np.roll(tex, 7, axis=1).astype(np.uint8)
     cv2.imwrite(str(tmp_path / "b.png"), shifted)
     out = tmp_path / "sift.npz"
-    assert _run(["hypotheses", "--image-a", tmp_path / "a.png", "--image-b", tmp_path / "b.png",
+    assert _run(["hypotheses", "--image0", tmp_path / "a.png", "--image1", tmp_path / "b.png",
                  "--num", 20, "--max-keypoints", 300, "--out", out]) == 0
     assert "(SIFT)" in capsys.readouterr().out
     pool = load_pool(out)
@@ -157,7 +157,7 @@ def test_hypotheses_with_sift_and_empty_pools(tmp_path, capsys):
     blank = np.zeros((64, 64), np.uint8)
     cv2.imwrite(str(tmp_path / "blank.png"), blank)
     empty_out = tmp_path / "empty.npz"
-    assert _run(["hypotheses", "--image-a", tmp_path / "blank.png", "--image-b",
+    assert _run(["hypotheses", "--image0", tmp_path / "blank.png", "--image1",
                  tmp_path / "blank.png", "--out", empty_out]) == 0
     assert "empty: too_few_correspondences" in capsys.readouterr().out
     assert _run(["select", "--pool", empty_out, "--method", "ransac"]) == 0
@@ -166,17 +166,17 @@ def test_hypotheses_with_sift_and_empty_pools(tmp_path, capsys):
 
 def test_commands_reject_bad_input_with_named_files(tmp_path):
     _write_pair(tmp_path)
-    base = ["hypotheses", "--image-a", tmp_path / "a.png", "--image-b", tmp_path / "b.png",
+    base = ["hypotheses", "--image0", tmp_path / "a.png", "--image1", tmp_path / "b.png",
             "--out", tmp_path / "o.npz"]
     (tmp_path / "K_bad.txt").write_text("1 2 3\n4 5 6\n")
     with pytest.raises(InputError, match="K_bad.txt"):
-        _run([*base, "--K-a", tmp_path / "K_bad.txt", "--K-b", tmp_path / "KB.txt"])
-    with pytest.raises(InputError, match="--K-a and --K-b"):
-        _run([*base, "--K-a", tmp_path / "KA.txt"])
+        _run([*base, "--K0", tmp_path / "K_bad.txt", "--K1", tmp_path / "KB.txt"])
+    with pytest.raises(InputError, match="--K0 and --K1"):
+        _run([*base, "--K0", tmp_path / "KA.txt"])
     with pytest.raises(InputError, match="essential"):
         _run([*base, "--kind", "essential"])
     with pytest.raises(InputError, match="nothere.png"):
-        _run(["hypotheses", "--image-a", tmp_path / "nothere.png", "--image-b",
+        _run(["hypotheses", "--image0", tmp_path / "nothere.png", "--image1",
               tmp_path / "b.png", "--out", tmp_path / "o.npz"])
     with pytest.raises(InputError, match="nopool.npz"):
         _run(["select", "--pool", tmp_path / "nopool.npz", "--method", "ransac"])
@@ -201,15 +201,15 @@ def test_hypotheses_reads_depth_for_re1(tmp_path, capsys):
     np.savez(tmp_path / "m.npz", keypoints0=s.kpts0, keypoints1=s.kpts1)
     cv2.imwrite(str(tmp_path / "d0.png"), np.full((48, 64), 6000, np.uint16))  # millimetres
     np.save(tmp_path / "d1.npy", np.full((48, 64), 6.0))
-    base = ["hypotheses", "--image-a", tmp_path / "a.png", "--image-b", tmp_path / "b.png",
-            "--K-a", tmp_path / "K.txt", "--K-b", tmp_path / "K.txt", "--T-ab", tmp_path / "T.txt",
+    base = ["hypotheses", "--image0", tmp_path / "a.png", "--image1", tmp_path / "b.png",
+            "--K0", tmp_path / "K.txt", "--K1", tmp_path / "K.txt", "--T-0to1", tmp_path / "T.txt",
             "--matches", tmp_path / "m.npz", "--num", 10, "--add-gt", "--name", "pair"]
-    assert _run([*base, "--depth-a", tmp_path / "d0.png", "--out", tmp_path / "p.npz"]) == 0
+    assert _run([*base, "--depth0", tmp_path / "d0.png", "--out", tmp_path / "p.npz"]) == 0
     pool = load_pool(tmp_path / "p.npz")
     assert pool["re1"].shape == (10,) and pool["re1"][pool["gt_index"]] < 1e-3
-    assert _run([*base, "--depth-a", tmp_path / "d0.png", "--depth-b", tmp_path / "d1.npy",
+    assert _run([*base, "--depth0", tmp_path / "d0.png", "--depth1", tmp_path / "d1.npy",
                  "--out", tmp_path / "q.npz"]) == 0
     np.testing.assert_allclose(load_pool(tmp_path / "q.npz")["re1"], pool["re1"], rtol=1e-5)
     (tmp_path / "bad.npy").write_text("x")
     with pytest.raises(InputError, match="bad.npy"):
-        _run([*base, "--depth-a", tmp_path / "bad.npy", "--out", tmp_path / "r.npz"])
+        _run([*base, "--depth0", tmp_path / "bad.npy", "--out", tmp_path / "r.npz"])

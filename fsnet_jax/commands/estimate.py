@@ -6,30 +6,33 @@ import argparse
 import sys
 from pathlib import Path
 
+from fsnet_jax.deprecations import add_renamed_argument, choice_with_renames
 from fsnet_jax.errors import InputError
 
-METHODS = ("magsac", "fsnet_candidates", "fsnet_corresp_filter", "fsnet")
+METHODS = ("magsac", "fsnet_candidate_filter", "fsnet_corresp_filter", "fsnet")
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "estimate",
-        help="estimate E (with --K-a/--K-b) or F of one image pair from its matches",
+        help="estimate E (with --K0/--K1) or F of one image pair from its matches",
         description="Correspondences (SIFT, or --matches), then adaptive MAGSAC++ with local "
         "optimisation and a robust final refinement; FSNet rescoring with --weights and an "
         "fsnet_* method. Writes the estimate as JSON (fsnet_jax.TwoViewEstimate.to_json).",
     )
-    p.add_argument("--image-a", required=True, help="image 0")
-    p.add_argument("--image-b", required=True, help="image 1")
+    add_renamed_argument(p, "--image0", "--image-a", required=True, help="image 0")
+    add_renamed_argument(p, "--image1", "--image-b", required=True, help="image 1")
     p.add_argument("--matches", help=".npz with keypoints0, keypoints1 [M, 2] (pixels), scores [M]"
                    " (default: SIFT matches of the two images)")
-    p.add_argument("--K-a", help="3x3 intrinsics of image 0 (text); with --K-b: relative pose")
-    p.add_argument("--K-b", help="3x3 intrinsics of image 1")
+    add_renamed_argument(p, "--K0", "--K-a",
+                         help="3x3 intrinsics of image 0 (text); with --K1: relative pose")
+    add_renamed_argument(p, "--K1", "--K-b", help="3x3 intrinsics of image 1")
     p.add_argument("--weights", help="FSNet checkpoint (.pth or exported), for the fsnet_* "
                    "methods; with --method magsac it is not read (a warning says so; the JSON's "
                    "weights is null)")
-    p.add_argument("--method", choices=METHODS, default="magsac",
-                   help="magsac (default), fsnet_candidates (FSNet rescores the best MAGSAC++ "
+    p.add_argument("--method", type=choice_with_renames(METHODS, "--method"), default="magsac",
+                   help="magsac (default), fsnet_candidate_filter (formerly fsnet_candidates: "
+                   "FSNet rescores the best MAGSAC++ "
                    "models), fsnet_corresp_filter (FSNet for pairs with <= 100 matches), fsnet "
                    "(FSNet scores the sampled hypotheses)")
     p.add_argument("--threshold", type=float, default=1.0,
@@ -60,17 +63,17 @@ def run(args: argparse.Namespace) -> int:
     from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
     from fsnet_jax.preprocessing import read_image
 
-    if (args.K_a is None) != (args.K_b is None):
-        raise InputError("--K-a and --K-b: give both intrinsics or neither")
+    if (args.K0 is None) != (args.K1 is None):
+        raise InputError("--K0 and --K1: give both intrinsics or neither")
     if args.method != "magsac" and not args.weights:
         raise InputError(f"--method {args.method} needs --weights (an FSNet checkpoint)")
     if args.plot and Path(args.plot).suffix.lower() not in (".jpg", ".jpeg", ".png"):
         raise InputError(f"--plot {args.plot}: expected a .jpg or .png file name")
     if args.max_iterations is not None and args.max_iterations < 1:
         raise InputError(f"--max-iterations: expected >= 1, got {args.max_iterations}")
-    K0 = read_matrix(args.K_a, (3, 3), "intrinsics") if args.K_a else None
-    K1 = read_matrix(args.K_b, (3, 3), "intrinsics") if args.K_b else None
-    image_a, image_b = read_image(args.image_a), read_image(args.image_b)
+    K0 = read_matrix(args.K0, (3, 3), "intrinsics") if args.K0 else None
+    K1 = read_matrix(args.K1, (3, 3), "intrinsics") if args.K1 else None
+    image0, image1 = read_image(args.image0), read_image(args.image1)
     if args.matches:
         kpts0, kpts1, scores = load_matches(args.matches)
         source = args.matches
@@ -78,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         config = SiftConfig(max_keypoints=args.max_keypoints, ratio=args.ratio,
                             mutual=not args.no_mutual)
         # The one image-to-SIFT path of `hypotheses` and `build-pools`.
-        kpts0, kpts1, scores = sift_correspondences_rgb(image_a, image_b, config)
+        kpts0, kpts1, scores = sift_correspondences_rgb(image0, image1, config)
         source = "SIFT"
     scorer, weights = None, args.weights
     if weights and args.method == "magsac":
@@ -92,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
 
         config, variables = load_checkpoint(weights)
         scorer = FSNetScorer(config, variables)
-    kwargs = dict(image0=image_a, image1=image_b, scorer=scorer, method=args.method,
+    kwargs = dict(image0=image0, image1=image1, scorer=scorer, method=args.method,
                   match_scores=None if args.no_prosac else scores, threshold_px=args.threshold,
                   confidence=args.confidence, seed=args.seed)
     if args.max_iterations is not None:
@@ -105,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     except InputError as err:
         # Name the file the bad array came from.
         raise InputError(f"{source}: {err}") from err
-    record = {"image_a": str(args.image_a), "image_b": str(args.image_b), "matches": source,
+    record = {"image0": str(args.image0), "image1": str(args.image1), "matches": source,
               "num_matches": int(len(kpts0)), "weights": weights, **result.to_dict()}
     write_json(args.out, record)
     if result.success:
@@ -118,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from fsnet_jax.estimation.plotting import draw_estimate
 
-        write_image(args.plot, draw_estimate(image_a, image_b, kpts0, kpts1, result.inlier_mask,
+        write_image(args.plot, draw_estimate(image0, image1, kpts0, kpts1, result.inlier_mask,
                                              result.F))
         print(f"wrote {args.plot}")
     return 0 if result.success else 1

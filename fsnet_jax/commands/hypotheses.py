@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fsnet_jax.deprecations import add_renamed_argument
 from fsnet_jax.errors import InputError
 
 
@@ -61,13 +62,15 @@ def register(subparsers) -> None:
         "hypotheses",
         help="make the hypothesis pool (F or E) of one image pair",
         description="Correspondences (SIFT, or --matches), then hypotheses from random minimal "
-        "samples (7-point F / 5-point E), with pose errors when --K-a/--K-b and --T-ab are given.",
+        "samples (7-point F / 5-point E), with pose errors when --K0/--K1 and --T-0to1 are given.",
     )
-    p.add_argument("--image-a", required=True, help="image 0")
-    p.add_argument("--image-b", required=True, help="image 1")
-    p.add_argument("--K-a", help="3x3 intrinsics of image 0 (text, whitespace-separated)")
-    p.add_argument("--K-b", help="3x3 intrinsics of image 1")
-    p.add_argument("--T-ab", help="4x4 ground-truth pose T_0to1 (x1 = R x0 + t), text")
+    add_renamed_argument(p, "--image0", "--image-a", required=True, help="image 0")
+    add_renamed_argument(p, "--image1", "--image-b", required=True, help="image 1")
+    add_renamed_argument(p, "--K0", "--K-a",
+                         help="3x3 intrinsics of image 0 (text, whitespace-separated)")
+    add_renamed_argument(p, "--K1", "--K-b", help="3x3 intrinsics of image 1")
+    add_renamed_argument(p, "--T-0to1", "--T-ab", dest="T_0to1",
+                         help="4x4 ground-truth pose T_0to1 (x1 = R x0 + t), text")
     p.add_argument("--matches", help=".npz with keypoints0, keypoints1 [M, 2] (pixels), scores [M]")
     p.add_argument("--kind", choices=("fundamental", "essential"), default="fundamental")
     p.add_argument("--num", type=int, default=500, help="hypotheses per pair (default 500)")
@@ -76,8 +79,10 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output pool .npz")
     p.add_argument("--name", help="the pair's name, for its seed (default: --out's file stem, "
                    "which is how build-pools names a pair's pool)")
-    p.add_argument("--depth-a", help="depth of image 0 (.npy, or 16-bit .png times --depth-scale)")
-    p.add_argument("--depth-b", help="depth of image 1, for the depth-consistency check")
+    add_renamed_argument(p, "--depth0", "--depth-a",
+                         help="depth of image 0 (.npy, or 16-bit .png times --depth-scale)")
+    add_renamed_argument(p, "--depth1", "--depth-b",
+                         help="depth of image 1, for the depth-consistency check")
     p.add_argument("--depth-scale", type=float, default=0.001,
                    help="PNG depth units to T's units (default 0.001: millimetres to metres)")
     p.add_argument("--add-gt", action="store_true", help="put the ground-truth model in the pool")
@@ -97,20 +102,20 @@ def run(args: argparse.Namespace) -> int:
 
     if args.num < 0:
         raise InputError(f"--num: expected a non-negative count, got {args.num}")
-    if (args.K_a is None) != (args.K_b is None):
-        raise InputError("--K-a and --K-b: give both intrinsics or neither")
-    K0 = read_matrix(args.K_a, (3, 3), "intrinsics") if args.K_a else None
-    K1 = read_matrix(args.K_b, (3, 3), "intrinsics") if args.K_b else None
-    T = read_matrix(args.T_ab, (4, 4), "pose") if args.T_ab else None
+    if (args.K0 is None) != (args.K1 is None):
+        raise InputError("--K0 and --K1: give both intrinsics or neither")
+    K0 = read_matrix(args.K0, (3, 3), "intrinsics") if args.K0 else None
+    K1 = read_matrix(args.K1, (3, 3), "intrinsics") if args.K1 else None
+    T = read_matrix(args.T_0to1, (4, 4), "pose") if args.T_0to1 else None
     if args.kind == "essential" and K0 is None:
-        raise InputError("--kind essential needs --K-a and --K-b")
+        raise InputError("--kind essential needs --K0 and --K1")
     if args.add_gt and (K0 is None or T is None):
-        raise InputError("--add-gt needs --K-a, --K-b and --T-ab")
-    depth0 = read_depth(args.depth_a, args.depth_scale) if args.depth_a else None
-    depth1 = read_depth(args.depth_b, args.depth_scale) if args.depth_b else None
+        raise InputError("--add-gt needs --K0, --K1 and --T-0to1")
+    depth0 = read_depth(args.depth0, args.depth_scale) if args.depth0 else None
+    depth1 = read_depth(args.depth1, args.depth_scale) if args.depth1 else None
 
-    image0 = load_image(args.image_a)
-    image1 = load_image(args.image_b)
+    image0 = load_image(args.image0)
+    image1 = load_image(args.image1)
     if args.matches:
         kpts0, kpts1, scores = load_matches(args.matches)
         source = args.matches
@@ -126,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         seed=pair_seed(args.seed, args.name or Path(args.out).stem), K0=K0, K1=K1, T_0to1=T,
         depth0=depth0, depth1=depth1, add_ground_truth=args.add_gt, scores=scores,
     )
-    pool["image0"], pool["image1"] = str(args.image_a), str(args.image_b)
+    pool["image0"], pool["image1"] = str(args.image0), str(args.image1)
     pool["image_shape0"] = np.array(image0.shape[:2], dtype=np.int64)
     pool["image_shape1"] = np.array(image1.shape[:2], dtype=np.int64)
     save_pool(args.out, pool)

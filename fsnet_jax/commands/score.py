@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fsnet_jax.deprecations import add_renamed_argument
 from fsnet_jax.errors import InputError
 
 
@@ -20,15 +21,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "as JSON and a picture of the best hypothesis' epipolar lines.")
     p.add_argument("--weights", required=True,
                    help="official .pth checkpoint or a directory from `fsnet-jax convert`")
-    p.add_argument("--image-a", required=True, help="first image (any size; RGB, gray or RGBA)")
-    p.add_argument("--image-b", required=True, help="second image")
+    add_renamed_argument(p, "--image0", "--image-a", required=True,
+                         help="image 0 (any size; RGB, gray or RGBA)")
+    add_renamed_argument(p, "--image1", "--image-b", required=True, help="image 1")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--fundamentals", help="[N, 3, 3] .npy (x_B^T F x_A = 0, pixels) or a pool "
+    src.add_argument("--fundamentals", help="[N, 3, 3] .npy (x1^T F x0 = 0, pixels) or a pool "
                      ".npz from `fsnet-jax hypotheses`")
-    src.add_argument("--essentials", help="[N, 3, 3] .npy of essential matrices (needs --K-a and "
-                     "--K-b) or an essential pool .npz")
-    p.add_argument("--K-a", dest="K_a", help="3x3 intrinsics of image A (text file)")
-    p.add_argument("--K-b", dest="K_b", help="3x3 intrinsics of image B (text file)")
+    src.add_argument("--essentials", help="[N, 3, 3] .npy of essential matrices (needs --K0 and "
+                     "--K1) or an essential pool .npz")
+    add_renamed_argument(p, "--K0", "--K-a", help="3x3 intrinsics of image 0 (text file)")
+    add_renamed_argument(p, "--K1", "--K-b", help="3x3 intrinsics of image 1 (text file)")
     p.add_argument("--out", help="write every prediction and the best index as JSON")
     p.add_argument("--plot", help="write the best hypothesis' epipolar lines on both images "
                    "(.jpg/.png)")
@@ -67,15 +69,15 @@ def _hypotheses(args: argparse.Namespace) -> np.ndarray:
         fs, _ = _load_matrices(args.fundamentals, "fundamentals")
         return check_fundamentals(fs, f"--fundamentals {args.fundamentals}").astype(np.float64)
     es, pool = _load_matrices(args.essentials, "essentials")
-    if args.K_a and args.K_b:
-        k_a = read_matrix(args.K_a, (3, 3), "intrinsics")
-        k_b = read_matrix(args.K_b, (3, 3), "intrinsics")
+    if args.K0 and args.K1:
+        k0 = read_matrix(args.K0, (3, 3), "intrinsics")
+        k1 = read_matrix(args.K1, (3, 3), "intrinsics")
     elif "K0" in pool and "K1" in pool:
-        k_a, k_b = pool["K0"], pool["K1"]
+        k0, k1 = pool["K0"], pool["K1"]
     else:
-        raise InputError("--essentials needs --K-a and --K-b (intrinsics text files)")
+        raise InputError("--essentials needs --K0 and --K1 (intrinsics text files)")
     es = check_fundamentals(es, f"--essentials {args.essentials}")
-    return FSNetScorer.essential_to_fundamental(es, k_a, k_b)
+    return FSNetScorer.essential_to_fundamental(es, k0, k1)
 
 
 def _json_number(x: float) -> float | None:
@@ -94,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--chunk-size must be >= 1, got {args.chunk_size}")
     if args.plot and Path(args.plot).suffix.lower() not in (".jpg", ".jpeg", ".png"):
         raise InputError(f"--plot {args.plot}: expected a .jpg or .png file name")
-    image_a, image_b = read_image(args.image_a), read_image(args.image_b)
+    image0, image1 = read_image(args.image0), read_image(args.image1)
     fundamentals = _hypotheses(args)
     if fundamentals.shape[0] == 0:
         raise InputError("no hypotheses to score (the hypothesis file is empty)")
@@ -102,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     scorer = FSNetScorer(config, variables, chunk_size=args.chunk_size)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        pred = scorer.score_images(image_a, image_b, fundamentals,
+        pred = scorer.score_images(image0, image1, fundamentals,
                                    progress=not args.no_progress and sys.stderr.isatty())
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
@@ -112,8 +114,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         write_json(args.out, {
             "weights": str(args.weights),
-            "image_a": str(args.image_a),
-            "image_b": str(args.image_b),
+            "image0": str(args.image0),
+            "image1": str(args.image1),
             "num_hypotheses": int(len(pred)),
             "best": {"index": best.index, "error_t": best.error_t, "error_R": best.error_R,
                      "error": best.error},
@@ -125,6 +127,6 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from fsnet_jax.plotting import draw_epipolar_lines
 
-        write_image(args.plot, draw_epipolar_lines(image_a, image_b, fundamentals[best.index]))
+        write_image(args.plot, draw_epipolar_lines(image0, image1, fundamentals[best.index]))
         print(f"wrote {args.plot}")
     return 0

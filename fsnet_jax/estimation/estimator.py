@@ -30,10 +30,11 @@ The loop (one pair per call, NumPy + compiled numba kernels):
    every internal scale shrunk to max(noise, min_loss_scale * threshold_px), the first
    estimate among the final starts; the reported inliers are still those within threshold_px.
 
-FSNet in the loop (`method`): "fsnet_candidates" rescores the k best distinct models after
-MAGSAC++ and local optimisation with FSNet; "fsnet_corresp_filter" does so only for pairs with at
-most 100 correspondences (the paper's 0-100 bin) and uses MAGSAC++ otherwise; "fsnet" scores the
-sampled hypotheses themselves (at most `fsnet_max_hypotheses`). The pair is encoded once per call.
+FSNet in the loop (`method`): "fsnet_candidate_filter" (formerly "fsnet_candidates") rescores
+the k best distinct models after MAGSAC++ and local optimisation with FSNet;
+"fsnet_corresp_filter" does so only for pairs with at most 100 correspondences (the paper's
+0-100 bin) and uses MAGSAC++ otherwise; "fsnet" scores the sampled hypotheses themselves (at
+most `fsnet_max_hypotheses`). The pair is encoded once per call.
 
 Conventions: keypoints in pixels of the original images, x1^T F x0 = 0, x1 = R x0 + t, unit t.
 """
@@ -48,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from fsnet_jax.atomic_io import json_dumps
+from fsnet_jax.deprecations import canonical_method
 from fsnet_jax.errors import InputError
 from fsnet_jax.estimation.refinement import (
     REL_TOL,
@@ -65,7 +67,7 @@ from fsnet_jax.estimation.scoring import BatchScorer, cheiral_scores
 from fsnet_jax.estimation.solvers import five_point_batch, seven_point_batch
 from fsnet_jax.geometry.two_view import normalize_points, pose_from_essential
 
-METHODS = ("magsac", "fsnet_candidates", "fsnet_corresp_filter", "fsnet")
+METHODS = ("magsac", "fsnet_candidate_filter", "fsnet_corresp_filter", "fsnet")
 # The paper's candidate filter keeps the 10 (F) / 20 (E) best MAGSAC++ models for FSNet.
 DEFAULT_CANDIDATES = {"F": 10, "E": 20}
 # The paper's correspondence filter hands pairs with 0-100 correspondences to FSNet.
@@ -598,7 +600,7 @@ def _adapted_scale(kind: str, kpts0, kpts1, K0, K1, first: TwoViewEstimate, kw: 
 
 def _uses_fsnet(method: str, num_matches: int) -> bool:
     """Whether `method` lets FSNet choose on a pair with `num_matches` correspondences."""
-    return method in ("fsnet_candidates", "fsnet") or (
+    return method in ("fsnet_candidate_filter", "fsnet") or (
         method == "fsnet_corresp_filter" and num_matches <= CORRESP_FILTER_MAX)
 
 
@@ -785,7 +787,7 @@ _DOC_ARGS = """
       image0, image1: the pair's images (uint8 HxW or HxWxC), needed by the FSNet methods.
       scorer: an `FSNetScorer` (anything with `score_images(image0, image1, F) -> [N, 2]`
         predicted (e_t, e_R) degrees, lower is better); needed by the FSNet methods.
-      method: "magsac", "fsnet_candidates", "fsnet_corresp_filter" or "fsnet" (module doc).
+      method: "magsac", "fsnet_candidate_filter", "fsnet_corresp_filter" or "fsnet" (module doc).
       match_scores: [M] match qualities, higher is better: PROSAC sampling order.
       threshold_px: inlier threshold on the Sampson distance, pixels (the reported inliers).
       confidence: stop once an all-inlier sample was drawn with this probability.
@@ -834,7 +836,8 @@ _DOC_ARGS = """
         estimate is MAGSAC++'s alone and FSNet runs in the final one (one pair encoding).
       min_loss_scale: the smallest share of threshold_px that noise adaptation shrinks the
         internal scales to.
-      num_candidates: models FSNet rescores ("fsnet_candidates"; default 20 for E, 10 for F).
+      num_candidates: models FSNet rescores ("fsnet_candidate_filter"; default 20 for E, 10
+        for F).
       fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
 
     Returns:
@@ -864,7 +867,8 @@ def estimate_relative_pose(
     K0, K1: [3, 3] intrinsics of the two images (finite, positive focal lengths).
     """
     return _estimate(
-        "E", kpts0, kpts1, K0, K1, image0=image0, image1=image1, scorer=scorer, method=method,
+        "E", kpts0, kpts1, K0, K1, image0=image0, image1=image1, scorer=scorer,
+        method=canonical_method(method),
         match_scores=match_scores, threshold_px=threshold_px, confidence=confidence,
         min_iterations=min_iterations, max_iterations=max_iterations, seed=seed,
         tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
@@ -892,7 +896,7 @@ def estimate_fundamental(
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
         "F", kpts0, kpts1, None, None, image0=image0, image1=image1, scorer=scorer,
-        method=method, match_scores=match_scores, threshold_px=threshold_px,
+        method=canonical_method(method), match_scores=match_scores, threshold_px=threshold_px,
         confidence=confidence, min_iterations=min_iterations, max_iterations=max_iterations,
         seed=seed, tau_factor=tau_factor, batch_size=batch_size, lo_iterations=lo_iterations,
         local_optimization=local_optimization,

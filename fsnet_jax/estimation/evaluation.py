@@ -1,4 +1,4 @@
-"""The estimator as rows of `evaluate.py`: `estimator_magsac`, `estimator_fsnet_candidates`.
+"""The estimator as rows of `evaluate.py`: `estimator_magsac`, `estimator_fsnet_candidate_filter`.
 
 The paper's methods select from a pair's fixed pool; these run the estimator of the pool's own kind
 on the same pair's correspondences, so a user sees both side by side: `estimate_relative_pose` for
@@ -26,8 +26,8 @@ from fsnet_jax.geometry.two_view import (
 )
 from fsnet_jax.selection import FAILED_ERROR_DEG, Selection
 
-ESTIMATOR_METHODS = ("estimator_magsac", "estimator_fsnet_candidates")
-ESTIMATOR_FSNET_METHODS = frozenset({"estimator_fsnet_candidates"})
+ESTIMATOR_METHODS = ("estimator_magsac", "estimator_fsnet_candidate_filter")
+ESTIMATOR_FSNET_METHODS = frozenset({"estimator_fsnet_candidate_filter"})
 
 
 def estimator_selection(pool: dict[str, Any], method: str, scorer: Any = None,
@@ -38,7 +38,7 @@ def estimator_selection(pool: dict[str, Any], method: str, scorer: Any = None,
       pool: a hypothesis pool (its keypoints, intrinsics, ground truth and image paths are used;
         its hypotheses are not).
       method: one of ESTIMATOR_METHODS.
-      scorer: an `FSNetScorer` for "estimator_fsnet_candidates".
+      scorer: an `FSNetScorer` for "estimator_fsnet_candidate_filter".
       threshold_px: the estimator's inlier threshold, pixels.
       seed: the estimator's seed.
 
@@ -55,10 +55,10 @@ def estimator_selection(pool: dict[str, Any], method: str, scorer: Any = None,
     essential = str(pool["kind"]) == "essential"
     has_gt = has_K and pool.get("T_0to1") is not None
     kwargs: dict[str, Any] = {"threshold_px": threshold_px, "seed": seed}
-    if method == "estimator_fsnet_candidates":
+    if method == "estimator_fsnet_candidate_filter":
         from fsnet_jax.preprocessing import read_image
 
-        kwargs.update(method="fsnet_candidates", scorer=scorer,
+        kwargs.update(method="fsnet_candidate_filter", scorer=scorer,
                       image0=read_image(str(pool["image0"])),
                       image1=read_image(str(pool["image1"])))
     if essential:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from fsnet_jax.deprecations import renamed_keywords
+
 
 def _clipped_line(line: np.ndarray, width: int, height: int):
     """Endpoints of a x + b y + c = 0 inside a width x height image, or None."""
@@ -24,13 +26,14 @@ def _clipped_line(line: np.ndarray, width: int, height: int):
     return (q0, q1) if ok else None
 
 
-def draw_estimate(image_a: np.ndarray, image_b: np.ndarray, kpts0: np.ndarray,
+@renamed_keywords(image_a="image0", image_b="image1")
+def draw_estimate(image0: np.ndarray, image1: np.ndarray, kpts0: np.ndarray,
                   kpts1: np.ndarray, inlier_mask: np.ndarray, fundamental: np.ndarray | None,
                   max_lines: int = 12, gap: int = 20) -> np.ndarray:
     """Both images side by side: inlier matches (green), outliers (red dots), epipolar lines.
 
     Args:
-      image_a, image_b: HxWx3 uint8 RGB.
+      image0, image1: HxWx3 uint8 RGB.
       kpts0, kpts1: [M, 2] matches, pixels; inlier_mask: [M] bool.
       fundamental: [3, 3] x1^T F x0 = 0 in pixels, or None (no lines, e.g. a failed estimate).
       max_lines: inliers (evenly spread over the list) whose epipolar lines are drawn in the other
@@ -41,8 +44,8 @@ def draw_estimate(image_a: np.ndarray, image_b: np.ndarray, kpts0: np.ndarray,
     """
     import cv2
 
-    a = cv2.cvtColor(np.ascontiguousarray(image_a), cv2.COLOR_RGB2BGR)
-    b = cv2.cvtColor(np.ascontiguousarray(image_b), cv2.COLOR_RGB2BGR)
+    a = cv2.cvtColor(np.ascontiguousarray(image0), cv2.COLOR_RGB2BGR)
+    b = cv2.cvtColor(np.ascontiguousarray(image1), cv2.COLOR_RGB2BGR)
     h = max(a.shape[0], b.shape[0])
     off_a = (h - a.shape[0]) // 2
     off_b = (h - b.shape[0]) // 2

@@ -33,6 +33,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from fsnet_jax.deprecations import canonical_method
 from fsnet_jax.errors import InputError
 from fsnet_jax.estimation.evaluation import (
     ESTIMATOR_FSNET_METHODS,
@@ -99,6 +100,7 @@ class MethodConfig:
 def check_methods(methods: list[str] | tuple[str, ...]) -> tuple[str, ...]:
     """Validates method names (InputError naming `--methods` otherwise); keeps the given order."""
     known = METHOD_NAMES + REFERENCE_METHODS
+    methods = [canonical_method(m) for m in methods]
     bad = [m for m in methods if m not in known]
     if bad or not methods:
         raise InputError(f"--methods: expected names from {', '.join(known)}, got "
