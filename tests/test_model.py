@@ -151,7 +151,7 @@ def test_bad_inputs(scorer, images):
         scorer.score_images(a, b, np.zeros((4, 3)))
     with pytest.raises(InputError, match="uint8"):
         scorer.score_images(a.astype(np.float32), b, np.eye(3)[None])
-    with pytest.raises(InputError, match="disp_a"):
+    with pytest.raises(InputError, match="disp0"):
         scorer.score_preprocessed(np.zeros((1, 64, 64, 3)), np.zeros((1, 64, 64, 3)),
                                   np.eye(3)[None], [1, 2, 3], [1, 1], [0, 0], [1, 1])
     with pytest.raises(InputError, match="image1"):
