@@ -64,7 +64,7 @@ def cases():
                  "max_iterations": 2000, "threshold_px": 1.5}))
     p = pair(8, 300, 0.5)
     out.append(("E_300_50_fsnet_candidates", "E", (p["kpts0"], p["kpts1"], p["K0"], p["K1"]),
-                dict(images, method="fsnet_candidates", scorer=NearestToF(p["F"]))))
+                dict(images, method="fsnet_candidate_filter", scorer=NearestToF(p["F"]))))
     p = pair(9, 80, 0.5, calibrated=False)
     out.append(("F_80_50_fsnet", "F", (p["kpts0"], p["kpts1"]),
                 dict(images, method="fsnet", scorer=NearestToF(p["F"]),
