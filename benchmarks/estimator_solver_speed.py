@@ -1,11 +1,12 @@
 """CPU time per minimal sample of the estimator's batched solvers, against an earlier commit's.
 
-Times `estimation.solvers.five_point_batch` / `seven_point_batch` of this tree and of the
-`solvers.py` at --against (read with `git show`, e.g. def678e: the stacked-LAPACK Groebner / eig
-solvers), and poselib's `essential_matrix_5pt` called once per sample from Python (the peer's
-solver as we could use it; the call overhead included), on the same random samples of one
-200-correspondence 50 % outlier pair, in batches of --batch (median over --repeats batches,
-process CPU time, so that other processes' load matters less than in wall time).
+Times `geometry.minimal_solvers.five_point_batch` / `seven_point_batch` of this tree and of the
+solvers at --against (`fsnet_jax/estimation/solvers.py` of that commit, read with `git show`,
+e.g. def678e: the stacked-LAPACK Groebner / eig solvers; it must import on its own), and poselib's
+`essential_matrix_5pt` called once per sample from Python (the peer's solver as we could use it;
+the call overhead included), on the same random samples of one 200-correspondence 50 % outlier
+pair, in batches of --batch (median over --repeats batches, process CPU time, so that other
+processes' load matters less than in wall time).
 
     nice -n 5 python benchmarks/estimator_solver_speed.py --against def678e
 """
@@ -22,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fsnet_jax.estimation import solvers
 from fsnet_jax.estimation.synthetic_matches import synthetic_pair
+from fsnet_jax.geometry import minimal_solvers as solvers
 from fsnet_jax.geometry.two_view import normalize_points
 
 

@@ -1,9 +1,10 @@
 """MAGSAC++ scoring speed: 500 hypotheses x 2000 correspondences.
 
-Compares the jit-compiled JAX scorer (`geometry.robust_scoring.magsac_scores`, with and without
-host transfers), a NumPy/SciPy implementation of the same formula, and the whole of OpenCV's
-`cv2.findFundamentalMat(..., cv2.USAC_MAGSAC)` (sampling, scoring, local optimisation) on the same
-matches. Prints one JSON object; times are medians in milliseconds.
+Compares the compiled scorer (`geometry.magsac.magsac_scores`, and `BatchScorer.score` on a
+scorer built once), a NumPy/SciPy implementation of the same formula (the exact incomplete gamma
+functions per residual), and the whole of OpenCV's `cv2.findFundamentalMat(..., cv2.USAC_MAGSAC)`
+(sampling, scoring, local optimisation) on the same matches (`estimation.synthetic_matches`, 40 %
+outliers, 1 px noise). Prints one JSON object; times are medians in milliseconds.
 
     .venv/bin/python benchmarks/magsac_speed.py [--hypotheses 500] [--matches 2000] [--repeats 20]
 """
@@ -21,26 +22,6 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-
-def synthetic_matches(n: int, seed: int = 0, inlier_ratio: float = 0.6, noise_px: float = 1.0):
-    """Random 3D points in two 640x480 cameras; a share of the matches replaced by outliers."""
-    rng = np.random.default_rng(seed)
-    K = np.array([[520.0, 0.0, 320.0], [0.0, 520.0, 240.0], [0.0, 0.0, 1.0]])
-    a = np.radians(8.0)
-    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    t = np.array([0.8, 0.05, 0.1])
-    X = rng.uniform([-2.5, -2, 4], [2.5, 2, 9], (n, 3))
-    p0 = X @ K.T
-    p0 = p0[:, :2] / p0[:, 2:]
-    X1 = X @ R.T + t
-    p1 = X1 @ K.T
-    p1 = p1[:, :2] / p1[:, 2:]
-    p0 += rng.normal(0, noise_px, p0.shape)
-    p1 += rng.normal(0, noise_px, p1.shape)
-    out = rng.random(n) > inlier_ratio
-    p1[out] = rng.uniform([0, 0], [640, 480], (out.sum(), 2))
-    return p0, p1
 
 
 def numpy_magsac(F, x0, x1, tau_max, k=3.64, n=4):
@@ -86,30 +67,25 @@ def main() -> None:
     args = parser.parse_args()
 
     import cv2
-    import jax
-    import jax.numpy as jnp
+    import numba
 
-    from fsnet_jax.geometry.robust_scoring import _magsac_kernel, _padded, magsac_scores
+    from fsnet_jax.estimation.synthetic_matches import synthetic_pair
+    from fsnet_jax.geometry.magsac import BatchScorer, magsac_scores
     from fsnet_jax.hypotheses import generate_pool
 
-    k0, k1 = synthetic_matches(args.matches)
+    pair = synthetic_pair(np.random.default_rng(0), args.matches, 0.4, calibrated=False)
+    k0, k1 = pair["kpts0"], pair["kpts1"]
     t0 = time.perf_counter()
     pool = generate_pool(k0, k1, kind="fundamental", num=args.hypotheses, seed=0)
     pool_ms = (time.perf_counter() - t0) * 1e3
     F = pool["fundamentals"]
 
     t0 = time.perf_counter()
-    jax_scores = magsac_scores(F, k0, k1, tau_max=args.tau_max)
+    scores = magsac_scores(F, k0, k1, tau_max=args.tau_max)
     first_call_ms = (time.perf_counter() - t0) * 1e3
-    jax_ms = median_ms(lambda: magsac_scores(F, k0, k1, tau_max=args.tau_max), args.repeats)
-
-    Fp, x0p, x1p, _ = _padded(F, k0, k1)
-    Fd, x0d, x1d = (jax.device_put(jnp.asarray(a)) for a in (Fp, x0p, x1p))
-    tau = np.float32(args.tau_max)
-    _magsac_kernel(Fd, x0d, x1d, tau, 3.64, 4).block_until_ready()
-    kernel_ms = median_ms(
-        lambda: _magsac_kernel(Fd, x0d, x1d, tau, 3.64, 4).block_until_ready(), args.repeats
-    )
+    magsac_ms = median_ms(lambda: magsac_scores(F, k0, k1, tau_max=args.tau_max), args.repeats)
+    scorer = BatchScorer(k0, k1, args.tau_max)
+    kernel_ms = median_ms(lambda: scorer.score(F), args.repeats)
 
     np_scores = numpy_magsac(F, k0, k1, args.tau_max)
     numpy_ms = median_ms(lambda: numpy_magsac(F, k0, k1, args.tau_max), max(3, args.repeats // 4))
@@ -129,19 +105,18 @@ def main() -> None:
         "hypotheses": int(len(F)),
         "correspondences": int(len(k0)),
         "tau_max_px": args.tau_max,
-        "jax_magsac_ms": round(jax_ms, 3),
-        "jax_magsac_kernel_only_ms": round(kernel_ms, 3),
-        "jax_first_call_incl_compile_ms": round(first_call_ms, 1),
+        "magsac_ms": round(magsac_ms, 3),
+        "magsac_scorer_built_once_ms": round(kernel_ms, 3),
+        "magsac_first_call_incl_load_ms": round(first_call_ms, 1),
         "numpy_magsac_ms": round(numpy_ms, 3),
         "opencv_usac_magsac_full_ms": round(cv_ms, 3),
         "opencv_usac_magsac_full_maxiters_500_ms": round(cv_500_ms, 3),
         "pool_generation_ms": round(pool_ms, 1),
-        "max_abs_diff_jax_vs_numpy": float(np.abs(jax_scores - np_scores).max()),
+        "max_abs_diff_table_vs_exact": float(np.abs(scores - np_scores).max()),
         "machine": {
             "platform": platform.platform(),
             "cpu_count": os.cpu_count(),
-            "jax": jax.__version__,
-            "jax_backend": jax.default_backend(),
+            "numba": numba.__version__,
             "opencv": cv2.__version__,
         },
         "repeats": args.repeats,

@@ -18,13 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from fsnet_jax.geometry.refinement import refine_essential, refine_fundamental
-from fsnet_jax.geometry.robust_scoring import (
+from fsnet_jax.geometry.magsac import (
+    MAGSAC_DOF,
+    MAGSAC_K,
     essential_threshold,
-    inlier_mask,
     magsac_scores,
     ransac_scores,
 )
+from fsnet_jax.geometry.refinement import refine as refine_model
 from fsnet_jax.geometry.two_view import (
     essential_from_fundamental,
     fundamental_from_essential,
@@ -144,9 +145,9 @@ def ransac_scorer(threshold_px: float = 1.0) -> Scorer:
     return scorer
 
 
-def magsac_scorer(tau_max_px: float = 3.0, k: float = 3.64, n: int = 4) -> Scorer:
+def magsac_scorer(tau_max_px: float = 3.0, k: float = MAGSAC_K, n: int = MAGSAC_DOF) -> Scorer:
     """MAGSAC++ scorer: quality with the largest threshold `tau_max_px` pixels (k, n: see
-    `geometry.robust_scoring`)."""
+    `geometry.magsac`)."""
     def scorer(pool: dict[str, Any]) -> np.ndarray:
         models, x0, x1, tau = scoring_inputs(pool, tau_max_px)
         return magsac_scores(models, x0, x1, tau_max=tau, k=k, n=n)
@@ -202,14 +203,13 @@ def select(
 
     models, x0, x1, thr = scoring_inputs(pool, inlier_threshold_px)
     model = models[index] / np.linalg.norm(models[index])
-    inliers = inlier_mask(model, x0, x1, thr)
+    with np.errstate(invalid="ignore"):  # NaN residuals (NaN keypoints) are outliers
+        inliers = np.abs(sampson_signed(model, x0, x1)) < thr
     refined = False
     if refine and inliers.sum() > 0:
-        if kind == "essential":
-            K0, K1 = pool["K0"], pool["K1"]
-            candidate = refine_essential(model, kpts0[inliers], kpts1[inliers], K0, K1)
-        else:
-            candidate = refine_fundamental(model, kpts0[inliers], kpts1[inliers])
+        candidate = refine_model(model, kpts0[inliers], kpts1[inliers],
+                                 "E" if kind == "essential" else "F", pool.get("K0"),
+                                 pool.get("K1"), method="inliers")
         before, after = _msac_cost([model, candidate], x0, x1, thr)
         if np.all(np.isfinite(candidate)) and after <= before:
             model, refined = candidate, True

@@ -7,18 +7,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from minimal_solvers_reference import five_point, seven_point
 from scipy.spatial.transform import Rotation
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
 from fsnet_jax.estimation.sampling import prosac_samples, prosac_schedule
-from fsnet_jax.estimation.solvers import five_point_batch, seven_point_batch
 from fsnet_jax.estimation.synthetic_matches import synthetic_pair
-from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
+from fsnet_jax.geometry.magsac import BatchScorer, cheiral_scores
+from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
+from fsnet_jax.geometry.refinement import homogeneous, robust_lm
 from fsnet_jax.geometry.two_view import (
     normalize_points,
     pose_errors_of_fundamentals,
     rotation_error_deg,
+    sampson_signed,
     translation_error_deg,
 )
 
@@ -228,46 +231,6 @@ def test_hostile_input_names_the_argument():
         estimate_fundamental(x, x, final_tau_factor=0.5)
 
 
-def test_magsac_tables_and_batch_scorer_match_the_jax_loss():
-    import jax
-    import jax.numpy as jnp
-    from jax.scipy.special import gamma, gammaincc
-
-    from fsnet_jax.estimation.refinement import magsac_loss_np
-    from fsnet_jax.estimation.scoring import BatchScorer, quality_tables
-    from fsnet_jax.geometry.robust_scoring import MAGSAC_DOF, MAGSAC_K, magsac_loss
-
-    def magsac_weight(r, tau_max, k=MAGSAC_K, n=MAGSAC_DOF):
-        # The MAGSAC++ IRLS weight (robust_scoring's docstring): the derivative of the loss.
-        def upper(a, x):
-            return gammaincc(a, x) * gamma(a)
-
-        sigma = tau_max / k
-        x = jnp.minimum(r, tau_max) ** 2 / (2.0 * sigma**2)
-        w = 2.0 ** ((n + 1) / 2) / sigma * 0.5 * (upper((n - 1) / 2, x)
-                                                  - upper((n - 1) / 2, k**2 / 2))
-        return jnp.where(r < tau_max, jnp.maximum(w, 0.0), 0.0)
-
-    q, w = quality_tables()
-    u = np.linspace(0.0, 1.0, len(q))[::97].astype(np.float32)
-    # One jitted call: eager incomplete-gamma ops compile one by one (slow).
-    loss, weight = jax.jit(lambda u: (magsac_loss(u, 1.0) / magsac_loss(np.float32(1.0), 1.0),
-                                      magsac_weight(u, 1.0)))(u)
-    np.testing.assert_allclose(q[::97], 1.0 - np.asarray(loss), atol=1e-5)
-    np.testing.assert_allclose(w[::97][:-1], np.asarray(weight)[:-1], rtol=1e-4, atol=1e-4)
-    # The compiled batch scorer sums the same per-correspondence quality as the NumPy lookup.
-    pair = synthetic_pair(np.random.default_rng(0), 100, 0.3, calibrated=False)
-    F = np.stack([pair["F"], pair["F"] + 1e-4])
-    ours = BatchScorer(pair["kpts0"], pair["kpts1"], 3.0)(F)
-    x0h = np.c_[pair["kpts0"], np.ones(100)]
-    x1h = np.c_[pair["kpts1"], np.ones(100)]
-    for f, score in zip(F, ours, strict=True):
-        line1, line0 = x0h @ f.T, x1h @ f
-        r = np.abs(np.sum(line1 * x1h, 1)) / np.sqrt(line1[:, 0] ** 2 + line1[:, 1] ** 2
-                                                     + line0[:, 0] ** 2 + line0[:, 1] ** 2)
-        assert score == pytest.approx(np.sum(1.0 - magsac_loss_np(r, 3.0)), rel=1e-4)
-
-
 def test_estimator_rows_in_evaluation_beside_the_pool_rows():
     from fsnet_jax.evaluation.methods import MethodConfig, PairContext
     from fsnet_jax.hypotheses import generate_pool
@@ -319,7 +282,7 @@ def test_estimator_rows_of_a_fundamental_pool_estimate_f(monkeypatch):
 
 
 def test_bail_out_abandons_only_models_below_the_best_quality():
-    from fsnet_jax.estimation.scoring import BAIL_MIN_POINTS, BatchScorer
+    from fsnet_jax.geometry.magsac import BAIL_MIN_POINTS
 
     pair = synthetic_pair(np.random.default_rng(4), 600, 0.5, calibrated=False)
     rng = np.random.default_rng(1)
@@ -392,18 +355,17 @@ def test_final_model_minimises_the_wide_loss_on_its_support():
     # threshold_px over the correspondences within the loop's tau_max (3 px). The returned F is
     # that loss's optimum (a further LM moves it by nothing measurable) and not the loop loss's
     # (final_tau_factor = tau_factor, the behaviour before).
-    from fsnet_jax.estimation.refinement import homogeneous, robust_lm, sampson_signed_batch
 
     pair = synthetic_pair(np.random.default_rng([1, 1, 60, 20, 0]), 60, 0.2, calibrated=False)
     x0h, x1h = homogeneous(pair["kpts0"]), homogeneous(pair["kpts1"])
     wide = estimate_fundamental(pair["kpts0"], pair["kpts1"])
     loop = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_tau_factor=3.0)
-    support = np.abs(sampson_signed_batch(wide.F[None], x0h, x1h)[0]) < 3.0
+    support = np.abs(sampson_signed(wide.F, x0h, x1h, unit_norm=False)) < 3.0
     again, _ = robust_lm(wide.F, x0h[support], x1h[support], "F", 4.5, iterations=90,
                          rel_tol=1e-10)
 
     def residuals(F):  # signed Sampson distances of the support, pixels (sign fixed by F's)
-        return sampson_signed_batch(F[None] * np.sign(F[2, 2]), x0h[support], x1h[support])[0]
+        return sampson_signed(F * np.sign(F[2, 2]), x0h[support], x1h[support], unit_norm=False)
 
     assert np.abs(residuals(again) - residuals(wide.F)).max() < 1e-4
     assert np.abs(residuals(loop.F) - residuals(wide.F)).max() > 1e-2
@@ -412,12 +374,7 @@ def test_final_model_minimises_the_wide_loss_on_its_support():
 @pytest.mark.parametrize("kind", ["E", "F"])
 def test_compiled_lm_residuals_match_the_numpy_chart(kind):
     # robust_lm evaluates its chart in a numba kernel; it must be the NumPy chain's model.
-    from fsnet_jax.estimation.refinement import (
-        _chart_residuals,
-        _Manifold,
-        homogeneous,
-        sampson_signed_batch,
-    )
+    from fsnet_jax.geometry.refinement import _chart_residuals, _Manifold
     from fsnet_jax.geometry.two_view import essential_from_pose
 
     pair = synthetic_pair(np.random.default_rng(9), 50, 0.3, calibrated=kind == "E")
@@ -426,7 +383,7 @@ def test_compiled_lm_residuals_match_the_numpy_chart(kind):
     chart = _Manifold(start + 1e-3 * rng.normal(size=(3, 3)), kind, pair["K0"], pair["K1"])
     params = chart.p0 + rng.normal(scale=0.05, size=(6, chart.dim))
     x0h, x1h = homogeneous(pair["kpts0"]), homogeneous(pair["kpts1"])
-    expected = sampson_signed_batch(chart.pixel(chart.model(params)), x0h, x1h)
+    expected = sampson_signed(chart.pixel(chart.model(params)), x0h, x1h, unit_norm=False)
     out = np.empty_like(expected)
     # C-ordered arrays, as robust_lm passes them (another layout compiles another signature).
     A1, A0 = ((np.ascontiguousarray(chart.A1), np.ascontiguousarray(chart.A0)) if kind == "E"
@@ -456,7 +413,6 @@ def test_cheirality_rejects_the_model_that_puts_inliers_behind_a_camera():
 
 
 def test_cheiral_scores_drop_only_the_correspondences_behind_a_camera():
-    from fsnet_jax.estimation.scoring import BatchScorer, cheiral_scores
 
     rng = np.random.default_rng(3)
     pair = synthetic_pair(rng, 10, 0.0)
@@ -480,7 +436,7 @@ def test_cheirality_kernel_depths_match_count_in_front():
     # The numba kernel's per-correspondence depths (`scoring._front`) against the geometry
     # package's `count_in_front`, point by point, over random poses and both signs of t
     # (random correspondences: about as many behind a camera as in front).
-    from fsnet_jax.estimation.scoring import _front
+    from fsnet_jax.geometry.magsac import _front
     from fsnet_jax.geometry.two_view import count_in_front
 
     rng = np.random.default_rng(7)
@@ -504,7 +460,6 @@ def test_cheirality_kernel_depths_match_count_in_front():
 
 
 def test_cheiral_scores_give_non_finite_models_no_support():
-    from fsnet_jax.estimation.scoring import cheiral_scores
 
     pair = synthetic_pair(np.random.default_rng(4), 30, 0.0, noise_px=0.0)
     x0, x1, K = pair["kpts0"], pair["kpts1"], pair["K0"]
@@ -543,7 +498,6 @@ def test_noise_adaptation_shrinks_the_loss_to_precise_matches():
     # noise scale (tau_max 1 px) recovers the pose. The reported inliers are still those within
     # the user's threshold_px.
     from fsnet_jax.estimation.estimator import noise_scale_px
-    from fsnet_jax.estimation.refinement import homogeneous, sampson_signed_batch
 
     pair = _real_pair("scene0017/0_1")
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
@@ -551,8 +505,7 @@ def test_noise_adaptation_shrinks_the_loss_to_precise_matches():
     adaptive = estimate_relative_pose(*args)
     assert _pose_error(adaptive, pair) < 5.0 < 20.0 < _pose_error(fixed, pair)
     assert adaptive.threshold_px == 1.0
-    r = np.abs(sampson_signed_batch(adaptive.F[None], homogeneous(pair["kpts0"]),
-                                    homogeneous(pair["kpts1"]))[0])
+    r = np.abs(sampson_signed(adaptive.F, pair["kpts0"], pair["kpts1"], unit_norm=False))
     np.testing.assert_array_equal(adaptive.inlier_mask, r < 1.0)
     sigma, n = noise_scale_px(pair["kpts0"], pair["kpts1"], fixed.F, 3.0, dof=5)
     assert sigma < 0.3 and n >= 35

@@ -4,9 +4,10 @@ import cv2
 import numpy as np
 import pytest
 from geometry_synthetic import make_scene, model_distance
+from minimal_solvers_reference import five_point, seven_point
 
-from fsnet_jax.estimation.solvers import _real_roots, five_point_batch, seven_point_batch
-from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
+from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
+from fsnet_jax.geometry.polynomial_roots import real_roots
 from fsnet_jax.geometry.two_view import normalize_points
 
 
@@ -87,7 +88,7 @@ def test_degenerate_samples_give_empty_arrays():
         assert out.shape == (0, 3, 3), name
 
 
-# The batched solvers of the adaptive estimator (numba; `estimation.solvers`).
+# The package's batched solvers (numba; `geometry.minimal_solvers`) against the references.
 
 
 def test_batched_five_point_recovers_true_essential_on_noise_free_samples():
@@ -140,18 +141,18 @@ def test_batched_seven_point_recovers_true_fundamental_and_agrees_with_opencv():
     [-3.0, -1.0, 0.5, 2.0, 7.0, 1e3],
     [1.0, 1.0 + 1e-6],  # close, not multiple
 ])
-def test_real_roots_finds_every_real_root(roots):
+def testreal_roots_finds_every_real_root(roots):
     # (z - r) for every root, times an irreducible quadratic (complex pair) to keep it honest.
     coeffs = np.polynomial.polynomial.polyfromroots(roots)
     coeffs = np.polynomial.polynomial.polymul(coeffs, [2.0, 0.3, 1.0]) * 4.4e-3
     out = np.empty(len(coeffs) - 1)
-    n = _real_roots(np.asarray(coeffs, np.float64), out)
+    n = real_roots(np.asarray(coeffs, np.float64), out)
     assert n == len(roots)
     np.testing.assert_allclose(np.sort(out[:n]), np.sort(roots), rtol=1e-9)
 
 
-def test_real_roots_of_polynomials_without_real_roots_or_degree():
+def testreal_roots_of_polynomials_withoutreal_roots_or_degree():
     out = np.empty(4)
-    assert _real_roots(np.array([1.0, 0.0, 1.0]), out) == 0  # 1 + z^2
-    assert _real_roots(np.array([3.0, 0.0, 0.0]), out) == 0  # a constant
-    assert _real_roots(np.array([2.0, -1.0, 0.0, 0.0]), out) == 1 and out[0] == pytest.approx(2.0)
+    assert real_roots(np.array([1.0, 0.0, 1.0]), out) == 0  # 1 + z^2
+    assert real_roots(np.array([3.0, 0.0, 0.0]), out) == 0  # a constant
+    assert real_roots(np.array([2.0, -1.0, 0.0, 0.0]), out) == 1 and out[0] == pytest.approx(2.0)

@@ -8,6 +8,7 @@ from geometry_synthetic import make_scene, model_distance
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.hypotheses import (
+    FORMAT_VERSION,
     POOL_INDEX_NAME,
     add_to_pool_index,
     generate_pool,
@@ -128,7 +129,8 @@ def test_save_load_round_trip_and_index(tmp_path):
     add_to_pool_index(tmp_path, pool_index_entry(pool, "pair0.npz"))  # replaces, no duplicate
     entries = read_pool_index(tmp_path)
     assert sorted(e["file"] for e in entries) == ["pair0.npz", "pair1.npz"]
-    assert json.loads((tmp_path / POOL_INDEX_NAME).read_text())["format_version"] == 1
+    index = json.loads((tmp_path / POOL_INDEX_NAME).read_text())
+    assert index["format_version"] == FORMAT_VERSION == 2
     assert entries[0]["num_hypotheses"] == 12 and entries[0]["num_correspondences"] == 30
 
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 from geometry_synthetic import make_scene, model_distance
+from minimal_solvers_reference import five_point, seven_point
 
-from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
 from fsnet_jax.geometry.refinement import (
     eight_point,
     lm_essential,

@@ -30,7 +30,7 @@ import numpy as np
 
 from fsnet_jax.data.pair import PairRecord, load_depth, load_image
 from fsnet_jax.errors import InputError
-from fsnet_jax.hypotheses import pool_index_entry, read_pool_arrays
+from fsnet_jax.hypotheses import FORMAT_VERSION, pool_index_entry, read_pool_arrays
 from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
 from fsnet_jax.worker_pools import PARENT_POLL_S, check_signals, spawn_pool
 
@@ -182,8 +182,9 @@ def build_pair(record: PairRecord, out: str, config: BuildConfig) -> dict[str, A
 
 
 def _existing_entries(out: str, kinds: Sequence[str], name: str) -> dict[str, Any] | None:
-    """pools.json records of an already-built pair, or None when a kind's pool is missing or
-    cannot be read (it is then rebuilt)."""
+    """pools.json records of an already-built pair, or None when a kind's pool is missing,
+    cannot be read or was written by an older pool format (it is then rebuilt, so a resumed
+    build's folder holds pools of one generator)."""
     entries = {}
     for kind in kinds:
         path = pool_path(out, kind, name)
@@ -191,10 +192,12 @@ def _existing_entries(out: str, kinds: Sequence[str], name: str) -> dict[str, An
             return None
         try:
             pool = read_pool_arrays(path, ("image0", "image1", "kind", "fundamentals",
-                                           "keypoints0", "empty_reason"))
+                                           "keypoints0", "empty_reason", "format_version"))
         except (OSError, ValueError, KeyError, zipfile.BadZipFile):
             return None
         if pool["kind"] is None or pool["fundamentals"] is None or pool["keypoints0"] is None:
+            return None
+        if (pool["format_version"] or 1) < FORMAT_VERSION:
             return None
         entries[kind] = pool_index_entry(dict(pool, empty_reason=pool["empty_reason"] or ""),
                                          f"{name}.npz")

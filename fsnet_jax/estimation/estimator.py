@@ -2,14 +2,14 @@
 
 The loop (one pair per call, NumPy + compiled numba kernels):
 1. Minimal samples are drawn in vectorised batches (uniform, or PROSAC order when match scores
-   are given) and solved by the batched 5-point / 7-point solvers (`estimation.solvers`).
-2. Every solution is scored with MAGSAC++ (`estimation.scoring`) on the pixel Sampson distance,
+   are given) and solved by the batched 5-point / 7-point solvers (`geometry.minimal_solvers`).
+2. Every solution is scored with MAGSAC++ (`geometry.magsac`) on the pixel Sampson distance,
    for E over the correspondences that the model's pose puts in front of both cameras only
    (`cheirality`; only the models whose plain quality could still win are rescored so),
    with a bail-out test against the best model so far from 256 correspondences on; each time a
    batch holds a model better than the best so far, local optimisation (a few MAGSAC++-weighted
    IRLS / Levenberg-Marquardt steps over all correspondences, sigma-consensus++ style;
-   `estimation.refinement`) polishes it.
+   `geometry.refinement.robust_lm`) polishes it.
 3. Sampling stops when the standard confidence criterion is met,
    1 - (1 - w^s)^k >= confidence, with w the share of correspondences within threshold_px of
    the best model (as poselib counts; within tau_max, as MAGSAC++ does, with
@@ -51,21 +51,16 @@ import numpy as np
 from fsnet_jax.atomic_io import json_dumps
 from fsnet_jax.deprecations import canonical_method
 from fsnet_jax.errors import InputError
-from fsnet_jax.estimation.refinement import (
-    REL_TOL,
-    homogeneous,
-    robust_lm,
-    sampson_signed_batch,
-)
 from fsnet_jax.estimation.sampling import (
     prosac_samples,
     prosac_schedule,
     schedule_size,
     uniform_samples,
 )
-from fsnet_jax.estimation.scoring import BatchScorer, cheiral_scores
-from fsnet_jax.estimation.solvers import five_point_batch, seven_point_batch
-from fsnet_jax.geometry.two_view import normalize_points, pose_from_essential
+from fsnet_jax.geometry.magsac import BatchScorer, cheiral_scores
+from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
+from fsnet_jax.geometry.refinement import REL_TOL, homogeneous, robust_lm
+from fsnet_jax.geometry.two_view import normalize_points, pose_from_essential, sampson_signed
 
 METHODS = ("magsac", "fsnet_candidate_filter", "fsnet_corresp_filter", "fsnet")
 # The paper's candidate filter keeps the 10 (F) / 20 (E) best MAGSAC++ models for FSNet.
@@ -223,11 +218,8 @@ def _degeneracy(x: np.ndarray) -> str | None:
 def _sampson_px(F: np.ndarray, x0h: np.ndarray, x1h: np.ndarray) -> np.ndarray:
     """[M] Sampson distances (pixels, >= 0) of one pixel fundamental matrix F [3, 3] to
     [M, 3] homogeneous pixel correspondences: the loop's, the noise estimate's and the
-    reported inliers' residual (`refinement.sampson_signed_batch`, the robust LM's). The
-    geometry package's `two_view.sampson_signed` is the same distance for NumPy and JAX, but
-    it rescales F first (results differ by up to 2e-13 relative), takes 1.5x as long on 2000
-    correspondences and gives NaN on a zero epipolar line."""
-    return np.abs(sampson_signed_batch(F[None], x0h, x1h)[0])
+    reported inliers' residual, F not rescaled (as the robust LM's compiled residuals)."""
+    return np.abs(sampson_signed(F, x0h, x1h, unit_norm=False))
 
 
 @dataclasses.dataclass
@@ -804,7 +796,7 @@ _DOC_ARGS = """
         an all-inlier sample accurate enough to find it.
       bail_out: abandon scoring a sampled model once a random subset of the correspondences
         shows it is unlikely to beat the best so far (Capel's bail-out test; from 256
-        correspondences on, method "magsac" only; `estimation.scoring`).
+        correspondences on, method "magsac" only; `geometry.magsac`).
       batch_size: minimal samples solved per vectorised batch.
       lo_iterations: LM steps of each local optimisation (0: none).
       local_optimization: "irls" (sigma-consensus++ style MAGSAC++-weighted LM over all

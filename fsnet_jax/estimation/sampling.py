@@ -1,7 +1,7 @@
 """Minimal-sample draws for the estimator's loop: uniform, and PROSAC's (Chum and Matas 2005)
 progressive order when match scores rank the correspondences.
 
-Indices only (NumPy, one vectorised batch a call); the solvers are in `estimation.solvers`.
+Indices only (NumPy, one vectorised batch a call); the solvers are in `geometry.minimal_solvers`.
 """
 
 from __future__ import annotations

@@ -31,17 +31,21 @@ def _mT(a: Array) -> Array:
     return a.swapaxes(-1, -2)
 
 
-def epipolar_lines(F: Array, x0: Array, x1: Array) -> tuple[list, list, Array]:
+def epipolar_lines(F: Array, x0: Array, x1: Array,
+                   unit_norm: bool = True) -> tuple[list, list, Array]:
     """Epipolar lines F x0 in image 1, F^T x1 in image 0 and the constraint x1^T F x0 (NumPy or
     JAX, whichever the inputs are).
 
-    F is scaled to unit Frobenius norm first (every residual built on these is scale-invariant,
-    and unit norm keeps float32 sums well scaled). Written as broadcast multiply-adds rather than
-    einsums: XLA fuses them into one pass over the [..., M] grid, where a contraction over 3
-    elements would run as a slow batched matmul.
+    F is scaled to unit Frobenius norm first unless `unit_norm` is False (every residual built on
+    these is scale-invariant, and unit norm keeps float32 sums well scaled; float64 callers with
+    unit-scale models skip it). Written as broadcast multiply-adds rather than einsums: XLA fuses
+    them into one pass over the [..., M] grid, where a contraction over 3 elements would run as a
+    slow batched matmul (and NumPy's einsum is several times slower for 3-element sums).
 
     Args:
-      F: [..., 3, 3] hypotheses; x0, x1: [M, 2] coordinates in F's units.
+      F: [..., 3, 3] hypotheses; x0, x1: [M, 2] coordinates in F's units ([M, 3] homogeneous
+        rows are accepted, their last column is not read).
+      unit_norm: scale F to unit Frobenius norm first.
 
     Returns:
       (l1, l0, c): l1 and l0 lists of the 3 line coefficients, each [..., M]; c [..., M].
@@ -50,8 +54,9 @@ def epipolar_lines(F: Array, x0: Array, x1: Array) -> tuple[list, list, Array]:
     F = xp.asarray(F)
     dtype = xp.result_type(F.dtype, xp.float32)
     F = F.astype(dtype)
-    norm = xp.sqrt(xp.sum(F * F, axis=(-2, -1), keepdims=True))
-    F = F / xp.where(norm > 0, norm, 1.0)
+    if unit_norm:
+        norm = xp.sqrt(xp.sum(F * F, axis=(-2, -1), keepdims=True))
+        F = F / xp.where(norm > 0, norm, 1.0)
     x0 = xp.asarray(x0, dtype)
     x1 = xp.asarray(x1, dtype)
     u0, v0, u1, v1 = x0[:, 0], x0[:, 1], x1[:, 0], x1[:, 1]
@@ -65,13 +70,17 @@ def epipolar_lines(F: Array, x0: Array, x1: Array) -> tuple[list, list, Array]:
     return l1, l0, c
 
 
-def sampson_signed(F: Array, x0: Array, x1: Array) -> Array:
+def sampson_signed(F: Array, x0: Array, x1: Array, unit_norm: bool = True) -> Array:
     """Signed Sampson distance (x1^T F x0) / sqrt((F x0)_1^2 + (F x0)_2^2 + (F^T x1)_1^2 +
     (F^T x1)_2^2): the one Sampson implementation (NumPy or JAX; `residuals.sampson` is its
-    batched, jit-compiled absolute value, the refinement's least squares use it signed).
+    batched, jit-compiled absolute value, the refinements' least squares use it signed, and
+    `magsac.sampson_terms` is the same arithmetic for one correspondence in compiled loops).
 
     Args:
-      F: [..., 3, 3] hypotheses; x0, x1: [M, 2] coordinates in F's units.
+      F: [..., 3, 3] hypotheses; x0, x1: [M, 2] coordinates in F's units (or [M, 3]
+        homogeneous rows).
+      unit_norm: scale F to unit norm first (`epipolar_lines`); the distance does not depend
+        on it beyond rounding.
 
     Returns:
       [..., M] distances in the coordinates' units; NaN where undefined (non-finite points or
@@ -80,7 +89,7 @@ def sampson_signed(F: Array, x0: Array, x1: Array) -> Array:
     xp = _xp(F, x0, x1)
     # Non-finite points give NaN residuals, which callers filter; no warning for them.
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        l1, l0, c = epipolar_lines(F, x0, x1)
+        l1, l0, c = epipolar_lines(F, x0, x1, unit_norm)
         den = l1[0] ** 2 + l1[1] ** 2 + l0[0] ** 2 + l0[1] ** 2
         ok = den > 0
         return xp.where(ok, c / xp.sqrt(xp.where(ok, den, 1.0)), xp.nan)

@@ -2,8 +2,10 @@
 
 One pool per image pair, shared by every scoring method. Hypotheses come from uniformly random
 minimal samples of the pair's finite correspondences (7-point F, or 5-point E in normalised
-coordinates); every real root is one hypothesis; samples are drawn until the pool holds `num`
-(the excess of the last sample is dropped). Seeded with `numpy.random.default_rng(seed)`.
+coordinates; `geometry.minimal_solvers`); every real root is one hypothesis, scaled to unit
+Frobenius norm with its largest-magnitude entry positive; samples are drawn until the pool holds
+`num` (the excess of the last sample is dropped). Seeded with `numpy.random.default_rng(seed)`:
+the i-th sample is the i-th `rng.choice` draw, whatever the batching.
 
 `generate_pool` returns the dict that `storage.save_pool` writes (see `storage` for its keys).
 """
@@ -15,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from fsnet_jax.errors import InputError
-from fsnet_jax.geometry.minimal_solvers import five_point, seven_point
+from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
 from fsnet_jax.geometry.two_view import (
     essential_from_fundamental,
     essential_from_pose,
@@ -32,6 +34,20 @@ _MAX_DRAWS_PER_HYPOTHESIS = 20
 def _unit(M: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(M.reshape(len(M), 9), axis=1)
     return M / np.where(n > 0, n, 1.0)[:, None, None]
+
+
+def _largest_entry_positive(M: np.ndarray) -> np.ndarray:
+    """[k, 3, 3] models with the sign that makes each one's largest-magnitude entry positive."""
+    flat = M.reshape(len(M), 9)
+    sign = np.sign(flat[np.arange(len(flat)), np.argmax(np.abs(flat), axis=1)])
+    return M * sign[:, None, None]
+
+
+def _solve(kind: str, x0: np.ndarray, x1: np.ndarray) -> list[np.ndarray]:
+    """The real solutions of each [B, s, 2] sample (pixels for F, normalised for E)."""
+    solver = seven_point_batch if kind == "fundamental" else five_point_batch
+    models, valid = solver(x0, x1)
+    return [_largest_entry_positive(m[v]) for m, v in zip(models, valid, strict=True)]
 
 
 def _as_matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray | None:
@@ -107,8 +123,9 @@ def generate_pool(
 
     s = SAMPLE_SIZE[kind]
     finite = np.flatnonzero(np.all(np.isfinite(kpts0), axis=1) & np.all(np.isfinite(kpts1), axis=1))
+    x0, x1 = kpts0, kpts1
     if kind == "essential":
-        x0n, x1n = normalize_points(kpts0, K0), normalize_points(kpts1, K1)
+        x0, x1 = normalize_points(kpts0, K0), normalize_points(kpts1, K1)
 
     rng = np.random.default_rng(seed)
     models: list[np.ndarray] = []
@@ -120,17 +137,20 @@ def generate_pool(
         empty_reason = "too_few_correspondences"
     else:
         while count < num and draws < max_draws:
-            draws += 1
-            sample = np.sort(rng.choice(finite, size=s, replace=False))
-            if kind == "fundamental":
-                sols = seven_point(kpts0[sample], kpts1[sample])
-            else:
-                sols = five_point(x0n[sample], x1n[sample])
-            sols = sols[: num - count]
-            if len(sols):
-                models.append(sols)
-                indices.append(np.repeat(sample[None].astype(np.int32), len(sols), axis=0))
-                count += len(sols)
+            # A batch of the next draws, solved in one call: about one sample per hypothesis
+            # still missing (a sample has ~1.7 real roots for F, ~4 for E), at least 16.
+            batch = min(max(num - count, 16), max_draws - draws)
+            samples = np.stack([np.sort(rng.choice(finite, size=s, replace=False))
+                                for _ in range(batch)])
+            for sample, sols in zip(samples, _solve(kind, x0[samples], x1[samples]), strict=True):
+                draws += 1
+                sols = sols[: num - count]
+                if len(sols):
+                    models.append(sols)
+                    indices.append(np.repeat(sample[None].astype(np.int32), len(sols), axis=0))
+                    count += len(sols)
+                if count >= num:
+                    break
         if count == 0:
             empty_reason = "degenerate"
 

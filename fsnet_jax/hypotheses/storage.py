@@ -1,12 +1,20 @@
 """The on-disk format of hypothesis pools, its index and the one reader of pool files.
 
-On-disk format (format_version 1): one uncompressed `.npz` per pair, written atomically, readable
+On-disk format (format_version 2): one uncompressed `.npz` per pair, written atomically, readable
 with `numpy.load(path, allow_pickle=False)`. H = number of hypotheses, M = correspondences,
 s = sample size (7 for F, 5 for E).
 
+Versions: 2 solves the samples with the batched numba solvers (`geometry.minimal_solvers`); 1 did
+with per-sample NumPy / OpenCV solvers. The keys are the same, so version-1 pools load and score
+as they are. For the same seed both draw the same samples and the same real roots (to ~1e-9),
+but a sample's roots may come in another order, so the rows of a pool (and, where the last sample
+was cut to fit `num`, a few of its hypotheses) differ; a resumed `build-pools` rebuilds version-1
+files (`data.build_pools`), and rebuilding a folder by hand is `fsnet-jax build-pools` into a new
+`--out`.
+
 | key              | shape    | dtype   | meaning
 | ---------------- | -------- | ------- | ----------------------------------------------------------
-| format_version   | []       | int64   | 1
+| format_version   | []       | int64   | 2 (1: earlier pools, same keys)
 | kind             | []       | str     | "fundamental" or "essential": how hypotheses were made
 | keypoints0       | [M, 2]   | float64 | correspondences in image 0, pixels (x, y); may hold NaN
 | keypoints1       | [M, 2]   | float64 | correspondences in image 1, pixels
@@ -28,7 +36,7 @@ s = sample size (7 for F, 5 for E).
 | image_shape0/1   | [2]      | int64   | (height, width) of the images, pixels (when known)
 
 A folder of pools has an index `pools.json` (`POOL_INDEX_NAME`):
-`{"format_version": 1, "pairs": [{"file": "<name>.npz", "image0": ..., "image1": ..., "kind": ...,
+`{"format_version": 2, "pairs": [{"file": "<name>.npz", "image0": ..., "image1": ..., "kind": ...,
 "num_hypotheses": H, "num_correspondences": M, "empty_reason": ""}, ...]}`, file names relative to
 the folder.
 
@@ -51,7 +59,7 @@ import numpy as np
 from fsnet_jax.atomic_io import write_json, write_npz
 from fsnet_jax.errors import InputError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 POOL_INDEX_NAME = "pools.json"
 KINDS = ("fundamental", "essential")
 # Correspondences per minimal sample: the width of sample_indices.

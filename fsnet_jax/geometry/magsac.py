@@ -1,13 +1,30 @@
-"""MAGSAC++ quality of hypothesis batches for the estimator's loop (numba, float64).
+"""MAGSAC++ (Barath et al., CVPR 2020): the loss, its quality table and the scorers (numba).
 
-The same quantity as `geometry.robust_scoring.magsac_scores` (sum over correspondences of
-1 - rho(r) / rho_max, pixel Sampson r, interpolated in a table of r / tau_max), with the count of
-correspondences within a support threshold in the same pass. The table is computed with SciPy's
-incomplete gamma functions from the closed form documented in `geometry.robust_scoring` (a test
-pins it to `robust_scoring.magsac_loss`). A compiled loop over (model, correspondence) rather than
-the earlier jitted JAX kernel: with 5-point samples solved in tens of microseconds, the kernel's
-per-batch overhead (float32 copies, padding to powers of two, dispatch, a compilation per padded
-shape) was most of the loop's time (measured, BENCHMARKS.md).
+The one home of MAGSAC++ for every caller: `selection`'s pool scorers (RANSAC counts and MAGSAC++
+quality), the estimator's loop (`BatchScorer`, `cheiral_scores`) and the robust refinement
+(`geometry.refinement.robust_lm`, through `quality_tables`, `table_at` and `sampson_terms`).
+Distances are Sampson distances r (`geometry.two_view.sampson_signed`; `sampson_terms` is its
+compiled form for one correspondence) in the coordinates' units: pixels for F with pixel
+coordinates; for E with normalised coordinates, thresholds are divided by the mean focal length
+(`essential_threshold`, the LoFTR convention). Scores: higher is better.
+
+With n degrees of freedom (4 for point correspondences), sigma_max = tau_max / k and k = 3.64 (the
+sqrt of the 0.99 chi-square quantile for 4 DoF), x = r^2 / (2 sigma_max^2), the IRLS weight is
+    w(r) = 2^((n+1)/2) / sigma_max * 1/2 * (uppergamma((n-1)/2, x) - uppergamma((n-1)/2, k^2/2))
+and the loss is its integral rho(r) = int_0^r s w(s) ds, in closed form for r < tau_max
+    rho(r) = 2^((n+1)/2) / sigma_max * [sigma_max^2 / 2 * lowergamma((n+1)/2, x)
+             + r^2 / 4 * (uppergamma((n-1)/2, x) - uppergamma((n-1)/2, k^2 / 2))],
+constant (= rho_max) from tau_max on. The quality of a hypothesis is the sum over correspondences
+with r < tau_max of 1 - rho(r) / rho_max. lowergamma / uppergamma are the non-regularised incomplete
+gamma functions (SciPy's `gammainc` / `gammaincc` times `gamma`).
+
+The scorers interpolate q = 1 - rho / rho_max (and w) in a 4096-point table of r / tau_max (or of
+(r / tau_max)^2, which spares the square root), computed once from the closed form: the incomplete
+gamma functions cost ~150 ns a call, the interpolation is within 1e-6 per correspondence. The
+kernels are compiled loops over (model, correspondence) rather than a jitted JAX program: with
+5-point samples solved in tens of microseconds, a JAX kernel's per-batch overhead (float32 copies,
+padding to powers of two, dispatch, a compilation per padded shape) was most of the estimator's
+time (measured, BENCHMARKS.md). No jitted caller needs MAGSAC++, so there is no JAX version.
 """
 
 from __future__ import annotations
@@ -18,9 +35,57 @@ import numba
 import numpy as np
 from scipy.special import gamma, gammainc, gammaincc
 
-from fsnet_jax.geometry.robust_scoring import MAGSAC_DOF, MAGSAC_K
-
+MAGSAC_K = 3.64
+MAGSAC_DOF = 4
+# Grid size of the tabulated MAGSAC++ quality and weight.
 TABLE_SIZE = 4096
+
+
+def essential_threshold(threshold_px: float, K0: np.ndarray, K1: np.ndarray) -> float:
+    """A pixel threshold in normalised units: threshold_px / mean(fx0, fy0, fx1, fy1)."""
+    K0 = np.asarray(K0, dtype=np.float64)
+    K1 = np.asarray(K1, dtype=np.float64)
+    return float(threshold_px) / float(np.mean([K0[0, 0], K0[1, 1], K1[0, 0], K1[1, 1]]))
+
+
+def _gamma_terms(r: np.ndarray, tau_max: float, k: float, n: int):
+    """(c, sigma, rc, lowergamma((n+1)/2, x), uppergamma((n-1)/2, x) - uppergamma(.., k^2/2))."""
+    sigma = tau_max / k
+    rc = np.minimum(np.abs(np.asarray(r, np.float64)), tau_max)  # flat from tau_max on
+    x = rc**2 / (2.0 * sigma**2)
+    a_lo, a_up = (n + 1) / 2, (n - 1) / 2
+    upper_k = gammaincc(a_up, k**2 / 2) * gamma(a_up)
+    upper = gammaincc(a_up, x) * gamma(a_up)
+    lower = gammainc(a_lo, x) * gamma(a_lo)
+    return 2.0 ** ((n + 1) / 2) / sigma, sigma, rc, lower, upper - upper_k
+
+
+def magsac_loss(r: np.ndarray, tau_max: float, k: float = MAGSAC_K,
+                n: int = MAGSAC_DOF) -> np.ndarray:
+    """MAGSAC++ loss rho(r) (module docstring), exact: increasing on [0, tau_max), rho_max after.
+
+    Args:
+      r: [...] residuals (same units as tau_max; NaN stays NaN); tau_max, k, n: see module.
+
+    Returns:
+      [...] float64 losses (units of tau_max).
+    """
+    c, sigma, rc, lower, upper = _gamma_terms(r, tau_max, k, n)
+    return c * (sigma**2 / 2 * lower + rc**2 / 4 * upper)
+
+
+def magsac_weight(r: np.ndarray, tau_max: float, k: float = MAGSAC_K,
+                  n: int = MAGSAC_DOF) -> np.ndarray:
+    """MAGSAC++ IRLS weight w(r) (module docstring), exact; 0 from tau_max on.
+
+    Args:
+      r: [...] residuals (units of tau_max); tau_max, k, n: see module.
+
+    Returns:
+      [...] float64 weights (units 1 / tau_max).
+    """
+    c, _, _, _, upper = _gamma_terms(r, tau_max, k, n)
+    return np.maximum(c * 0.5 * upper, 0.0)
 
 
 @functools.lru_cache(maxsize=4)
@@ -30,40 +95,35 @@ def quality_tables(k: float = MAGSAC_K, n: int = MAGSAC_DOF,
     a uniform grid of u^2 instead (entry i at u = sqrt(i / (TABLE_SIZE - 1))).
 
     q = 1 - rho / rho_max (the MAGSAC++ quality per correspondence), w = the IRLS weight times
-    tau_max; both 0 at u = 1 and beyond. Formulas: `geometry.robust_scoring`'s module docstring
-    with tau_max = 1, sigma = 1 / k.
+    tau_max; both 0 at u = 1 and beyond. rho / rho_max depends on r / tau_max only, so one table
+    per (k, n) serves every threshold (`magsac_loss`, `magsac_weight` with tau_max = 1).
     """
     u = np.linspace(0.0, 1.0, TABLE_SIZE)
     if squared:
         u = np.sqrt(u)
-    sigma = 1.0 / k
-    x = u**2 / (2.0 * sigma**2)
-    a_lo, a_up = (n + 1) / 2, (n - 1) / 2
-    upper_k = gammaincc(a_up, k**2 / 2) * gamma(a_up)
-    upper = gammaincc(a_up, x) * gamma(a_up)
-    lower = gammainc(a_lo, x) * gamma(a_lo)
-    c = 2.0 ** ((n + 1) / 2) / sigma
-    rho = c * (sigma**2 / 2 * lower + u**2 / 4 * (upper - upper_k))
+    rho = magsac_loss(u, 1.0, k, n)
     q = 1.0 - rho / rho[-1]
-    w = np.maximum(c * 0.5 * (upper - upper_k), 0.0)
+    w = magsac_weight(u, 1.0, k, n)
     q[-1] = w[-1] = 0.0
     return q, w
 
 
-BAIL_BLOCK = 64
-BAIL_SIGMAS = 3.0
-# Bail-out pays from this many correspondences on (measured on 2000-point pairs; below, the
-# check is most of the work).
-BAIL_MIN_POINTS = 256
+def normalized_loss(r: np.ndarray, tau_max: float) -> np.ndarray:
+    """MAGSAC++ loss rho(r) / rho_max in [0, 1], interpolated in `quality_tables` (1 from tau_max
+    on, and for non-finite r)."""
+    u = np.abs(r) / tau_max
+    u = np.where(np.isfinite(u), np.minimum(u, 1.0), 1.0)
+    return 1.0 - np.interp(u, np.linspace(0.0, 1.0, TABLE_SIZE), quality_tables()[0])
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def sampson_terms(f, u0, v0, u1, v1):  # pragma: no cover - compiled
     """(c, den) of one correspondence: the Sampson distance is c / sqrt(den).
 
+    The compiled form of `two_view.sampson_signed` for one correspondence (the same products and
+    sums, F not rescaled), for the numba loops here and in `geometry.refinement`.
     f: the 9 entries of a pixel fundamental matrix F, row-major (a tuple of floats); (u0, v0),
     (u1, v1): the points in pixels. c = x1^T F x0, den = |(F x0)_12|^2 + |(F^T x1)_12|^2.
-    Shared by the scorer and the LM's residuals (`estimation.refinement`).
     """
     f00, f01, f02, f10, f11, f12, f20, f21, f22 = f
     l0 = f00 * u0 + f01 * v0 + f02  # F x0
@@ -84,6 +144,13 @@ def table_at(table, u):  # pragma: no cover - compiled
     if i >= last:
         return table[last]
     return table[i] + (pos - i) * (table[i + 1] - table[i])
+
+
+BAIL_BLOCK = 64
+BAIL_SIGMAS = 3.0
+# Bail-out pays from this many correspondences on (measured on 2000-point pairs; below, the
+# check is most of the work).
+BAIL_MIN_POINTS = 256
 
 
 # No nnan / ninf: a non-finite residual must stay non-finite (and then count nowhere).
@@ -126,9 +193,10 @@ class BatchScorer:
     """MAGSAC++ qualities of [H, 3, 3] pixel fundamental matrices against one pair's matches."""
 
     def __init__(self, kpts0: np.ndarray, kpts1: np.ndarray, tau_px: float,
-                 support_px: float | None = None):
-        """kpts0, kpts1: [M, 2] pixels; tau_px: MAGSAC++ tau_max; support_px: the threshold of
-        the support count (default tau_px)."""
+                 support_px: float | None = None, k: float = MAGSAC_K, n: int = MAGSAC_DOF):
+        """kpts0, kpts1: [M, 2] pixels (or normalised coordinates, with thresholds in their
+        units); tau_px: MAGSAC++ tau_max; support_px: the threshold of the support count
+        (default tau_px); k, n: see the module docstring."""
         # A fixed random order (qualities and counts do not depend on it): the bail-out test
         # sees a random subset first.
         order = np.random.default_rng(0).permutation(len(kpts0))
@@ -136,7 +204,7 @@ class BatchScorer:
         self.x1 = np.ascontiguousarray(np.asarray(kpts1, np.float64)[order])
         self.tau = float(tau_px)
         self.support_px = float(tau_px if support_px is None else support_px)
-        self.table_sq = np.ascontiguousarray(quality_tables(squared=True)[0], np.float64)
+        self.table_sq = np.ascontiguousarray(quality_tables(k, n, squared=True)[0], np.float64)
 
     def score(self, F: np.ndarray, bail_quality: float | None = None
               ) -> tuple[np.ndarray, np.ndarray]:
@@ -158,6 +226,39 @@ class BatchScorer:
     def __call__(self, F: np.ndarray) -> np.ndarray:
         """[H, 3, 3] models -> quality [H] (`score`'s first output)."""
         return self.score(F)[0]
+
+
+def magsac_scores(F: np.ndarray, kpts0: np.ndarray, kpts1: np.ndarray, tau_max: float = 3.0,
+                  k: float = MAGSAC_K, n: int = MAGSAC_DOF) -> np.ndarray:
+    """MAGSAC++ quality per hypothesis (module docstring), higher is better.
+
+    Args:
+      F: [H, 3, 3] hypotheses (any scale); kpts0, kpts1: [M, 2] coordinates (pixels, or
+        normalised for E; rows with NaN count nowhere).
+      tau_max: the largest inlier threshold in the coordinates' units (pixels;
+        `essential_threshold` for E); sigma_max = tau_max / k.
+      k: quantile factor (3.64 for 4 DoF); n: degrees of freedom (4).
+
+    Returns:
+      [H] float64 qualities in [0, M].
+    """
+    return BatchScorer(kpts0, kpts1, tau_max, k=k, n=n).score(F)[0]
+
+
+def ransac_scores(F: np.ndarray, kpts0: np.ndarray, kpts1: np.ndarray,
+                  threshold: float = 1.0) -> np.ndarray:
+    """RANSAC score: the number of correspondences with Sampson distance below the threshold
+    (`BatchScorer`'s support count).
+
+    Args:
+      F: [H, 3, 3] hypotheses; kpts0, kpts1: [M, 2] coordinates (pixels, or normalised for E).
+      threshold: inlier threshold in the coordinates' units (pixels; `essential_threshold`
+        for E).
+
+    Returns:
+      [H] float64 inlier counts.
+    """
+    return BatchScorer(kpts0, kpts1, threshold).score(F)[1].astype(np.float64)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

@@ -1,4 +1,5 @@
-"""RANSAC and MAGSAC++ scores: ranking on pools with outliers, and the MAGSAC++ loss itself."""
+"""MAGSAC++ (`geometry.magsac`): RANSAC and MAGSAC++ scores ranking pools with outliers, the loss,
+its tables and the compiled scorer against independent formulas."""
 
 import numpy as np
 import pytest
@@ -6,15 +7,18 @@ import scipy.special as sp
 from geometry_synthetic import make_scene, model_distance
 from scipy.integrate import quad
 
-from fsnet_jax.geometry.residuals import sampson
-from fsnet_jax.geometry.robust_scoring import (
+from fsnet_jax.geometry.magsac import (
     MAGSAC_K,
+    BatchScorer,
     essential_threshold,
-    inlier_mask,
     magsac_loss,
     magsac_scores,
+    magsac_weight,
+    normalized_loss,
+    quality_tables,
     ransac_scores,
 )
+from fsnet_jax.geometry.residuals import sampson
 from fsnet_jax.geometry.two_view import normalize_points
 from fsnet_jax.hypotheses import generate_pool
 
@@ -48,24 +52,25 @@ def test_true_model_has_the_best_ransac_and_magsac_scores(kind):
         for i in np.flatnonzero(scores >= best - 1e-3):
             assert model_distance(models[i], truth) < 1e-3
         assert scores[gt] >= s.inlier.sum() - 1e-2
-    mask = inlier_mask(models[gt], x0, x1, thr)
+    mask = np.asarray(sampson(models[gt][None], x0, x1))[0] < thr
     np.testing.assert_array_equal(mask[s.inlier], True)
     assert mask[~s.inlier].mean() < 0.2
 
 
-def test_ransac_counts_match_brute_force_and_padding_is_invisible():
+def test_ransac_counts_match_brute_force_and_nan_points_count_nowhere():
     s = make_scene(1, n=97, noise_px=1.0, outlier_ratio=0.2)
     rng = np.random.default_rng(0)
     F = np.stack([s.F] + [s.F * (1 + rng.normal(0, 1e-3, (3, 3))) for _ in range(4)])
     r = np.asarray(sampson(F, s.kpts0, s.kpts1))
     for thr in (0.5, 1.0, 2.0):
         np.testing.assert_array_equal(ransac_scores(F, s.kpts0, s.kpts1, thr), (r < thr).sum(1))
-    # 97 points run padded to 128; adding 40 NaN correspondences must change nothing.
+    # Adding 40 NaN correspondences must change nothing.
     k0 = np.r_[s.kpts0, np.full((40, 2), np.nan)]
     k1 = np.r_[s.kpts1, np.full((40, 2), np.nan)]
     np.testing.assert_allclose(
-        magsac_scores(F, k0, k1), magsac_scores(F, s.kpts0, s.kpts1), rtol=1e-5
+        magsac_scores(F, k0, k1), magsac_scores(F, s.kpts0, s.kpts1), rtol=1e-12
     )
+    np.testing.assert_array_equal(ransac_scores(F, k0, k1), ransac_scores(F, s.kpts0, s.kpts1))
     assert magsac_scores(np.zeros((0, 3, 3)), s.kpts0, s.kpts1).shape == (0,)
 
 
@@ -83,9 +88,9 @@ def test_magsac_matches_scipy_reference_formula():
                                  + x**2 / 4 * upper)
 
     ref = np.where(r < TAU, 1 - loss(np.minimum(r, TAU)) / loss(TAU), 0.0).sum(1)
-    np.testing.assert_allclose(magsac_scores(F, s.kpts0, s.kpts1, TAU), ref, rtol=1e-4, atol=1e-3)
-    exact = magsac_scores(F, s.kpts0, s.kpts1, TAU, table_size=0)  # no table, gamma per residual
-    np.testing.assert_allclose(exact, ref, rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(magsac_scores(F, s.kpts0, s.kpts1, TAU), ref, rtol=1e-5, atol=1e-4)
+    exact = np.where(r < TAU, 1 - magsac_loss(r, TAU) / magsac_loss(TAU, TAU), 0.0).sum(1)
+    np.testing.assert_allclose(exact, ref, rtol=1e-12)
 
 
 def test_magsac_loss_shape():
@@ -138,3 +143,32 @@ def test_essential_threshold_uses_the_mean_focal_length():
     K0 = np.diag([500.0, 520.0, 1.0])
     K1 = np.diag([600.0, 580.0, 1.0])
     assert essential_threshold(1.0, K0, K1) == pytest.approx(1.0 / 550.0)
+
+
+def test_tables_interpolate_the_exact_loss_and_weight():
+    q, w = quality_tables()
+    q_sq, w_sq = quality_tables(squared=True)
+    u = np.linspace(0.0, 1.0, len(q))
+    np.testing.assert_allclose(q[:-1], (1.0 - magsac_loss(u, 1.0) / magsac_loss(1.0, 1.0))[:-1],
+                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(w[:-1], magsac_weight(u, 1.0)[:-1], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(q_sq, np.interp(np.sqrt(u), u, q), atol=1e-5)
+    assert q[-1] == w[-1] == q_sq[-1] == w_sq[-1] == 0.0
+    # The weight is the loss' derivative over r (rho' = r w), by central differences.
+    r, h = np.linspace(0.1, 2.9, 15), 1e-5
+    slope = (magsac_loss(r + h, TAU) - magsac_loss(r - h, TAU)) / (2 * h)
+    np.testing.assert_allclose(slope, r * magsac_weight(r, TAU), rtol=1e-6)
+    r = np.r_[np.linspace(0.0, 4.0, 41), np.inf, np.nan]
+    expected = np.r_[magsac_loss(r[:41], TAU) / magsac_loss(TAU, TAU), 1.0, 1.0]
+    np.testing.assert_allclose(normalized_loss(r, TAU), expected, atol=1e-6)
+
+
+def test_batch_scorer_sums_the_per_correspondence_quality():
+    s = make_scene(4, n=100, noise_px=1.0, outlier_ratio=0.3)
+    F = np.stack([s.F, s.F * (1 + np.random.default_rng(0).normal(0, 1e-3, (3, 3)))])
+    quality, support = BatchScorer(s.kpts0, s.kpts1, TAU, 1.0).score(F)
+    r = np.asarray(sampson(F, s.kpts0, s.kpts1), np.float64)
+    # The scorer's table is on (r / tau)^2, the reference's on r / tau: 1e-6 apart.
+    np.testing.assert_allclose(quality, (1.0 - normalized_loss(r, TAU)).sum(1), rtol=1e-5)
+    assert 0 < quality[1] < quality[0]
+    np.testing.assert_array_equal(support, (r < 1.0).sum(1))
