@@ -20,7 +20,7 @@ from fsnet_jax.data.build_pools import (
 from fsnet_jax.data.pair import load_depth
 from fsnet_jax.data.synthetic import SynthConfig
 from fsnet_jax.geometry.dense_correspondences import dense_correspondences
-from fsnet_jax.hypotheses import load_pool, read_pool_index
+from fsnet_jax.hypotheses import FORMAT_VERSION, load_pool, read_pool_index, save_pool
 
 CONFIG = SynthConfig(image_size=(96, 72), noise=0.0)
 NUM = 40
@@ -140,6 +140,13 @@ def test_resume_skips_done_pairs_and_workers_do_not_change_pools(dataset, tmp_pa
         pb = load_pool(pool_path(tmp_path / "b", "fundamental", r.name))
         np.testing.assert_array_equal(pa["fundamentals"], pb["fundamentals"])
         np.testing.assert_array_equal(pa["err_R"], pb["err_R"])
+    # A pool of an older format (another solver's rows) is rebuilt by a resumed build; the
+    # others are kept.
+    old = dict(load_pool(kept), format_version=1)
+    save_pool(kept, old)
+    resumed = build_pools(records, tmp_path / "a", config, progress=False)
+    assert resumed["done"] == 1 and resumed["already_done"] == 3
+    assert load_pool(kept)["format_version"] == FORMAT_VERSION
 
 
 def _bytes_file(tmp_path, data):

@@ -178,3 +178,17 @@ def test_the_lazy_reader_reads_only_the_asked_keys(tmp_path):
     assert got["gt_index"] == -1 and isinstance(got["gt_index"], int)
     assert got["re1"] is None  # no depth, no RE1
     np.testing.assert_array_equal(got["fundamentals"], pool["fundamentals"])
+
+
+def test_pools_of_format_version_1_load_as_they_are(tmp_path):
+    # Version 1 (per-sample OpenCV / NumPy solvers) has the keys of version 2.
+    s = make_scene(3, n=40)
+    pool = generate_pool(s.kpts0, s.kpts1, kind="fundamental", num=10, seed=0, K0=s.K0,
+                         K1=s.K1, T_0to1=s.T)
+    save_pool(tmp_path / "v1.npz", dict(pool, format_version=1))
+    back = load_pool(tmp_path / "v1.npz")
+    assert back["format_version"] == 1
+    np.testing.assert_array_equal(back["err_R"], pool["err_R"])
+    save_pool(tmp_path / "v9.npz", dict(pool, format_version=FORMAT_VERSION + 1))
+    with pytest.raises(InputError, match="newer than supported"):
+        load_pool(tmp_path / "v9.npz")

@@ -159,7 +159,9 @@ def load_pool(path: str | os.PathLike) -> dict[str, Any]:
     validate_pool(pool, str(path))
     version = pool.get("format_version", FORMAT_VERSION)
     if version > FORMAT_VERSION:
-        raise InputError(f"{path}: pool format_version {version} is newer than supported")
+        raise InputError(f"{path}: pool format_version {version} is newer than supported "
+                         f"({FORMAT_VERSION}); update fsnet-jax, or rebuild the pools with this "
+                         "version (`fsnet-jax build-pools ... --out NEW_FOLDER`)")
     pool.setdefault("gt_index", -1)
     pool.setdefault("empty_reason", "" if len(pool["fundamentals"]) else "degenerate")
     return pool
