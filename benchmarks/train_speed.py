@@ -141,7 +141,7 @@ def _ensure_data(folder: Path) -> None:
     if (folder / "data" / "READY.json").is_file():
         return
     sys.path.insert(0, str(REPO))
-    from fsnet_jax.training.trainer import ensure_synthetic_data
+    from fsnet_jax.training.data_setup import ensure_synthetic_data
 
     config = _synthetic_cpu_config()
     config.data.synthetic.train_scenes = 6

@@ -24,6 +24,8 @@ FAILURE_ERROR_DEG = 180.0
 # the correspondence filter); more form "100-inf".
 LOW_CORRESPONDENCE_MAX = 100
 AUC_THRESHOLDS_DEG = (5.0, 10.0, 20.0)
+# The metrics `split_metric` and `paired_difference` compute from per-pair max(e_R, e_t).
+SPLIT_METRICS = ("maa@10", "auc@10")
 
 
 def _clean(errors_deg: Any) -> np.ndarray:
@@ -173,3 +175,79 @@ def pose_metrics(
 def auc_key(threshold_deg: float) -> str:
     """The key of AUC@threshold in `pose_metrics`' dicts: "auc@5", "auc@10", "auc@20"."""
     return f"auc@{threshold_deg:g}"
+
+
+# Statistics of per-pair errors: a metric of one split, paired bootstrap differences, rank
+# correlation (the sweep's report).
+
+def split_metric(metric: str, max_err: np.ndarray) -> float:
+    """mAA@10 or AUC@10 (LoFTR) of [P] per-pair max(e_R, e_t), degrees; NaN when P = 0."""
+    if max_err.size == 0:
+        return float("nan")
+    if metric == "maa@10":
+        return mean_average_accuracy(max_err, 10)
+    if metric == "auc@10":
+        return float(pose_auc(max_err, (10.0,))[0])
+    raise ValueError(f"metric: expected one of {SPLIT_METRICS}, got {metric!r}")
+
+
+def _metric_rows(metric: str, max_err: np.ndarray) -> np.ndarray:
+    """The metric of every row of [R, P] errors (vectorised mAA; AUC row by row)."""
+    if metric == "maa@10":
+        thr = np.arange(1, 11)
+        return (max_err[..., None] < thr).mean(axis=(-1, -2))
+    return np.array([split_metric(metric, row) for row in max_err])
+
+
+def paired_difference(cell_err: np.ndarray, base_err: np.ndarray, metric: str,
+                      resamples: int = 2000, seed: int = 0) -> dict[str, float]:
+    """Cell minus baseline, seeds paired by index, with a paired bootstrap over seeds and pairs.
+
+    The difference is mean over seeds s of metric(cell[s]) - metric(base[s]). Each bootstrap
+    resample draws S seeds and P pairs with replacement, jointly for both sides (the same seeds
+    and the same pairs for cell and baseline), and recomputes that difference.
+
+    Args:
+      cell_err, base_err: [S, P] per-pair max(e_R, e_t) (degrees) of each seed's run, the same
+        pairs in the same order.
+      metric: 'maa@10' or 'auc@10'.
+      resamples: bootstrap resamples.
+      seed: the resampling RNG seed.
+
+    Returns:
+      {"diff", "lo", "hi" (95 % percentile interval), "p_le_0" (share of resamples without a
+       gain), "num_pairs", "num_seeds"}; NaNs when P = 0.
+    """
+    a, b = np.asarray(cell_err, np.float64), np.asarray(base_err, np.float64)
+    if a.shape != b.shape or a.ndim != 2:
+        raise ValueError(f"cell_err {a.shape} and base_err {b.shape}: expected equal [S, P]")
+    s, p = a.shape
+    if p == 0:
+        nan = float("nan")
+        return {"diff": nan, "lo": nan, "hi": nan, "p_le_0": nan, "num_pairs": 0,
+                "num_seeds": s}
+    diff = float(np.mean([split_metric(metric, a[i]) - split_metric(metric, b[i])
+                          for i in range(s)]))
+    rng = np.random.default_rng(seed)
+    boot = np.empty(int(resamples))
+    for r in range(int(resamples)):
+        si = rng.integers(0, s, s)
+        pi = rng.integers(0, p, p)
+        boot[r] = np.mean(_metric_rows(metric, a[si][:, pi]) - _metric_rows(metric, b[si][:, pi]))
+    return {"diff": diff, "lo": float(np.percentile(boot, 2.5)),
+            "hi": float(np.percentile(boot, 97.5)), "p_le_0": float(np.mean(boot <= 0)),
+            "num_pairs": p, "num_seeds": s}
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman rank correlation of two [N] arrays (average ranks for ties); NaN if N < 2 or
+    either is constant."""
+    from scipy.stats import rankdata
+
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.size < 2:
+        return float("nan")
+    ra, rb = rankdata(a), rankdata(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    den = np.sqrt((ra * ra).sum() * (rb * rb).sum())
+    return float((ra * rb).sum() / den) if den > 0 else float("nan")

@@ -103,7 +103,8 @@ _CHILD = textwrap.dedent("""
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("fsnet_jax").setLevel(logging.INFO)
     sys.path.insert(0, {tests!r})
-    from fsnet_jax.training.trainer import maybe_initialize_distributed, train
+    from fsnet_jax.training.distributed import maybe_initialize_distributed
+    from fsnet_jax.training.trainer import train
     maybe_initialize_distributed()  # before anything starts the XLA backend
     import jax
     from test_preemption_multihost import smallest_config

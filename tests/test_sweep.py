@@ -14,8 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fsnet_jax import metrics
 from fsnet_jax.errors import InputError
-from fsnet_jax.training import sweep
+from fsnet_jax.training.sweep import cli as sweep_cli
+from fsnet_jax.training.sweep import plan as sweep_plan
+from fsnet_jax.training.sweep import report as sweep_report
+from fsnet_jax.training.sweep import run as sweep_run
 
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
@@ -56,14 +60,14 @@ def _auc10_by_hand(max_err):
 
 
 def test_parse_sweep_and_seeds():
-    assert sweep.parse_sweep(["loss=soft_l1,l1", "config.data.bin_edges=(0,5),(0,10,20)"]) == [
+    assert sweep_plan.parse_sweep(["loss=soft_l1,l1", "config.data.bin_edges=(0,5),(0,10,20)"]) == [
         ("loss", ["soft_l1", "l1"]), ("data.bin_edges", ["(0,5)", "(0,10,20)"])]
-    assert sweep.parse_seeds("0, 1,2") == [0, 1, 2]
+    assert sweep_plan.parse_seeds("0, 1,2") == [0, 1, 2]
     for bad in (["loss"], ["loss=a,a"], ["loss=a", "loss=b"], ["seed=1,2"]):
         with pytest.raises(InputError, match="--sweep"):
-            sweep.parse_sweep(bad)
+            sweep_plan.parse_sweep(bad)
     with pytest.raises(InputError, match="--seeds"):
-        sweep.parse_seeds("0,x")
+        sweep_plan.parse_seeds("0,x")
 
 
 def test_paired_difference_on_known_errors():
@@ -71,11 +75,11 @@ def test_paired_difference_on_known_errors():
     base = rng.uniform(0, 20, (3, 50))
     cell = base - 2.0  # every pair 2 degrees better: a sure gain
     for metric, by_hand in (("maa@10", _maa_by_hand), ("auc@10", _auc10_by_hand)):
-        d = sweep.paired_difference(cell, base, metric, resamples=300)
+        d = metrics.paired_difference(cell, base, metric, resamples=300)
         expected = np.mean([by_hand(cell[s]) - by_hand(base[s]) for s in range(3)])
         assert d["diff"] == pytest.approx(expected, abs=1e-12)
         assert 0 < d["lo"] <= d["diff"] <= d["hi"] and d["p_le_0"] == 0.0
-    same = sweep.paired_difference(base, base, "maa@10", resamples=100)
+    same = metrics.paired_difference(base, base, "maa@10", resamples=100)
     assert same["diff"] == same["lo"] == same["hi"] == 0.0
 
 
@@ -83,8 +87,8 @@ def test_first_run_starts_alone_until_it_has_trained_a_step(tmp_path):
     # The run's metrics.jsonl appears, empty, before its first step: that must not release the
     # other runs (they would compile the same programs side by side instead of reading the XLA
     # cache). The first run holds its empty file for up to 3 s, watching for the second.
-    first = sweep.Run("a", (), 0, tmp_path / "runs" / "a__seed0", "")
-    second = sweep.Run("b", (), 0, tmp_path / "runs" / "b__seed0", "")
+    first = sweep_plan.Run("a", (), 0, tmp_path / "runs" / "a__seed0", "")
+    second = sweep_plan.Run("b", (), 0, tmp_path / "runs" / "b__seed0", "")
     marker = second.workdir / "started"
     script = textwrap.dedent(f"""
         import json, pathlib, time
@@ -99,10 +103,10 @@ def test_first_run_starts_alone_until_it_has_trained_a_step(tmp_path):
     commands = {first.name: [sys.executable, "-c", script],
                 second.name: [sys.executable, "-c",
                               f"import pathlib; pathlib.Path({str(marker)!r}).write_text('1')"]}
-    assert sweep.run_all([first, second], commands, parallel=2, gpus=[]) == {
+    assert sweep_run.run_all([first, second], commands, parallel=2, gpus=[]) == {
         first.name: 0, second.name: 0}
     assert (first.workdir / "second_started_early.txt").read_text() == "False"
-    assert marker.is_file() and sweep.last_trained_step(first.workdir) == 1
+    assert marker.is_file() and sweep_run.last_trained_step(first.workdir) == 1
 
 
 def test_bad_loss_in_a_sweep_fails_before_any_run(tmp_path):
@@ -110,7 +114,7 @@ def test_bad_loss_in_a_sweep_fails_before_any_run(tmp_path):
     config.write_text("from fsnet_jax.training.defaults import base_config\n"
                       "def get_config():\n    c = base_config()\n"
                       "    c.data.synthetic.enabled = True\n    return c\n")
-    code = sweep.main(["--config", str(config), "--workdir", str(tmp_path / "sw"),
+    code = sweep_cli.main(["--config", str(config), "--workdir", str(tmp_path / "sw"),
                        "--sweep", "loss=soft_l1,nowhere_xyz:fn"])
     assert code == 2
     assert not (tmp_path / "sw" / "data").exists() and not (tmp_path / "sw" / "runs").exists()
@@ -138,14 +142,14 @@ def test_report_over_seeds_pairs_each_seed_with_the_baselines(tmp_path):
     runs, errors = [], {}
     for cell, shift in (("loss=soft_l1", 0.0), ("loss=l1", -1.5)):
         for seed in ((0, 1) if shift == 0.0 else (1, 0)):
-            run = sweep.Run(cell, (("loss", cell[5:]),), seed,
+            run = sweep_plan.Run(cell, (("loss", cell[5:]),), seed,
                             tmp_path / "runs" / f"{cell}__seed{seed}", "")
             runs.append(run)
             e = rng.uniform(0, 15, (2, 8)) + shift
             errors[run.name] = {"pair": pairs, "err_R": np.abs(e[0]), "err_t": np.abs(e[1]),
                                 "num_correspondences": ncorr,
                                 "rank_corr": rng.uniform(-1, 1, 8)}
-    report = sweep.build_report(runs, errors, resamples=150)
+    report = sweep_report.build_report(runs, errors, resamples=150)
     assert report["baseline"] == "loss=soft_l1" and list(report["paired"]) == ["loss=l1"]
     assert report["paired"]["loss=l1"]["seeds"] == [1, 0]
 
@@ -175,22 +179,22 @@ def test_report_over_seeds_pairs_each_seed_with_the_baselines(tmp_path):
     rank = report["cells"]["loss=l1"]["rank_corr"]
     assert rank["per_seed"] == pytest.approx(
         [np.mean(errors[f"loss=l1__seed{s}"]["rank_corr"]) for s in (1, 0)], abs=1e-12)
-    text = sweep.report_markdown(report)
+    text = sweep_report.report_markdown(report)
     assert "| `loss=l1` | 2 |" in text and " ± " in text
     # Runs on different pairs are refused: their paired differences would mean nothing.
     errors[runs[-1].name] = {**errors[runs[-1].name], "pair": pairs[::-1]}
     with pytest.raises(InputError, match="held-out pairs differ"):
-        sweep.build_report(runs, errors, resamples=10)
+        sweep_report.build_report(runs, errors, resamples=10)
 
 
 def test_plan_gives_every_run_its_seed(tmp_path):
-    runs, configs = sweep.plan_sweep(str(TESTS.parent / "configs" / "synthetic_cpu.py"),
+    runs, configs = sweep_plan.plan_sweep(str(TESTS.parent / "configs" / "synthetic_cpu.py"),
                                      tmp_path, ["loss=soft_l1,l1"], [0, 1])
     assert [(r.cell, r.seed) for r in runs] == [("loss=soft_l1", 0), ("loss=soft_l1", 1),
                                                  ("loss=l1", 0), ("loss=l1", 1)]
     for run in runs:
         assert (configs[run.name].seed, configs[run.name].data.seed) == (run.seed, run.seed)
-        cmd = sweep.train_command("configs/synthetic_cpu.py", run, [])
+        cmd = sweep_plan.train_command("configs/synthetic_cpu.py", run, [])
         assert cmd[-2:] == [f"--config.seed={run.seed}", f"--config.data.seed={run.seed}"]
 
 
@@ -216,13 +220,13 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
     # the statistics over seeds are pinned above on made-up errors.
     argv = ["--config", str(config), "--workdir", str(root), "--sweep", "loss=soft_l1,l1",
             "--seeds", "3", "--resamples", "200", "--config.learning_rate=0.001"]
-    runs, _ = sweep.plan_sweep(str(config), root, ["loss=soft_l1,l1"], [3],
+    runs, _ = sweep_plan.plan_sweep(str(config), root, ["loss=soft_l1,l1"], [3],
                                ["--config.learning_rate=0.001"])
     assert [(r.cell, r.seed) for r in runs] == [("loss=soft_l1", 3), ("loss=l1", 3)]
     # An interrupted run: the sweep's own train.py command, killed right after step 3 (its
     # newest checkpoint is step 2).
     killed = runs[1]
-    cmd = sweep.train_command(str(config), killed, ["--config.learning_rate=0.001"])
+    cmd = sweep_plan.train_command(str(config), killed, ["--config.learning_rate=0.001"])
     # The XLA cache the sweep's runs will use (`run_all`: the caller's, here the suite's; else
     # the sweep's own), so that they reuse what this one compiles.
     env = dict(os.environ)
@@ -235,7 +239,7 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
     assert proc.returncode == -9, proc.stderr[-3000:]
     assert not (killed.workdir / "train_summary.json").exists()
 
-    assert sweep.main(argv) == 0
+    assert sweep_cli.main(argv) == 0
     for run in runs:
         summary = json.loads((run.workdir / "train_summary.json").read_text())
         assert summary["step"] == 4
@@ -253,16 +257,16 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
     # Rerun: every run is finished and skipped; the report is written again.
     sizes = {r.name: (r.workdir / "train.log").stat().st_size for r in runs}
     (root / "report.json").unlink()
-    assert sweep.main(argv) == 0
+    assert sweep_cli.main(argv) == 0
     assert sizes == {r.name: (r.workdir / "train.log").stat().st_size for r in runs}
     assert json.loads((root / "report.json").read_text()) == report
-    assert sweep.main(["--workdir", str(root), "--report", "--resamples", "200"]) == 0
+    assert sweep_cli.main(["--workdir", str(root), "--report", "--resamples", "200"]) == 0
 
     # The report against a hand computation on the cached per-pair errors.
     assert report["baseline"] == "loss=soft_l1" and list(report["paired"]) == ["loss=l1"]
     errs = {}
     for run in runs:
-        with np.load(run.workdir / sweep.HELDOUT_NAME) as z:
+        with np.load(run.workdir / sweep_report.HELDOUT_NAME) as z:
             assert len(z["err_R"]) == 6
             errs[run.cell] = np.maximum(z["err_R"], z["err_t"])
     for split in ("0-100", "all"):  # the tiny pools have 10 correspondences: 100-inf is empty

@@ -4,7 +4,7 @@ validation, bfloat16, and the input pipeline's determinism. Tiny model (64x64 in
 Most of this file's time is XLA compiling a training program (1-2 CPU minutes each, even this
 small), so tests share programs where what they pin allows: the same model, optimizer settings
 and loss (test_sweep's soft_l1 runs too) make the same program, compiled once per suite (the
-persistent cache, tests/conftest.py) and traced once per process (`trainer._JITTED_STEPS`);
+persistent cache, tests/conftest.py) and traced once per process (`state_setup._JITTED_STEPS`);
 a run moves to a subprocess only where it needs a process boundary (SIGKILL)."""
 
 from __future__ import annotations
@@ -135,7 +135,8 @@ _SUBPROCESS = textwrap.dedent("""
     import json, logging, os, signal, sys
     logging.basicConfig(level=logging.WARNING)
     sys.path.insert(0, {tests!r})
-    from fsnet_jax.training.trainer import maybe_initialize_distributed, train
+    from fsnet_jax.training.distributed import maybe_initialize_distributed
+    from fsnet_jax.training.trainer import train
     maybe_initialize_distributed()  # before anything starts the XLA backend
     from test_train import train_config
     import jax
@@ -361,7 +362,7 @@ def test_init_from_an_official_pth():
 
     from fsnet_jax.checkpoint.io import load_checkpoint, variable_shapes
     from fsnet_jax.config import official_model_config
-    from fsnet_jax.training.trainer import load_init_variables
+    from fsnet_jax.training.state_setup import load_init_variables
 
     pth = official_fixture() / "fsnet_random_weights.pth"
     config = official_model_config()
@@ -385,8 +386,8 @@ def test_several_hypotheses_per_pair_equal_repeated_pairs(pools, tmp_path):
 
     from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
     from fsnet_jax.training.losses import resolve_loss
+    from fsnet_jax.training.state_setup import setup_state
     from fsnet_jax.training.steps import flatten_hypotheses
-    from fsnet_jax.training.trainer import setup_state
 
     entries, _ = list_pools([str(pools)], min_hypotheses=2)
     batch = next(BatchIterator(entries, global_batch_size=2, seed=1, image_size=64,
@@ -453,7 +454,7 @@ def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools)
 
     from fsnet_jax.models.fsnet import FSNet
     from fsnet_jax.training.losses import resolve_loss
-    from fsnet_jax.training.trainer import _step_compiler_options, _steps_key
+    from fsnet_jax.training.state_setup import _step_compiler_options, _steps_key
     from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS
 
     mesh = Mesh(np.array(jax.devices()), ("data",))

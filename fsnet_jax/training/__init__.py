@@ -10,5 +10,8 @@ Modules, one concept each (import the one you need; `trainer` ties them together
 - `metrics_log`: metrics.jsonl, TensorBoard event files and the final PNG of the curves.
 - `validation`: the hypothesis the model prefers per held-out pool, and its mAA.
 - `defaults`: the paper's training settings every `configs/*.py` starts from.
+- `distributed`: `jax.distributed` start-up, barriers between processes, preemption.
+- `data_setup`: synthetic data generated on first use; the training and validation pairs.
+- `state_setup`: mesh, shardings, the replicated state (fresh, fine-tuned or resumed), jitted steps.
 - `trainer`: the training loop `train(config, workdir)` behind `train.py`.
 """

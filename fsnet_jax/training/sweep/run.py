@@ -1,0 +1,149 @@
+"""Running a sweep's training runs: the shared synthetic data, GPU discovery, and the
+subprocesses (`run_all`), `parallel` at a time."""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import subprocess
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import ml_collections
+
+from fsnet_jax.training.sweep.plan import Run
+
+log = logging.getLogger(__name__)
+
+
+def prepare_data(root: Path, runs: Sequence[Run], configs: dict[str, ml_collections.ConfigDict],
+                 ) -> None:
+    """Generates each distinct synthetic data set once under DIR/data/<key>/data (a file lock
+    keeps concurrent shards from generating it twice) and links it into every run's workdir."""
+    import fcntl
+
+    from fsnet_jax.training.data_setup import ensure_synthetic_data
+
+    done: set[str] = set()
+    for run in runs:
+        if not run.data_key:
+            continue
+        shared = root / "data" / run.data_key
+        if run.data_key not in done:
+            shared.mkdir(parents=True, exist_ok=True)
+            with open(shared / ".lock", "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+                ensure_synthetic_data(ml_collections.ConfigDict(configs[run.name].to_dict()),
+                                      shared)
+            done.add(run.data_key)
+        run.workdir.mkdir(parents=True, exist_ok=True)
+        link = run.workdir / "data"
+        if not link.exists():
+            link.symlink_to(os.path.relpath(shared / "data", run.workdir),
+                            target_is_directory=True)
+
+
+def visible_gpus() -> list[str]:
+    """GPU ids a run can be pinned to: CUDA_VISIBLE_DEVICES, else `nvidia-smi -L`, else []."""
+    env = os.environ.get("CUDA_VISIBLE_DEVICES")
+    if env is not None:
+        return [g for g in env.split(",") if g.strip()]
+    if shutil.which("nvidia-smi") is None:
+        return []
+    try:
+        out = subprocess.run(["nvidia-smi", "-L"], capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return [str(i) for i, line in enumerate(out.stdout.splitlines()) if line.startswith("GPU")]
+
+
+def last_trained_step(workdir: Path) -> int:
+    """The largest step with a training record in WORKDIR/metrics.jsonl; -1 when there is none
+    yet (or a line is being written). The file itself appears, empty, before the first step."""
+    from fsnet_jax.training.metrics_log import read_metrics
+
+    try:
+        rows = read_metrics(workdir)
+    except (OSError, ValueError):
+        return -1
+    return max((int(r["step"]) for r in rows if "loss" in r), default=-1)
+
+
+def run_all(runs: Sequence[Run], commands: dict[str, list[str]], parallel: int,
+            gpus: Sequence[str]) -> dict[str, int]:
+    """Runs the commands, `parallel` at a time (each pinned to one of `gpus` when given).
+
+    Each run's stdout/stderr go to RUN/train.log. A failed run is reported and the others go
+    on. On Ctrl-C / SIGTERM the running children are terminated and waited for.
+
+    Returns:
+      {run name: return code}.
+    """
+    pending = list(runs)
+    active: dict[str, tuple[subprocess.Popen, Any, str, Run]] = {}
+    free = list(gpus[:parallel]) if gpus else [""] * parallel
+    codes: dict[str, int] = {}
+    env0 = dict(os.environ)
+    # Runs of one sweep compile the same programs: share an XLA cache between them.
+    env0.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(runs[0].workdir).parents[1]
+                                                     / "xla_cache") if runs else "")
+    env0.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+    first: tuple[Run, int] | None = None  # the first run, its last trained step at start
+
+    try:
+        while pending or active:
+            # The first run starts alone until it has logged a trained step (or ended): the
+            # others then find its compiled programs in the shared XLA cache instead of
+            # compiling the same ones side by side.
+            warming = (first is not None and first[0].name in active
+                       and last_trained_step(first[0].workdir) <= first[1])
+            while pending and free and not warming:
+                run, slot = pending.pop(0), free.pop(0)
+                if first is None:
+                    first = (run, last_trained_step(run.workdir))
+                    warming = parallel > 1
+                run.workdir.mkdir(parents=True, exist_ok=True)
+                (run.workdir / "command.txt").write_text(
+                    " ".join(_quote(a) for a in commands[run.name]) + "\n")
+                env = dict(env0)
+                if slot:
+                    env["CUDA_VISIBLE_DEVICES"] = slot
+                logf = open(run.workdir / "train.log", "a")
+                log.info("start %s%s", run.name, f" on GPU {slot}" if slot else "")
+                proc = subprocess.Popen(commands[run.name], stdout=logf,
+                                        stderr=subprocess.STDOUT, env=env, cwd=Path.cwd())
+                active[run.name] = (proc, logf, slot, run)
+            time.sleep(0.5)
+            for name, (proc, logf, slot, run) in list(active.items()):
+                rc = proc.poll()
+                if rc is None:
+                    continue
+                logf.close()
+                codes[name] = rc
+                free.append(slot)
+                del active[name]
+                if rc == 0:
+                    log.info("finished %s", name)
+                else:
+                    log.error("run %s failed (exit %d): see %s", name, rc,
+                              run.workdir / "train.log")
+    finally:
+        for proc, _, _, _ in active.values():
+            proc.terminate()
+        for proc, logf, _, _ in active.values():
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            logf.close()
+    return codes
+
+
+def _quote(arg: str) -> str:
+    import shlex
+
+    return shlex.quote(arg)
