@@ -20,7 +20,8 @@ benchmarks/encode_floor.py.) By default the program is compiled with XLA's defau
 convolutions and dots run asynchronously and emit no per-op trace event. `--as-scorer` compiles
 it as the scorer does (its compiler options, its Winograd choice and its variables, with the
 precomputed Winograd filters): then only the fusions and small ops are attributed, which is how
-session 13 found the filter transforms that every encode recomputed (BENCHMARKS.md, issue 13).
+the filter transforms that every encode recomputed were found (BENCHMARKS.md, "CPU scoring
+speed against 3483a9b").
 Small ops are inflated by the tracing: read their sum as an upper bound.
 """
 

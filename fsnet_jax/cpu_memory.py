@@ -84,9 +84,9 @@ def run_cpu_computations_inline() -> bool:
     faults and 60-70 ms of system time in every encode on this project's 2-core machine. Run
     inline (JAX's `jax_cpu_enable_async_dispatch` off), the buffers come from the calling
     thread's arena, the main one for Python's main thread, where `keep_freed_memory_mapped`
-    keeps freed blocks for reuse (BENCHMARKS.md, issue 13, session 14). A jitted call then
-    returns when its result is ready; work meant to overlap it runs on another thread (as
-    `FSNetScorer`'s host kernel does).
+    keeps freed blocks for reuse (BENCHMARKS.md, "CPU scoring speed against 3483a9b"). A
+    jitted call then returns when its result is ready; work meant to overlap it runs on another
+    thread (as `FSNetScorer`'s host kernel does).
 
     JAX reads the setting when it starts its CPU backend, so it only takes effect before the
     process's first JAX computation: `load_checkpoint` and `FSNetScorer` call this first. It is

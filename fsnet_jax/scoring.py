@@ -61,7 +61,7 @@ def _vector2(value: Any, name: str) -> np.ndarray:
 # update's intermediates in cache, the head is faster in one batched regressor than in groups
 # of 8 hypotheses (BENCHMARKS.md, issue 13). 512 with YNNPACK's matmuls (AVX-512 Xeon); with
 # XLA's own (`xla_options.uses_xla_own_kernels`: the scorer's choice or one made in XLA_FLAGS),
-# a whole direction of a hypothesis at the official size (1.04x, AMD EPYC, session 11).
+# a whole direction of a hypothesis at the official size (1.04x, AMD EPYC).
 _CPU_UPDATE_ROWS = 512
 _CPU_UPDATE_ROWS_WITHOUT_YNNPACK = 1024
 # Hypotheses per host-kernel call (whole chunks): each query's score-map slab is read from
@@ -89,7 +89,8 @@ def cpu_winograd(options: dict[str, Any], dtype: str, choice: str = "auto",
       dtype: the model config's dtype; Winograd is float32 only.
       choice: 'auto' (on where the programs use XLA's own convolutions,
         `xla_options.uses_xla_own_kernels` under `xla_flags`: there the encode's XLA program
-        measured 1.33x faster, BENCHMARKS.md issue 13 session 12; with YNNPACK not measured,
+        measured 1.33x faster, BENCHMARKS.md, "CPU scoring speed against 3483a9b"; with YNNPACK not
+        measured,
         so off), 'on' or 'off'. `FSNET_JAX_WINOGRAD` sets it.
       xla_flags: the process' XLA_FLAGS.
     """

@@ -17,7 +17,7 @@ gradient's loss above: 0.041341737 against 0.041341733).
 
 `cpu_library_options` chooses the library for the scoring programs' dots and convolutions:
 YNNPACK (XLA's default in jax 0.10) or XLA's own Eigen kernels, by the CPU (BENCHMARKS.md,
-issue 13, "Session 11").
+"CPU scoring speed against 3483a9b").
 """
 
 from __future__ import annotations
@@ -53,10 +53,10 @@ def with_xla_flags(current: str, options: Mapping[str, int | bool]) -> str:
 # XLA's CPU dots and convolutions go to YNNPACK by default (jax 0.10); with this option they are
 # XLA's own (Eigen) kernels. The same operations, summed in another order: FSNet's outputs move
 # by about 6e-5 degrees. Measured on FSNet's scoring programs, alternated in one process
-# (BENCHMARKS.md, issue 13, "Session 11"): on a 2-core AMD EPYC (Zen 3, AVX2, no AVX-512) the
-# pair's encode 1.23x and the per-hypothesis head 1.38x faster without YNNPACK; on a 2-core Intel
-# Xeon (Skylake-SP, AVX-512) no consistent difference for the encode (0.97-1.10x over three
-# runs, session 9) and the head's update slower without it (session 3).
+# (BENCHMARKS.md, "CPU scoring speed against 3483a9b"): on a 2-core AMD EPYC (Zen 3, AVX2, no
+# AVX-512) the pair's encode 1.23x and the per-hypothesis head 1.38x faster without YNNPACK; on
+# a 2-core Intel Xeon (Skylake-SP, AVX-512) no consistent difference for the encode (0.97-1.10x
+# over three runs) and the head's update slower without it.
 YNNPACK_OPTION = "xla_cpu_experimental_ynn_fusion_type"
 CPU_WITHOUT_YNNPACK: dict[str, int | bool | str] = {YNNPACK_OPTION: ""}
 

@@ -70,8 +70,8 @@ def linear_attention_merged_heads(q: jnp.ndarray, k: jnp.ndarray, source: jnp.nd
     rows: kf^T (source Wv) = (kf^T source) Wv, and since each head's normaliser scales only that
     head's channels and the key-value matrix is block-diagonal in heads, ((qf kv) * z) Wout =
     (qf * z) (kv Wout). That removes two of the layer's six [rows, C] x [C, C] products (1.16x
-    for a shared layer on the CPU, BENCHMARKS.md issue 13, session 15); the sums are the same up
-    to float32 rounding.
+    for a shared layer on the CPU, BENCHMARKS.md, "CPU scoring speed against 3483a9b"); the sums are
+    the same up to float32 rounding.
 
     Args:
       q: [B, L, C] queries; k: [B, S, C] keys; source: [B, S, C] the rows the values are

@@ -184,7 +184,7 @@ if numba is not None:  # pragma: no cover - compiled into the kernel
 
     # 4 queries x 2 positions: the score maps 1.37-1.44x faster than one query at a time
     # (paired medians, 15 rounds; 2 x 4: 1.30-1.34x, 3 x 4: 1.27x, 2 x 6: 1.13x, 8 x 1: 1.17x,
-    # 8 x 2 and 1 x 8 slower: BENCHMARKS.md, issue 13, session 13).
+    # 8 x 2 and 1 x 8 slower: BENCHMARKS.md, "CPU scoring speed against 3483a9b").
     _MAP_BLOCK_QUERIES, _MAP_BLOCK_POSITIONS = 4, 2
     _score_rows_4x2 = _score_rows_block(_MAP_BLOCK_QUERIES, _MAP_BLOCK_POSITIONS)
     # The rest of a tile: one query, one position at a time.
@@ -332,7 +332,8 @@ def _attend_tile(slab, values, pos, out, q, b0, nbt, tidx, tw, lbuf, mx, ssum, b
         # Most softmax weights are exactly 0 (on the fixture 27 of a query's 45 x 8 (sample,
         # head) weights are not, and 49 of its ~800 in-map (tap, head) products): a test per
         # (tap, head) was mostly mispredicted branches. A bit mask of a sample's nonzero heads,
-        # visited bit by bit, skips them (1.4x the kernel, BENCHMARKS.md issue 13, session 11).
+        # visited bit by bit, skips them (1.4x the kernel,
+        # BENCHMARKS.md, "CPU scoring speed against 3483a9b").
         # Each output channel still sums its terms in (sample, tap) order: the same bits.
         for d in range(nd):
             wgt = lg[d, b]

@@ -361,8 +361,9 @@ def with_winograd_filters(model: FSNet, variables: dict[str, Any]) -> dict[str, 
     with the same parameters many times: without them every call recomputes them from the
     kernels (small [6, 3] x [3, 9 Cin Cout] products and their transposes, which XLA's CPU
     dots run slowly), and the pair encoding's XLA program took 1.03-1.06x as long on a 2-core
-    CPU (BENCHMARKS.md, issue 13, session 13). They are derived data: recompute them whenever the
-    parameters change. `variables` unchanged where `model` uses no Winograd convolution.
+    CPU (BENCHMARKS.md, "CPU scoring speed against 3483a9b"). They are derived data: recompute them
+    whenever the parameters change. `variables` unchanged where `model` uses no Winograd
+    convolution.
     """
     if not model.winograd:
         return variables

@@ -109,7 +109,7 @@ def conv_as_patch_matmul(x: jnp.ndarray, kernel: jnp.ndarray, stride: int) -> jn
 # 3-tap filter from 6 products instead of 12. Rows: the 6 transformed inputs (BT), filter taps
 # (G) and the 4 outputs (AT). Exact in real arithmetic; in float32 the transforms' coefficients
 # (up to 8 and 1/24) make the rounding error 3-7x that of the direct sum on random inputs
-# (BENCHMARKS.md, issue 13, session 12; tests/test_winograd.py).
+# (BENCHMARKS.md, "CPU scoring speed against 3483a9b"; tests/test_winograd.py).
 _WINOGRAD_F43_BT = np.array([[4, 0, -5, 0, 1, 0],
                              [0, -4, -4, 1, 1, 0],
                              [0, 4, -4, -1, 1, 0],
@@ -163,7 +163,7 @@ def conv3x3_winograd_rows(x: jnp.ndarray, filters: tuple[jnp.ndarray, ...]) -> j
     becomes 6 convolutions with 3x1 kernels on maps of a quarter of the width: 4.5 instead of
     9 multiply-adds per output and channel pair. On a 2-core AMD EPYC (XLA's own convolutions)
     the extractor's 3x3 convolutions ran 1.2x (128 x 128 maps) to 2x (64 x 64, 256 channels)
-    faster (BENCHMARKS.md, issue 13, session 12).
+    faster (BENCHMARKS.md, "CPU scoring speed against 3483a9b").
 
     Args:
       x: [B, H, W, Cin]; filters: `winograd_filters(kernel)` of a [3, 3, Cin, Cout] (HWIO)
@@ -189,7 +189,8 @@ def conv3x3_winograd_rows(x: jnp.ndarray, filters: tuple[jnp.ndarray, ...]) -> j
                 for v, f in zip(transformed, filters, strict=True)]
     # The output transform as one broadcast sum over [B, H, tiles, 4, Cout], written in the
     # output's column order: 4 sums and their stack would be two passes over the output (1.03x
-    # for a BasicBlock on 128 x 128 maps, the same bits; BENCHMARKS.md issue 13, session 15).
+    # for a BasicBlock on 128 x 128 maps, the same bits; BENCHMARKS.md, "CPU scoring speed
+    # against 3483a9b").
     transform = jnp.asarray(_WINOGRAD_F43_AT, x.dtype)  # [4, 6]
     terms = [p[:, :, :, None, :] * transform[:, u, None] for u, p in enumerate(products)]
     y = functools.reduce(jnp.add, terms)
@@ -214,8 +215,8 @@ def upsample2x_align_corners(x: jnp.ndarray) -> jnp.ndarray:
 
     Each axis is interpolated from its two nearest input rows, taken with constant indices:
     the same weights as an [2n, n] interpolation matrix, without the transposes XLA's CPU
-    backend puts around such a matmul (the FPN's two upsamplings 12 -> 8 ms, BENCHMARKS.md
-    issue 13, session 15).
+    backend puts around such a matmul (the FPN's two upsamplings 12 -> 8 ms,
+    BENCHMARKS.md, "CPU scoring speed against 3483a9b").
 
     Args:
       x: [B, H, W, C].
