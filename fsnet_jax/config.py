@@ -13,6 +13,7 @@ from typing import Any
 import ml_collections
 
 from fsnet_jax.errors import InputError
+from fsnet_jax.preprocessing import RESIZE_MODES
 
 # The stride of the feature extractor's output: its maps are image_size / 4 on a side.
 DOWN_FACTOR = 4
@@ -39,6 +40,9 @@ def official_model_config() -> ml_collections.ConfigDict:
     c.layer_norm_eps = 1e-5
     c.attention_eps = 1e-6
     c.dtype = "float32"  # compute dtype: 'float32' or 'bfloat16' (parameters stay float32)
+    # Input resampling (`preprocessing.RESIZE_MODES`): the official 'bilinear', or 'area'
+    # (antialiased) for models trained from scratch at small input sizes.
+    c.resize = "bilinear"
     return c
 
 
@@ -68,6 +72,9 @@ def validate_model_config(config: ml_collections.ConfigDict) -> None:
         )
     if config.dtype not in ("float32", "bfloat16"):
         raise InputError(f"config.dtype must be 'float32' or 'bfloat16', got {config.dtype!r}")
+    if config.get("resize", "bilinear") not in RESIZE_MODES:
+        raise InputError(f"config.resize must be one of {sorted(RESIZE_MODES)}, got "
+                         f"{config.resize!r}")
     if len(config.block_dims) != 4:
         raise InputError(f"config.block_dims must have 4 entries, got {config.block_dims}")
 

@@ -1,5 +1,10 @@
 """The official FSNet image preprocessing: centre crop to a square, resize, ImageNet normalisation.
 
+`resize` chooses the resampling: "bilinear" (the official code's, without antialiasing; what the
+official checkpoints expect) or "area" (OpenCV's INTER_AREA, antialiased when shrinking: a
+textured surface under a sub-pixel shift stays correlated with itself, which a model trained from
+scratch at a small input size needs). A model's config carries its choice (`model.resize`).
+
 The crop offset and resize factor are returned in the official convention so that epipolar lines,
 which live in ORIGINAL image coordinates, can be mapped onto the network's feature maps:
 `disp = ((W - s) // 2, (H - s) // 2)` pixels and `scale = (size / s, size / s)` with s = min(H, W).
@@ -17,6 +22,7 @@ from fsnet_jax.errors import InputError
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+RESIZE_MODES = {"bilinear": cv2.INTER_LINEAR, "area": cv2.INTER_AREA}
 
 
 class Preprocessed(NamedTuple):
@@ -53,26 +59,42 @@ def to_rgb_uint8(image: np.ndarray, name: str = "image") -> np.ndarray:
     return np.ascontiguousarray(image[:, :, :3])
 
 
-def preprocess(image: np.ndarray, size: int = 256, name: str = "image") -> Preprocessed:
-    """Centre crop, bilinear resize (half-pixel centres, no antialiasing) and normalisation.
+def crop_geometry(height: int, width: int, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The centre crop and resize of an image of `height` x `width` pixels to `size`.
+
+    Returns:
+      (disp [2] float32 (x, y) crop offset, original pixels; scale [2] float32 network pixels
+      per original pixel), the official convention (see the module docstring).
+    """
+    s = min(int(height), int(width))
+    return (np.array([(width - s) // 2, (height - s) // 2], np.float32),
+            np.array([size / s, size / s], np.float32))
+
+
+def preprocess(image: np.ndarray, size: int = 256, name: str = "image",
+               resize: str = "bilinear") -> Preprocessed:
+    """Centre crop, resize and normalisation.
 
     Args:
       image: uint8 image, see `to_rgb_uint8` for accepted layouts; any H x W.
       size: the network input side, pixels.
+      resize: "bilinear" (half-pixel centres, no antialiasing: the official preprocessing) or
+        "area" (antialiased; for models trained that way, `model.resize`).
     Returns:
       `Preprocessed`.
     """
+    if resize not in RESIZE_MODES:
+        raise InputError(f"resize: expected one of {sorted(RESIZE_MODES)}, got {resize!r}")
     rgb = to_rgb_uint8(image, name)
     h, w = rgb.shape[:2]
+    disp, scale = crop_geometry(h, w, size)
     s = min(h, w)
-    ox, oy = (w - s) // 2, (h - s) // 2
+    ox, oy = int(disp[0]), int(disp[1])
     crop = rgb[oy:oy + s, ox:ox + s].astype(np.float32) / 255.0
     # Resizing the float image (not the uint8 one) avoids OpenCV's fixed-point uint8 path.
-    resized = cv2.resize(crop, (size, size), interpolation=cv2.INTER_LINEAR)
+    resized = cv2.resize(crop, (size, size), interpolation=RESIZE_MODES[resize])
     normalised = (resized - IMAGENET_MEAN) / IMAGENET_STD
-    return Preprocessed(normalised[None].astype(np.float32),
-                        np.array([ox, oy], np.float32),
-                        np.array([size / s, size / s], np.float32))
+    return Preprocessed(normalised[None].astype(np.float32), disp, scale)
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:

@@ -206,6 +206,11 @@ class FSNetScorer:
     def image_size(self) -> int:
         return int(self.config.image_size)
 
+    @property
+    def resize(self) -> str:
+        """The model's input resampling (`preprocessing.RESIZE_MODES`)."""
+        return str(self.config.get("resize", "bilinear"))
+
     # ------------------------------------------------------------------------------------------
 
     @renamed_keywords(image_a="image0", image_b="image1")
@@ -361,8 +366,8 @@ class FSNetScorer:
           [N, 2] float32 (translation, rotation) predicted errors, degrees.
         """
         fs = check_fundamentals(fundamentals)
-        pa = preprocess(image0, self.image_size, "image0")
-        pb = preprocess(image1, self.image_size, "image1")
+        pa = preprocess(image0, self.image_size, "image0", self.resize)
+        pb = preprocess(image1, self.image_size, "image1", self.resize)
         return self.score_preprocessed(pa.image, pb.image, fs, pa.disp, pa.scale, pb.disp,
                                        pb.scale, progress)
 

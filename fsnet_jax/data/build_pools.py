@@ -58,6 +58,9 @@ class BuildConfig:
       max_keypoints, ratio, mutual: SIFT settings (`fsnet_jax.correspondences.SiftConfig`).
       dense_step, rel_depth_tol: dense ground truth for RE1 (pixels between grid points, relative
         depth tolerance).
+      inlier_fraction, inlier_threshold_px: share of each pool drawn from minimal samples of the
+        ground-truth inliers, and their Sampson threshold in pixels (training pools;
+        `hypotheses.generation`); 0 = uniform samples only.
     """
 
     kinds: tuple[str, ...] = ("fundamental",)
@@ -70,6 +73,8 @@ class BuildConfig:
     mutual: bool = True
     dense_step: int = 8
     rel_depth_tol: float = 0.2
+    inlier_fraction: float = 0.0
+    inlier_threshold_px: float = 2.0
 
 
 def pair_seed(seed: int, name: str) -> int:
@@ -163,8 +168,12 @@ def build_pair(record: PairRecord, out: str, config: BuildConfig) -> dict[str, A
                 T_0to1=record.T_0to1, depth0=depth0, depth1=depth1,
                 add_ground_truth=config.add_ground_truth, scores=scores,
                 dense_step=config.dense_step, rel_depth_tol=config.rel_depth_tol,
+                inlier_fraction=config.inlier_fraction,
+                inlier_threshold_px=config.inlier_threshold_px,
             )
             pool["image0"], pool["image1"] = record.image0_path, record.image1_path
+            if record.depth0_path is not None and record.depth1_path is not None:
+                pool["depth0"], pool["depth1"] = record.depth0_path, record.depth1_path
             pool["image_shape0"] = np.array(image0.shape[:2], dtype=np.int64)
             pool["image_shape1"] = np.array(image1.shape[:2], dtype=np.int64)
             path = pool_path(out, kind, record.name)
@@ -192,7 +201,8 @@ def _existing_entries(out: str, kinds: Sequence[str], name: str) -> dict[str, An
             return None
         try:
             pool = read_pool_arrays(path, ("image0", "image1", "kind", "fundamentals",
-                                           "keypoints0", "empty_reason", "format_version"))
+                                           "keypoints0", "empty_reason", "format_version",
+                                           "depth0", "depth1"))
         except (OSError, ValueError, KeyError, zipfile.BadZipFile):
             return None
         if pool["kind"] is None or pool["fundamentals"] is None or pool["keypoints0"] is None:

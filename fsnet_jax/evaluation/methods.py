@@ -151,9 +151,9 @@ class FSNetPoolPredictor:
         """
         key = self.image_paths(pool)
         if key not in self._encodings:
-            size = self.scorer.image_size
-            pa = preprocess(read_image(key[0]), size, key[0])
-            pb = preprocess(read_image(key[1]), size, key[1])
+            size, resize = self.scorer.image_size, self.scorer.resize
+            pa = preprocess(read_image(key[0]), size, key[0], resize)
+            pb = preprocess(read_image(key[1]), size, key[1], resize)
             # JAX dispatches asynchronously: wait, so that encode time is not billed to scoring.
             features = jax.block_until_ready(self.scorer.encode(pa.image, pb.image))
             while len(self._encodings) >= self.max_cached_pairs:

@@ -57,7 +57,6 @@ def dense_correspondences(
     T = np.asarray(T_0to1, dtype=np.float64)
     if T.shape not in ((4, 4), (3, 4)):
         raise ValueError(f"T_0to1: expected shape (4, 4) or (3, 4), got {T.shape}")
-    R, t = T[:3, :3], T[:3, 3]
     if depth1 is not None:
         depth1 = np.asarray(depth1, dtype=np.float64)
         if depth1.ndim != 2:
@@ -71,11 +70,52 @@ def dense_correspondences(
     vs, us = np.meshgrid(
         np.arange(step // 2, h0, step), np.arange(step // 2, w0, step), indexing="ij"
     )
-    us, vs = us.ravel(), vs.ravel()
-    z0 = depth0[vs, us]
+    grid = np.stack([us.ravel(), vs.ravel()], axis=1).astype(np.float64)
+    warped = warp_pixels(grid, depth0, K0, K1, T, depth1, rel_depth_tol, (h1, w1))
+    keep = np.isfinite(warped[:, 0])
+    return grid[keep], warped[keep]
+
+
+def warp_pixels(
+    pixels0: np.ndarray,
+    depth0: np.ndarray,
+    K0: np.ndarray,
+    K1: np.ndarray,
+    T_0to1: np.ndarray,
+    depth1: np.ndarray | None = None,
+    rel_depth_tol: float = 0.2,
+    image_shape1: tuple[int, int] | None = None,
+) -> np.ndarray:
+    """Where view-0 pixels land in view 1, through view 0's depth at the nearest pixel.
+
+    The rules of `dense_correspondences` (in front of camera 1, inside view 1, and with `depth1`
+    the LoFTR depth-consistency check), for any points instead of a grid.
+
+    Args:
+      pixels0: [M, 2] (x, y) view-0 pixels; points off view 0 have no depth.
+      depth0, K0, K1, T_0to1, depth1, rel_depth_tol, image_shape1: as `dense_correspondences`
+        (inputs already checked there or by the caller).
+
+    Returns:
+      [M, 2] float64 view-1 pixels (x, y), NaN rows for points without a correspondence.
+    """
+    depth0 = np.asarray(depth0, dtype=np.float64)
+    T = np.asarray(T_0to1, dtype=np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    if image_shape1 is None:
+        image_shape1 = depth1.shape if depth1 is not None else depth0.shape
+    h1, w1 = int(image_shape1[0]), int(image_shape1[1])
+    h0, w0 = depth0.shape
+    pixels0 = np.asarray(pixels0, dtype=np.float64).reshape(-1, 2)
+    out = np.full(pixels0.shape, np.nan)
+    with np.errstate(invalid="ignore"):
+        ui0, vi0 = np.rint(pixels0[:, 0]), np.rint(pixels0[:, 1])
+        on_view = (ui0 >= 0) & (ui0 < w0) & (vi0 >= 0) & (vi0 < h0)
+    z0 = np.zeros(len(pixels0))
+    z0[on_view] = depth0[vi0[on_view].astype(np.int64), ui0[on_view].astype(np.int64)]
     # `> 0` is False for NaN, so NaN depth is dropped here too.
-    has_depth = z0 > 0
-    us, vs, z0 = us[has_depth], vs[has_depth], z0[has_depth]
+    has_depth = on_view & (z0 > 0)
+    us, vs, z0 = pixels0[has_depth, 0], pixels0[has_depth, 1], z0[has_depth]
 
     pix0 = np.stack([us, vs, np.ones_like(us)], axis=0).astype(np.float64)
     X0 = np.linalg.solve(K0, pix0) * z0  # [3, M] camera-0 coordinates
@@ -90,16 +130,16 @@ def dense_correspondences(
     inside = in_front & (u1 > -0.5) & (u1 < w1 - 0.5) & (v1 > -0.5) & (v1 < h1 - 0.5)
     keep = inside
     if depth1 is not None:
+        depth1 = np.asarray(depth1, dtype=np.float64)
         ui = np.clip(np.rint(np.where(inside, u1, 0)), 0, w1 - 1).astype(np.int64)
         vi = np.clip(np.rint(np.where(inside, v1, 0)), 0, h1 - 1).astype(np.int64)
         d1 = depth1[vi, ui]
         with np.errstate(divide="ignore", invalid="ignore"):
             consistent = (d1 > 0) & (np.abs(z1 - d1) < rel_depth_tol * d1)
         keep = keep & consistent
-
-    kpts0 = np.stack([us[keep], vs[keep]], axis=1).astype(np.float64)
-    kpts1 = np.stack([u1[keep], v1[keep]], axis=1)
-    return kpts0, kpts1
+    rows = np.flatnonzero(has_depth)[keep]
+    out[rows, 0], out[rows, 1] = u1[keep], v1[keep]
+    return out
 
 
 def mean_dense_residual(residual, fundamentals: np.ndarray, dense0: np.ndarray,

@@ -7,6 +7,14 @@ Frobenius norm with its largest-magnitude entry positive; samples are drawn unti
 `num` (the excess of the last sample is dropped). Seeded with `numpy.random.default_rng(seed)`:
 the i-th sample is the i-th `rng.choice` draw, whatever the batching.
 
+Training pools can also hold hypotheses that look like the good ones of a test pool: with
+`inlier_fraction` > 0 that share of the pool comes from minimal samples of the ground-truth
+inliers alone (Sampson distance under the true model below `inlier_threshold_px`), drawn after
+the uniform ones from their own stream, `default_rng([seed, 1])`. They are the low-error models a
+real pool holds, fitted to real matches with their noise (unlike a perturbed ground truth, whose
+lines move far more than a pool hypothesis of the same pose error), and fill the low-error bins
+that training draws from; with 0 the pool is exactly the uniform one.
+
 `generate_pool` returns the dict that `storage.save_pool` writes (see `storage` for its keys).
 """
 
@@ -18,6 +26,7 @@ import numpy as np
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
+from fsnet_jax.geometry.residuals import sampson
 from fsnet_jax.geometry.two_view import (
     essential_from_fundamental,
     essential_from_pose,
@@ -76,6 +85,8 @@ def generate_pool(
     scores: np.ndarray | None = None,
     dense_step: int = 8,
     rel_depth_tol: float = 0.2,
+    inlier_fraction: float = 0.0,
+    inlier_threshold_px: float = 2.0,
 ) -> dict[str, Any]:
     """The hypothesis pool of one pair (see the module docstring for the keys).
 
@@ -92,6 +103,11 @@ def generate_pool(
       add_ground_truth: replace the last hypothesis with the ground-truth model (needs K and T).
       scores: optional [M] matcher confidences, stored as they are.
       dense_step, rel_depth_tol: grid step (pixels) and depth tolerance for the dense ground truth.
+      inlier_fraction: share of the pool drawn from minimal samples of the ground-truth inliers
+        (needs K and T; see the module docstring); fewer when the pair has under a sample's
+        worth of inliers. Recorded as `num_inlier_sampled`.
+      inlier_threshold_px: Sampson distance under the true F (pixels) below which a
+        correspondence counts as a ground-truth inlier.
 
     Returns:
       dict of NumPy arrays / Python scalars. Fewer finite correspondences than a sample gives an
@@ -120,6 +136,10 @@ def generate_pool(
         raise InputError("kind='essential' needs the intrinsics K0 and K1")
     if add_ground_truth and (T is None or not has_K):
         raise InputError("add_ground_truth needs K0, K1 and T_0to1")
+    if not 0.0 <= float(inlier_fraction) <= 1.0:
+        raise InputError(f"inlier_fraction: expected a share in [0, 1], got {inlier_fraction}")
+    if inlier_fraction > 0 and (T is None or not has_K):
+        raise InputError("inlier_fraction > 0 needs K0, K1 and T_0to1")
 
     s = SAMPLE_SIZE[kind]
     finite = np.flatnonzero(np.all(np.isfinite(kpts0), axis=1) & np.all(np.isfinite(kpts1), axis=1))
@@ -127,30 +147,45 @@ def generate_pool(
     if kind == "essential":
         x0, x1 = normalize_points(kpts0, K0), normalize_points(kpts1, K1)
 
-    rng = np.random.default_rng(seed)
-    models: list[np.ndarray] = []
-    indices: list[np.ndarray] = []
-    count, draws = 0, 0
-    max_draws = _MAX_DRAWS_PER_HYPOTHESIS * max(int(num), 1)
-    empty_reason = ""
-    if len(finite) < s:
-        empty_reason = "too_few_correspondences"
-    else:
-        while count < num and draws < max_draws:
+    def draw(rng: np.random.Generator, rows: np.ndarray, wanted: int) -> int:
+        """Appends the roots of samples of `rows` until `wanted` models; returns how many."""
+        count, draws = 0, 0
+        max_draws = _MAX_DRAWS_PER_HYPOTHESIS * max(int(wanted), 1)
+        while count < wanted and draws < max_draws:
             # A batch of the next draws, solved in one call: about one sample per hypothesis
             # still missing (a sample has ~1.7 real roots for F, ~4 for E), at least 16.
-            batch = min(max(num - count, 16), max_draws - draws)
-            samples = np.stack([np.sort(rng.choice(finite, size=s, replace=False))
+            batch = min(max(wanted - count, 16), max_draws - draws)
+            samples = np.stack([np.sort(rng.choice(rows, size=s, replace=False))
                                 for _ in range(batch)])
             for sample, sols in zip(samples, _solve(kind, x0[samples], x1[samples]), strict=True):
                 draws += 1
-                sols = sols[: num - count]
+                sols = sols[: wanted - count]
                 if len(sols):
                     models.append(sols)
                     indices.append(np.repeat(sample[None].astype(np.int32), len(sols), axis=0))
                     count += len(sols)
-                if count >= num:
+                if count >= wanted:
                     break
+        return count
+
+    models: list[np.ndarray] = []
+    indices: list[np.ndarray] = []
+    empty_reason = ""
+    num_inlier_sampled = 0
+    inliers = np.zeros(0, np.int64)
+    if inlier_fraction > 0 and len(finite) >= s:
+        F_gt = fundamental_from_essential(essential_from_pose(T[:3, :3], T[:3, 3]), K0, K1)
+        dist = np.asarray(sampson(F_gt[None], kpts0[finite], kpts1[finite]))[0]
+        inliers = finite[dist < float(inlier_threshold_px)]
+    wanted_inlier = int(round(int(num) * float(inlier_fraction))) if len(inliers) >= s else 0
+    if len(finite) < s:
+        empty_reason = "too_few_correspondences"
+    else:
+        count = draw(np.random.default_rng(seed), finite, int(num) - wanted_inlier)
+        if wanted_inlier:
+            num_inlier_sampled = draw(np.random.default_rng([int(seed), 1]), inliers,
+                                      wanted_inlier)
+            count += num_inlier_sampled
         if count == 0:
             empty_reason = "degenerate"
 
@@ -186,6 +221,8 @@ def generate_pool(
         "gt_index": gt_index,
         "empty_reason": empty_reason,
     }
+    if inlier_fraction > 0:
+        pool["num_inlier_sampled"] = int(num_inlier_sampled)
     if has_K:
         pool["essentials"] = essentials
         pool["K0"], pool["K1"] = K0, K1

@@ -34,6 +34,10 @@ files (`data.build_pools`), and rebuilding a folder by hand is `fsnet-jax build-
 | scores           | [M]      | float64 | matcher confidences (when given)
 | image0, image1   | []       | str     | image paths as given (when known)
 | image_shape0/1   | [2]      | int64   | (height, width) of the images, pixels (when known)
+| num_inlier_sampled | []     | int64   | hypotheses from ground-truth inlier samples (training
+|                  |          |         | pools with `inlier_fraction`; the last rows before the GT)
+| depth0, depth1   | []       | str     | depth map paths as given (when known; line coverage and
+|                  |          |         | matching losses read them)
 
 A folder of pools has an index `pools.json` (`POOL_INDEX_NAME`):
 `{"format_version": 2, "pairs": [{"file": "<name>.npz", "image0": ..., "image1": ..., "kind": ...,
@@ -65,7 +69,7 @@ KINDS = ("fundamental", "essential")
 # Correspondences per minimal sample: the width of sample_indices.
 SAMPLE_SIZE = {"fundamental": 7, "essential": 5}
 REQUIRED_KEYS = ("kind", "keypoints0", "keypoints1", "fundamentals", "sample_indices")
-_STRING_KEYS = ("kind", "empty_reason", "image0", "image1")
+_STRING_KEYS = ("kind", "empty_reason", "image0", "image1", "depth0", "depth1")
 _INT_KEYS = ("format_version", "num_requested", "seed", "gt_index")
 
 
@@ -177,6 +181,7 @@ def pool_index_entry(pool: dict[str, Any], file: str) -> dict[str, Any]:
         "num_hypotheses": int(len(pool["fundamentals"])),
         "num_correspondences": int(len(pool["keypoints0"])),
         "empty_reason": str(pool.get("empty_reason", "")),
+        **{k: str(pool[k]) for k in ("depth0", "depth1") if pool.get(k)},
     }
 
 

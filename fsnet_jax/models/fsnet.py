@@ -318,23 +318,28 @@ class FSNet(nn.Module):
         return self.head(pair, msg_a, msg_b, taps.finite, train, pair_axis)
 
     def __call__(self, image_a: jnp.ndarray, image_b: jnp.ndarray, fundamentals: jnp.ndarray,
-                 geometry: Geometry, train: bool = False) -> jnp.ndarray:
+                 geometry: Geometry, train: bool = False, return_pair: bool = False
+                 ) -> jnp.ndarray | tuple[jnp.ndarray, PairFeatures]:
         """Training-style forward: B pairs, k >= 1 hypotheses each (the paper: k = 1).
 
         Args:
           image_a, image_b: [B, S, S, 3]; fundamentals: [B * k, 3, 3], pair-major (hypotheses
             j * k ... j * k + k - 1 belong to pair j); geometry: [B * k, 2] entries, likewise.
+          return_pair: also return the pairs' `PairFeatures` (leading axis B), for auxiliary
+            losses on the intermediate features (`training.loss_terms`).
         Returns:
-          [B * k, 2] (translation error, rotation error), degrees.
+          [B * k, 2] (translation error, rotation error), degrees; with `return_pair`, (that,
+          PairFeatures).
         """
-        pair = self.encode(image_a, image_b, train)
+        encoded = pair = self.encode(image_a, image_b, train)
         b, n = image_a.shape[0], fundamentals.shape[0]
         if n != b:
             if n % b:
                 raise ValueError(f"fundamentals: expected a multiple of the {b} pairs, got {n}")
             # Each pair is encoded once and its features shared by its k hypotheses.
             pair = jax.tree.map(lambda x: jnp.repeat(x, n // b, axis=0), pair)
-        return self.score(pair, fundamentals, geometry, train, pair_axis=0)
+        pred = self.score(pair, fundamentals, geometry, train, pair_axis=0)
+        return (pred, encoded) if return_pair else pred
 
 
 def hypothesis_positions(fundamental: jnp.ndarray, geometry: Geometry, *, map_size: int,

@@ -45,6 +45,9 @@ from fsnet_jax.worker_pools import initialize_worker
 _MAX_FALLBACKS = 16
 EXAMPLE_KEYS = ("image_a", "image_b", "fundamental", "disp_a", "scale_a", "disp_b", "scale_b",
                 "err_t", "err_R", "re1")
+# With `matches`: per feature-map cell, the flat index of its depth-derived match in the other
+# map (-1: none), for auxiliary terms (`training.loss_terms.MATCH_KEYS`).
+MATCH_KEYS = ("match_ab", "match_ba")
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,8 @@ class PoolEntry:
     image1: str
     num_hypotheses: int
     num_correspondences: int
+    depth0: str = ""  # depth map paths ('' = none), for line coverage and matching losses
+    depth1: str = ""
 
 
 def _resolve(path: str, folder: Path, image_root: str | None) -> str:
@@ -99,6 +104,8 @@ def list_pools(folders: Sequence[str], min_hypotheses: int = 1,
                 image1=_resolve(rec["image1"], folder, image_root),
                 num_hypotheses=int(rec["num_hypotheses"]),
                 num_correspondences=int(rec.get("num_correspondences", -1)),
+                depth0=_resolve(rec["depth0"], folder, image_root) if rec.get("depth0") else "",
+                depth1=_resolve(rec["depth1"], folder, image_root) if rec.get("depth1") else "",
             ))
     return entries, left_out
 
@@ -127,9 +134,42 @@ def usable_errors(pool: dict[str, np.ndarray], loss: str) -> np.ndarray:
     return np.where(ok, e, np.nan)
 
 
+def example_matches(entry: PoolEntry, pool: dict[str, Any], shape_a: tuple[int, int],
+                    shape_b: tuple[int, int], geometry: Sequence[np.ndarray],
+                    image_size: int) -> dict[str, np.ndarray]:
+    """`match_ab`, `match_ba` ([h * w] int32 each, -1 = none) of a pair: every feature-map cell's
+    depth-derived match in the other map (`line_coverage.feature_map_matches`).
+
+    Raises:
+      InputError naming the pool when it has no depth paths or ground-truth pose.
+    """
+    from fsnet_jax.data.pair import load_depth
+    from fsnet_jax.training.line_coverage import feature_map_matches, flat_match_indices
+
+    if not entry.depth0 or not entry.depth1:
+        raise InputError(f"{entry.pool_file}: no depth paths, which the matching loss terms "
+                         "need (pools built from pairs with depth record them)")
+    if any(pool.get(k) is None for k in ("K0", "K1", "T_0to1")):
+        raise InputError(f"{entry.pool_file}: the matching loss terms need K0, K1 and T_0to1")
+    depth_a, depth_b = load_depth(entry.depth0), load_depth(entry.depth1)
+    T = np.asarray(pool["T_0to1"], np.float64)
+    T = np.vstack([T[:3], [0.0, 0.0, 0.0, 1.0]])
+    T_inv = np.linalg.inv(T)
+    side = image_size // 4
+    ys, xs = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+    cells = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
+    da, sa, db, sb = geometry
+    ab = feature_map_matches(cells, depth_a, pool["K0"], pool["K1"], T, da, sa, db, sb, side,
+                             depth_b, shape_b)
+    ba = feature_map_matches(cells, depth_b, pool["K1"], pool["K0"], T_inv, db, sb, da, sa, side,
+                             depth_a, shape_a)
+    return {"match_ab": flat_match_indices(ab, side), "match_ba": flat_match_indices(ba, side)}
+
+
 def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, loss: str,
                  bin_edges: Sequence[float], hypotheses_per_pair: int = 1,
-                 perturbation: Sequence[float] = (0.0, 0.0, 0.0)) -> dict[str, np.ndarray]:
+                 perturbation: Sequence[float] = (0.0, 0.0, 0.0), resize: str = "bilinear",
+                 matches: bool = False) -> dict[str, np.ndarray]:
     """Builds global example `example` from pair `entry` (see the module docstring).
 
     Returns:
@@ -138,13 +178,15 @@ def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, los
       with `hypotheses_per_pair` k > 1, fundamental is [k, 3, 3] and err_t / err_R / re1 [k].
       `perturbation` (fraction, max rotation, max translation angle, degrees): each drawn
       hypothesis is replaced with that probability by a perturbed ground truth
-      (`perturbed_hypotheses`; re1 0 for those).
+      (`perturbed_hypotheses`; re1 0 for those). `resize`: the model's input resampling
+      (`preprocessing.RESIZE_MODES`). With `matches`, also `match_ab`, `match_ba`
+      (`example_matches`).
       Raises on unreadable inputs (the caller falls back to another pair).
     """
     from fsnet_jax.preprocessing import preprocess, read_image
 
     fraction, max_rot, max_trans = (float(x) for x in perturbation)
-    pool = training_arrays(entry.pool_file, ground_truth=fraction > 0)
+    pool = training_arrays(entry.pool_file, ground_truth=fraction > 0 or matches)
     k = int(hypotheses_per_pair)
     rng = example_rng(seed, example)
     h = draw_hypotheses(usable_errors(pool, loss), rng, k, bin_edges)
@@ -156,8 +198,9 @@ def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, los
         m = swap["mask"]
         fundamentals[m], err_R[m], err_t[m], re1[m] = (swap["fundamentals"], swap["err_R"],
                                                        swap["err_t"], 0.0)
-    pa = preprocess(read_image(entry.image0), image_size, entry.image0)
-    pb = preprocess(read_image(entry.image1), image_size, entry.image1)
+    image_a, image_b = read_image(entry.image0), read_image(entry.image1)
+    pa = preprocess(image_a, image_size, entry.image0, resize)
+    pb = preprocess(image_b, image_size, entry.image1, resize)
     f32 = np.float32
     out = {
         "image_a": pa.image[0].astype(f32), "image_b": pb.image[0].astype(f32),
@@ -166,6 +209,9 @@ def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, los
         "disp_b": np.asarray(pb.disp, f32), "scale_b": np.asarray(pb.scale, f32),
         "err_t": err_t.astype(f32), "err_R": err_R.astype(f32), "re1": re1.astype(f32),
     }
+    if matches:
+        out.update(example_matches(entry, pool, image_a.shape[:2], image_b.shape[:2],
+                                   (pa.disp, pa.scale, pb.disp, pb.scale), image_size))
     if k == 1:  # the paper's layout: one hypothesis per example, no hypothesis axis
         for key in ("fundamental", "err_t", "err_R", "re1"):
             out[key] = out[key][0]
@@ -208,7 +254,7 @@ class _LocalBatch:
             try:
                 return load_example(entry, k, s["seed"], s["image_size"], s["loss"],
                                     s["bin_edges"], s["hypotheses_per_pair"],
-                                    s["perturbation"]), skipped
+                                    s["perturbation"], s["resize"], s["matches"]), skipped
             except Exception as err:  # noqa: BLE001 - a bad pair is skipped, never the end
                 skipped.append(f"{entry.pool_file}: {type(err).__name__}: {err}")
         return None, skipped
@@ -229,7 +275,8 @@ class _LocalBatch:
 
 def stack_examples(examples: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """Stacks per-example dicts into a batch dict with a leading axis."""
-    return {k: np.stack([e[k] for e in examples]) for k in EXAMPLE_KEYS}
+    keys = EXAMPLE_KEYS + tuple(k for k in MATCH_KEYS if k in examples[0])
+    return {k: np.stack([e[k] for e in examples]) for k in keys}
 
 
 class BatchIterator:
@@ -252,6 +299,9 @@ class BatchIterator:
         k > 1 `fundamental` is [B, k, 3, 3] and the errors [B, k] (k = 1: [B, 3, 3], [B]).
       perturbation: (fraction, max rotation, max translation angle in degrees) of drawn
         hypotheses replaced by perturbed ground truths (`perturbed_hypotheses`); 0 = off.
+      resize: the model's input resampling (`preprocessing.RESIZE_MODES`).
+      matches: add `match_ab`, `match_ba` [B/n, h * w] int32 (`example_matches`), for the
+        auxiliary loss terms that need them.
 
     Each item is {image_a, image_b: [B/n, S, S, 3] float32, fundamental: [B/n, 3, 3], disp_*,
     scale_*: [B/n, 2], err_t, err_R (degrees), re1 (pixels): [B/n]} (n processes).
@@ -261,7 +311,8 @@ class BatchIterator:
                  image_size: int, loss: str, bin_edges: Sequence[float], workers: int = 2,
                  prefetch: int = 4, shard: grain.sharding.ShardOptions | None = None,
                  start_batch: int = 0, hypotheses_per_pair: int = 1,
-                 perturbation: Sequence[float] = (0.0, 0.0, 0.0)):
+                 perturbation: Sequence[float] = (0.0, 0.0, 0.0), resize: str = "bilinear",
+                 matches: bool = False):
         if not entries:
             raise InputError("config.data.train_pools: no training pairs (empty pools?)")
         if not 0.0 <= float(perturbation[0]) <= 1.0:
@@ -280,7 +331,8 @@ class BatchIterator:
         settings = {"seed": int(seed), "image_size": int(image_size), "loss": loss,
                     "bin_edges": tuple(float(x) for x in bin_edges),
                     "hypotheses_per_pair": int(hypotheses_per_pair),
-                    "perturbation": tuple(float(x) for x in perturbation)}
+                    "perturbation": tuple(float(x) for x in perturbation),
+                    "resize": str(resize), "matches": bool(matches)}
         self.build = _LocalBatch(entries, settings, int(global_batch_size), shard)
         self.local_batch_size = self.build.local_batch
         # Batch b of the run is element b: random access for validation batches and restores.

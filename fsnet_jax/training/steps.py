@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import optax
 
 from fsnet_jax.models.fsnet import FSNet, Geometry
+from fsnet_jax.training.loss_terms import LossTerm, total_terms
 from fsnet_jax.training.train_state import TrainState
 
 Batch = Mapping[str, jnp.ndarray]
@@ -41,7 +42,7 @@ def batch_geometry(batch: Batch) -> Geometry:
 
 def make_train_step(model: FSNet,
                     optimizer: Callable[[jnp.ndarray], optax.GradientTransformation],
-                    loss_fn: LossFn
+                    loss_fn: LossFn, loss_terms: tuple[LossTerm, ...] = ()
                     ) -> Callable[[TrainState, Batch, jnp.ndarray],
                                   tuple[TrainState, dict[str, jnp.ndarray]]]:
     """`train_step(state, batch, learning_rate) -> (state, metrics)`: one Adam step on the
@@ -55,29 +56,37 @@ def make_train_step(model: FSNet,
     The batch holds B pairs (`input_pipeline.EXAMPLE_KEYS`, leading axis B) with one or k
     hypotheses each (`flatten_hypotheses`); the loss is the mean over all B * k hypotheses.
     BatchNorm statistics are over the whole (global) batch, so the step does not depend on how
-    the batch is split over devices. Metrics: loss, grad_norm (before clipping), pred_t / pred_R
-    (batch means, degrees), finite (1.0 when loss and gradients are finite).
+    the batch is split over devices. `loss_terms` (`training.loss_terms`) are added to the
+    mean loss with their weights. Metrics: loss (the whole objective), pose_loss (the pose-error
+    loss alone), one entry per auxiliary term (`term_<name>`, unweighted), grad_norm (before
+    clipping), pred_t / pred_R (batch means, degrees), finite (1.0 when loss and gradients are
+    finite).
     """
     def train_step(state: TrainState, batch: Batch, learning_rate: jnp.ndarray):
         tx = optimizer(learning_rate)
         batch = flatten_hypotheses(batch)
 
         def objective(params):
-            pred, updates = model.apply(
+            (pred, pair), updates = model.apply(
                 {"params": params, "batch_stats": state.batch_stats},
                 batch["image_a"], batch["image_b"], batch["fundamental"], batch_geometry(batch),
-                train=True, mutable=["batch_stats"])
+                train=True, return_pair=True, mutable=["batch_stats"])
             pred = pred.astype(jnp.float32)
-            return loss_fn(pred, batch).mean(), (updates["batch_stats"], pred)
+            pose_loss = loss_fn(pred, batch).mean()
+            extra, values = total_terms(
+                loss_terms, {"pred": pred, "feat_a": pair.feat_a, "feat_b": pair.feat_b}, batch)
+            return pose_loss + extra, (updates["batch_stats"], pred, pose_loss, values)
 
-        (loss, (batch_stats, pred)), grads = jax.value_and_grad(objective, has_aux=True)(
-            state.params)
+        (loss, (batch_stats, pred, pose_loss, values)), grads = jax.value_and_grad(
+            objective, has_aux=True)(state.params)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         grad_norm = optax.tree.norm(grads)
         new_state = state.replace(step=state.step + 1, params=params, batch_stats=batch_stats,
                                   opt_state=opt_state)
-        metrics = {"loss": loss, "grad_norm": grad_norm, "pred_t": pred[:, 0].mean(),
+        metrics = {"loss": loss, "pose_loss": pose_loss,
+                   **{f"term_{name}": v for name, v in values.items()},
+                   "grad_norm": grad_norm, "pred_t": pred[:, 0].mean(),
                    "pred_R": pred[:, 1].mean(),
                    "finite": (jnp.isfinite(loss) & jnp.isfinite(grad_norm)).astype(jnp.float32)}
         return new_state, metrics

@@ -1,0 +1,111 @@
+"""Auxiliary loss terms: the dual-softmax matching loss by hand, its gradient, the registry, and
+the train step with a term on the tiny model."""
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+import optax
+import pytest
+from fsnet_testing import random_fundamentals, tiny_config
+
+from fsnet_jax.errors import InputError
+from fsnet_jax.models.fsnet import FSNet
+from fsnet_jax.training.loss_terms import (
+    dual_softmax_log_probabilities,
+    dual_softmax_matching,
+    needs_matches,
+    resolve_loss_terms,
+)
+from fsnet_jax.training.steps import make_train_step
+from fsnet_jax.training.train_state import create_train_state
+
+
+def two_cell_maps():
+    # B = 1, a 1 x 2 map, C = 2: one-hot features, so S = I / (C * 0.1) = 5 I.
+    f = jnp.asarray([[[[1.0, 0.0], [0.0, 1.0]]]], jnp.float32)
+    return f, f
+
+
+def test_dual_softmax_by_hand():
+    fa, fb = two_cell_maps()
+    lp = dual_softmax_log_probabilities(fa, fb, 0.1)
+    on, off = np.log(np.e**5 / (np.e**5 + 1)), np.log(1 / (np.e**5 + 1))
+    np.testing.assert_allclose(lp[0], [[2 * on, 2 * off], [2 * off, 2 * on]], rtol=1e-6)
+    # A's cell 0 matches B's cell 0; B's cell 1 matches A's cell 0; the rest have no match.
+    batch = {"match_ab": jnp.asarray([[0, -1]]), "match_ba": jnp.asarray([[-1, 0]])}
+    value = dual_softmax_matching({"feat_a": fa, "feat_b": fb}, batch)
+    np.testing.assert_allclose(value, -(2 * on + 2 * off) / 2, rtol=1e-6)
+    none = {"match_ab": jnp.asarray([[-1, -1]]), "match_ba": jnp.asarray([[-1, -1]])}
+    assert float(dual_softmax_matching({"feat_a": fa, "feat_b": fb}, none)) == 0.0
+
+
+def test_dual_softmax_gradient_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    fa = rng.normal(size=(1, 2, 2, 3))
+    fb = rng.normal(size=(1, 2, 2, 3))
+    batch = {"match_ab": jnp.asarray([[1, 0, -1, 3]]), "match_ba": jnp.asarray([[2, -1, 0, 1]])}
+
+    def f(a):
+        return dual_softmax_matching({"feat_a": a, "feat_b": jnp.asarray(fb, jnp.float32)},
+                                     batch)
+
+    grad = np.asarray(jax.grad(f)(jnp.asarray(fa, jnp.float32)))
+    eps = 1e-2
+    numeric = np.zeros_like(fa)
+    for i in np.ndindex(fa.shape):
+        up, down = fa.copy(), fa.copy()
+        up[i] += eps
+        down[i] -= eps
+        numeric[i] = (float(f(jnp.asarray(up, jnp.float32)))
+                      - float(f(jnp.asarray(down, jnp.float32)))) / (2 * eps)
+    # Central differences in float32: O(eps^2) truncation, ~1e-5 / eps rounding.
+    np.testing.assert_allclose(grad, numeric, atol=2e-3)
+
+
+def test_registry_weights_and_errors():
+    c = ml_collections.ConfigDict({"loss_terms": {"dual_softmax_matching": 0.5}})
+    (term,) = resolve_loss_terms(c)
+    assert (term.name, term.weight, term.needs_matches) == ("dual_softmax_matching", 0.5, True)
+    assert needs_matches((term,))
+    assert resolve_loss_terms(ml_collections.ConfigDict({"loss_terms": {
+        "dual_softmax_matching": 0.0}})) == ()
+    assert resolve_loss_terms(ml_collections.ConfigDict()) == ()
+    with pytest.raises(InputError, match="config.loss_terms.nope: unknown loss term"):
+        resolve_loss_terms({"loss_terms": {"nope": 1.0}})
+    with pytest.raises(InputError, match="finite weight >= 0"):
+        resolve_loss_terms({"loss_terms": {"dual_softmax_matching": -1.0}})
+    with pytest.raises(InputError, match="cannot import module"):
+        resolve_loss_terms({"loss_terms": {"mine": {"fn": "no_such_module:fn"}}})
+
+
+def test_train_step_adds_the_weighted_term():
+    config = tiny_config()
+    model = FSNet.from_config(config)
+    s = config.image_size
+    rng = np.random.default_rng(0)
+    side = s // 4
+    batch = {
+        "image_a": jnp.asarray(rng.normal(size=(2, s, s, 3)), jnp.float32),
+        "image_b": jnp.asarray(rng.normal(size=(2, s, s, 3)), jnp.float32),
+        "fundamental": jnp.asarray(random_fundamentals(2)),
+        "disp_a": jnp.zeros((2, 2)), "scale_a": jnp.ones((2, 2)),
+        "disp_b": jnp.zeros((2, 2)), "scale_b": jnp.ones((2, 2)),
+        "err_t": jnp.asarray([3.0, 40.0]), "err_R": jnp.asarray([2.0, 20.0]),
+        "re1": jnp.zeros(2),
+        "match_ab": jnp.asarray(rng.integers(-1, side * side, (2, side * side)), jnp.int32),
+        "match_ba": jnp.asarray(rng.integers(-1, side * side, (2, side * side)), jnp.int32),
+    }
+    tx = optax.adam
+    state = create_train_state(model, tx(1e-3), seed=0)
+
+    def pose_loss(pred, b):
+        return jnp.abs(pred[:, 0] - b["err_t"]) + jnp.abs(pred[:, 1] - b["err_R"])
+
+    terms = resolve_loss_terms({"loss_terms": {"dual_softmax_matching": 2.0}})
+    _, metrics = make_train_step(model, tx, pose_loss, terms)(state, batch, jnp.float32(1e-3))
+    expected = metrics["pose_loss"] + 2.0 * metrics["term_dual_softmax_matching"]
+    np.testing.assert_allclose(metrics["loss"], expected, rtol=1e-5)
+    # Random features over 256 cells: the matching loss is near log(256^2), far from 0.
+    assert float(metrics["term_dual_softmax_matching"]) > 1.0
+    assert float(metrics["finite"]) == 1.0
