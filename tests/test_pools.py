@@ -74,6 +74,32 @@ def test_ground_truth_model_can_be_added():
         generate_pool(sc.kpts0, sc.kpts1, kind="essential", num=5)
 
 
+@pytest.mark.parametrize("kind", ["fundamental", "essential"])
+def test_inlier_sampled_hypotheses(kind):
+    sc = make_scene(3, n=80, noise_px=0.5, outlier_ratio=0.6)
+    plain = generate_pool(sc.kpts0, sc.kpts1, kind=kind, num=200, seed=5, K0=sc.K0, K1=sc.K1,
+                          T_0to1=sc.T, add_ground_truth=True)
+    mixed = generate_pool(sc.kpts0, sc.kpts1, kind=kind, num=200, seed=5, K0=sc.K0, K1=sc.K1,
+                          T_0to1=sc.T, add_ground_truth=True, inlier_fraction=0.5)
+    assert mixed["num_inlier_sampled"] == 100
+    assert len(mixed["fundamentals"]) == 200 and mixed["gt_index"] == 199
+    assert "num_inlier_sampled" not in plain  # 0 leaves the pool exactly as before
+    # The uniform part is the plain pool's first draws, from the same stream.
+    np.testing.assert_array_equal(mixed["sample_indices"][:100], plain["sample_indices"][:100])
+    # The inlier part (rows 100..198; 199 is the ground truth) samples true inliers only. Each
+    # sample gives up to 3 (7-point) or 10 (5-point) roots, one of them near the truth: about
+    # a tenth are within 10 degrees, where the uniform part (60 % outliers) has almost none.
+    inl = mixed["sample_indices"][100:199]
+    assert sc.inlier[inl].all() and not sc.inlier[mixed["sample_indices"][:100]].all()
+    good = np.maximum(mixed["err_R"], mixed["err_t"]) < 10
+    assert good[100:199].mean() >= 0.05 and good[:100].mean() <= 0.02
+    with pytest.raises(InputError, match="inlier_fraction"):
+        generate_pool(sc.kpts0, sc.kpts1, num=5, inlier_fraction=0.5)
+    with pytest.raises(InputError, match="inlier_fraction"):
+        generate_pool(sc.kpts0, sc.kpts1, kind=kind, num=5, K0=sc.K0, K1=sc.K1, T_0to1=sc.T,
+                      inlier_fraction=1.5)
+
+
 def test_too_few_correspondences_and_bad_points_never_raise():
     sc = make_scene(3, n=30)
     few = generate_pool(sc.kpts0[:6], sc.kpts1[:6], num=10)
