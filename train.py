@@ -39,8 +39,8 @@ def main(argv: list[str]) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("fsnet_jax").setLevel(logging.INFO)
     from fsnet_jax.errors import InputError
+    from fsnet_jax.runtime.worker_pools import Terminated
     from fsnet_jax.training.trainer import TrainingDiverged, train
-    from fsnet_jax.worker_pools import Terminated
 
     try:
         summary = train(FLAGS.config, FLAGS.workdir)

@@ -40,7 +40,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import score_speed  # noqa: E402  (the workers and the fixture set-up)
 
-from fsnet_jax.models import epipolar_cpu_kernel  # noqa: E402
 from fsnet_jax.models.fsnet import FSNet  # noqa: E402
 from fsnet_jax.models.layers import (  # noqa: E402
     Conv2d,
@@ -52,8 +51,9 @@ from fsnet_jax.models.layers import (  # noqa: E402
     winograd_filters,
 )
 from fsnet_jax.models.transformer import EncoderLayer  # noqa: E402
+from fsnet_jax.runtime import score_maps  # noqa: E402
+from fsnet_jax.runtime.xla_options import scoring_cpu_options  # noqa: E402
 from fsnet_jax.scoring import WINOGRAD_ENV, cpu_winograd  # noqa: E402
-from fsnet_jax.xla_options import scoring_cpu_options  # noqa: E402
 
 
 def scorer_jit(fn):
@@ -191,7 +191,7 @@ def main() -> int:
     maps_macs = 2 * q_len * p_len * ch
     q = rng.normal(size=(q_len, heads, ch // heads)).astype(np.float32)
     keys = rng.normal(size=(p_len, heads, ch // heads)).astype(np.float32)
-    t = best_time({"host_kernel": lambda: epipolar_cpu_kernel.score_maps_cpu(q, keys)}, r)
+    t = best_time({"host_kernel": lambda: score_maps.score_maps_cpu(q, keys)}, r)
     rows.append({"layer": "score maps (both directions)", "kind": "score_maps",
                  "shape": f"Q {q_len}, P {p_len}, C {ch}", "macs": maps_macs,
                  "ms": {"host_kernel": round(2e3 * t["host_kernel"], 3)}})

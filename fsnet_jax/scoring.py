@@ -19,14 +19,15 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from fsnet_jax.cpu_memory import keep_freed_memory_mapped, run_cpu_computations_inline
 from fsnet_jax.deprecations import renamed_keywords
 from fsnet_jax.errors import InputError
-from fsnet_jax.models import epipolar_cpu_kernel
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures, with_winograd_filters
 from fsnet_jax.preprocessing import preprocess
+from fsnet_jax.runtime import epipolar_kernel as host_attention
+from fsnet_jax.runtime.cpu_memory import keep_freed_memory_mapped, run_cpu_computations_inline
+from fsnet_jax.runtime.score_maps import score_maps_cpu
+from fsnet_jax.runtime.xla_options import check_choice, scoring_cpu_options, uses_xla_own_kernels
 from fsnet_jax.selection import best_index, predicted_max_error
-from fsnet_jax.xla_options import check_choice, scoring_cpu_options, uses_xla_own_kernels
 
 
 class BestHypothesis(NamedTuple):
@@ -146,7 +147,7 @@ class FSNetScorer:
         Larger chunks use more memory (on CPU a few MB per hypothesis with the host kernel, about
         0.2 GB per hypothesis on the pure-JAX path, which materialises the gathered values).
       score_maps: epipolar logits from per-pair score maps (fast) or gathered keys (less memory).
-      epipolar_kernel: 'auto' (the fused host kernel of `fsnet_jax.models.epipolar_cpu_kernel`
+      epipolar_kernel: 'auto' (the fused host kernel of `fsnet_jax.runtime.epipolar_kernel`
         when JAX runs on the CPU, otherwise the pure-JAX path), 'host' or 'xla'. Both give the
         same numbers; XLA's CPU gathers are too slow for the per-hypothesis sampling.
 
@@ -167,7 +168,7 @@ class FSNetScorer:
         run_cpu_computations_inline()
         self.config = config
         if jax.default_backend() == "cpu":
-            # Without it every call page-faults its buffers in afresh (see fsnet_jax.cpu_memory).
+            # Without it every call page-faults its buffers in afresh (runtime.cpu_memory).
             keep_freed_memory_mapped()
         # Read (and checked) on every backend; only the CPU programs use it.
         winograd = cpu_winograd(scoring_cpu_options(), str(config.dtype),
@@ -178,13 +179,13 @@ class FSNetScorer:
         self.chunk_size = int(chunk_size)
         if epipolar_kernel == "auto":
             epipolar_kernel = ("host" if jax.default_backend() == "cpu" and score_maps
-                               and epipolar_cpu_kernel.available() else "xla")
+                               and host_attention.available() else "xla")
         if epipolar_kernel == "host" and not score_maps:
             raise InputError("epipolar_kernel='host' needs score_maps=True")
         self.epipolar_kernel = epipolar_kernel
         self._encode, self._score, self._samples, self._head = _compiled_functions(self.model)
         if epipolar_kernel == "host":
-            # The host path makes the score maps itself (`epipolar_cpu_kernel.score_maps_cpu`),
+            # The host path makes the score maps itself (`runtime.score_maps.score_maps_cpu`),
             # so XLA's encode leaves them out.
             self._encode = _compiled_functions(
                 FSNet.from_config(config, score_maps=False, winograd=winograd))[0]
@@ -225,7 +226,7 @@ class FSNetScorer:
                             jnp.asarray(image1, jnp.float32))
         if self.epipolar_kernel == "host":
             pair = pair._replace(**{name: ctx._replace(
-                scores=epipolar_cpu_kernel.score_maps_cpu(np.asarray(ctx.q), np.asarray(ctx.keys)))
+                scores=score_maps_cpu(np.asarray(ctx.q), np.asarray(ctx.keys)))
                 for name, ctx in (("ctx_ab", pair.ctx_ab), ("ctx_ba", pair.ctx_ba))})
         return pair
 
@@ -301,9 +302,9 @@ class FSNetScorer:
                 pair, *(np.concatenate([np.asarray(x[k]) for x in samples]) for k in (0, 1)))
             if executor is None:
                 done = concurrent.futures.Future()
-                done.set_result(epipolar_cpu_kernel.epipolar_attend_cpu(*inputs))
+                done.set_result(host_attention.epipolar_attend_cpu(*inputs))
                 return samples, done
-            return samples, epipolar_cpu_kernel.epipolar_attend_cpu_in(executor, *inputs)
+            return samples, host_attention.epipolar_attend_cpu_in(executor, *inputs)
 
         with (concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsnet-host-kernel")
               if several_calls else contextlib.nullcontext()) as executor:
@@ -323,7 +324,7 @@ class FSNetScorer:
 
     def _host_kernel_inputs(self, pair: PairFeatures, in_b: np.ndarray, in_a: np.ndarray
                             ) -> tuple:
-        """The host kernel's arguments (`epipolar_cpu_kernel.epipolar_attend_cpu`) for both
+        """The host kernel's arguments (`epipolar_kernel.epipolar_attend_cpu`) for both
         directions of N hypotheses (positions [N, Q, D, 2] in B's and in A's map): host arrays,
         and each chunk's slice of the messages is copied into JAX once, by its head's call
         (slicing JAX arrays would copy it twice)."""

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS, with_xla_flags
+from fsnet_jax.runtime.xla_options import CPU_FAST_COMPILE_OPTIONS, with_xla_flags
 
 #: Workers for `-n auto` (pyproject's addopts): XLA compilation and tracing run on one core,
 #: so two workers use a 2-core machine fully; more than 4 mostly costs memory (each worker

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from fsnet_jax import scoring
-from fsnet_jax.models import epipolar_cpu_kernel
 from fsnet_jax.models.epipolar_attention import EpipolarContext
 from fsnet_jax.models.fsnet import PairFeatures
+from fsnet_jax.runtime import epipolar_kernel
 
 
 def _context(rng: np.random.Generator, q: int, c: int, p: int = 0, h: int = 0) -> EpipolarContext:
@@ -30,7 +30,7 @@ def _context(rng: np.random.Generator, q: int, c: int, p: int = 0, h: int = 0) -
                            scores, rng.normal(size=(q, 2 * c)).astype(np.float32))
 
 
-@pytest.mark.skipif(not epipolar_cpu_kernel.available(), reason="numba is not installed")
+@pytest.mark.skipif(not epipolar_kernel.available(), reason="numba is not installed")
 def test_host_kernel_calls_over_several_chunks_change_no_bit(monkeypatch):
     map_hw, q, c, h, d = (6, 6), 5, 8, 2, 4
     rng = np.random.default_rng(1)

@@ -1,4 +1,4 @@
-"""`fsnet_jax.cpu_memory`: the malloc and dispatch settings of the CPU scorer, their opt-out."""
+"""`fsnet_jax.runtime.cpu_memory`: the malloc and dispatch settings of the CPU scorer, opt-out."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from fsnet_testing import random_variables, tiny_config
 
-from fsnet_jax import cpu_memory
 from fsnet_jax.checkpoint.io import save_checkpoint
+from fsnet_jax.runtime import cpu_memory
 
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc mallopt")
 
@@ -29,7 +29,7 @@ def test_applies_once_and_large_allocations_still_work():
 
 @linux_only
 def test_opt_out_by_environment():
-    code = ("import fsnet_jax.cpu_memory as m, sys; "
+    code = ("import fsnet_jax.runtime.cpu_memory as m, sys; "
             "sys.exit(0 if m.keep_freed_memory_mapped() is False else 1)")
     env = {"FSNET_JAX_KEEP_FREED_MEMORY": "0", "PATH": ""}
     assert subprocess.run([sys.executable, "-c", code], env=env).returncode == 0
@@ -43,7 +43,7 @@ def test_opt_out_by_environment():
 # temporary is back on malloc's free lists).
 _LARGE_TEMPORARY = """
 import resource, statistics, sys
-from fsnet_jax import cpu_memory
+from fsnet_jax.runtime import cpu_memory
 inline = cpu_memory.run_cpu_computations_inline() if sys.argv[1] == "inline" else False
 import jax, jax.numpy as jnp
 f = jax.jit(lambda a, b: (a @ b) @ a)
@@ -85,7 +85,7 @@ def test_inline_cpu_computations_only_before_jax_starts_and_not_when_opted_out()
     if jax.config.values["jax_cpu_enable_async_dispatch"]:
         assert cpu_memory.run_cpu_computations_inline() is False
         assert jax.config.values["jax_cpu_enable_async_dispatch"]  # left as it was
-    code = ("import fsnet_jax.cpu_memory as m, jax, sys; "
+    code = ("import fsnet_jax.runtime.cpu_memory as m, jax, sys; "
             "ok = m.run_cpu_computations_inline() is False "
             "and jax.config.values['jax_cpu_enable_async_dispatch']; sys.exit(0 if ok else 1)")
     env = {"FSNET_JAX_KEEP_FREED_MEMORY": "0", "PATH": ""}

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from fsnet_jax.hypotheses import pool_index_entry, save_pool, write_pool_index
-from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS, with_xla_flags
+from fsnet_jax.runtime.xla_options import CPU_FAST_COMPILE_OPTIONS, with_xla_flags
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = REPO / "tests"

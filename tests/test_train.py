@@ -453,9 +453,9 @@ def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools)
     from jax.sharding import Mesh
 
     from fsnet_jax.models.fsnet import FSNet
+    from fsnet_jax.runtime.xla_options import CPU_FAST_COMPILE_OPTIONS
     from fsnet_jax.training.losses import resolve_loss
     from fsnet_jax.training.state_setup import _step_compiler_options, _steps_key
-    from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS
 
     mesh = Mesh(np.array(jax.devices()), ("data",))
 

@@ -18,8 +18,8 @@ from fsnet_jax.models.layers import (
     winograd_filters,
 )
 from fsnet_jax.preprocessing import preprocess
+from fsnet_jax.runtime.xla_options import CPU_WITHOUT_YNNPACK, YNNPACK_OPTION
 from fsnet_jax.scoring import FSNetScorer, cpu_winograd
-from fsnet_jax.xla_options import CPU_WITHOUT_YNNPACK, YNNPACK_OPTION
 
 
 def direct_conv_float64(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:

@@ -100,7 +100,7 @@ def test_a_worker_exits_when_its_parent_is_killed(tmp_path):
     """SIGKILL runs no cleanup in the parent: the workers' watchdog must end them."""
     script = textwrap.dedent("""
         import os, sys, time
-        from fsnet_jax.worker_pools import spawn_pool
+        from fsnet_jax.runtime.worker_pools import spawn_pool
         with spawn_pool(2) as pool:
             futures = [pool.submit(time.sleep, 120) for _ in range(2)]
             while len(pool._processes) < 2:

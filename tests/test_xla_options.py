@@ -13,7 +13,7 @@ from fsnet_testing import random_variables, tiny_config
 
 from fsnet_jax import scoring
 from fsnet_jax.models.fsnet import FSNet
-from fsnet_jax.xla_options import (
+from fsnet_jax.runtime.xla_options import (
     CPU_FAST_COMPILE_OPTIONS,
     CPU_WITHOUT_YNNPACK,
     YNNPACK_OPTION,

@@ -22,8 +22,8 @@ import numpy as np
 from fsnet_jax.checkpoint.official import infer_config, state_dict_to_variables
 from fsnet_jax.checkpoint.torch_pickle import load_torch_state_dict
 from fsnet_jax.config import config_from_dict, config_to_dict
-from fsnet_jax.cpu_memory import run_cpu_computations_inline
 from fsnet_jax.errors import CheckpointError
+from fsnet_jax.runtime.cpu_memory import run_cpu_computations_inline
 
 
 def variable_shapes(config: ml_collections.ConfigDict) -> Any:

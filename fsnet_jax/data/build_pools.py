@@ -32,7 +32,7 @@ from fsnet_jax.data.pair import PairRecord, load_depth, load_image
 from fsnet_jax.errors import InputError
 from fsnet_jax.hypotheses import FORMAT_VERSION, pool_index_entry, read_pool_arrays
 from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
-from fsnet_jax.worker_pools import PARENT_POLL_S, check_signals, spawn_pool
+from fsnet_jax.runtime.worker_pools import PARENT_POLL_S, check_signals, spawn_pool
 
 log = logging.getLogger(__name__)
 

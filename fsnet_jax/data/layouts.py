@@ -29,7 +29,7 @@ import numpy as np
 from fsnet_jax.atomic_io import atomic_path, write_image, write_json, write_npz
 from fsnet_jax.data.synthetic import SceneResult, SynthConfig, generate_scene
 from fsnet_jax.errors import InputError
-from fsnet_jax.worker_pools import as_completed, spawn_pool
+from fsnet_jax.runtime.worker_pools import as_completed, spawn_pool
 
 LAYOUTS = ("scannet", "megadepth", "pairs")
 MEGADEPTH_DEPTH_ROOT = "phoenix/S6/zl548/MegaDepth_v1"

@@ -223,7 +223,7 @@ class FSNet(nn.Module):
                           pair_axis: int | None = None) -> tuple[jnp.ndarray, jnp.ndarray]:
         """Attention messages ([N, Q, C] each, for A's and B's queries) in pure JAX.
 
-        `fsnet_jax.models.epipolar_cpu_kernel` computes the same on a CPU host, much faster.
+        `fsnet_jax.runtime.epipolar_kernel` computes the same on a CPU host, much faster.
         """
         def one(p: PairFeatures, i_ab, w_ab, i_ba, w_ba):
             return attend(p.ctx_ab, i_ab, w_ab), attend(p.ctx_ba, i_ba, w_ba)

@@ -37,9 +37,9 @@ import numpy as np
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.hypotheses import read_pool_arrays
+from fsnet_jax.runtime.worker_pools import initialize_worker
 from fsnet_jax.training.bin_sampler import draw_hypotheses, example_rng
 from fsnet_jax.training.perturbed_hypotheses import POOL_KEYS, replace_with_perturbed
-from fsnet_jax.worker_pools import initialize_worker
 
 # Fallback pairs tried for an unreadable one before the example is given up (then the batch fails).
 _MAX_FALLBACKS = 16

@@ -21,6 +21,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from fsnet_jax.checkpoint.io import load_checkpoint
 from fsnet_jax.errors import InputError
 from fsnet_jax.models.fsnet import FSNet
+from fsnet_jax.runtime.xla_options import CPU_FAST_COMPILE_OPTIONS
 from fsnet_jax.training.checkpointing import Checkpointer
 from fsnet_jax.training.distributed import wait_for_every_process
 from fsnet_jax.training.losses import BUILTIN_PARAMS
@@ -30,7 +31,6 @@ from fsnet_jax.training.train_state import (
     initial_variables,
     make_optimizer,
 )
-from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS
 
 
 def load_init_variables(path: str, model_config: ml_collections.ConfigDict) -> dict[str, Any]:

@@ -14,7 +14,7 @@ import numpy as np
 import optax
 
 from fsnet_jax.models.fsnet import FSNet, Geometry
-from fsnet_jax.xla_options import CPU_FAST_COMPILE_OPTIONS
+from fsnet_jax.runtime.xla_options import CPU_FAST_COMPILE_OPTIONS
 
 
 @flax.struct.dataclass

@@ -1,4 +1,4 @@
-"""A fused CPU kernel for the per-hypothesis part of epipolar attention.
+"""A fused CPU kernel for the per-hypothesis part of epipolar attention (numba).
 
 XLA's CPU backend lowers gathers to scalar loops (about 1 ns per gathered float here), and the
 value gather alone is Q x 4D x C = 23.6M floats per hypothesis and direction at the official size.
@@ -16,179 +16,10 @@ import concurrent.futures
 
 import numpy as np
 
-try:
-    import numba
-    from llvmlite import ir
-    from numba.core import cgutils
-    from numba.extending import intrinsic
-except ImportError:  # pragma: no cover - numba is a dependency; keep the module importable
-    numba = None
+from fsnet_jax.runtime.simd import numba
 
-
-# Vector primitives for the kernel's hot loops, as numba intrinsics that emit LLVM vector IR:
-# LLVM leaves loops of 8 or 16 float32 iterations scalar (too short for its vectoriser), and numba
-# has no SIMD types. Each lane computes what the scalar loop computed, one multiply-add per step as
-# its contracted FMAs, so the results are the same bits (tests/test_epipolar_cpu_kernel.py pins
-# the 8-head path to the general one). Written for the official 8 heads x 16 channels.
-if numba is not None:  # pragma: no cover - compiled into the kernel
-    _V8 = ir.VectorType(ir.FloatType(), 8)
-    _I64 = ir.IntType(64)
-
-    def _float32_array(ty, ndim: int) -> bool:
-        return (isinstance(ty, numba.types.Array) and ty.ndim == ndim and ty.layout == "C"
-                and ty.dtype == numba.types.float32)
-
-    def _fma8(builder, a, b, c):
-        # llvm.fmuladd, as numba's contracted `acc += a * b` is: fused where the CPU has FMA.
-        fn = builder.module.declare_intrinsic("llvm.fmuladd.v8f32",
-                                              fnty=ir.FunctionType(_V8, [_V8] * 3))
-        return builder.call(fn, [a, b, c])
-
-    def _splat8(builder, x):
-        undef = ir.Constant(_V8, ir.Undefined)
-        lane0 = builder.insert_element(undef, x, ir.Constant(ir.IntType(32), 0))
-        return builder.shuffle_vector(lane0, undef,
-                                      ir.Constant(ir.VectorType(ir.IntType(32), 8), [0] * 8))
-
-    def _element_pointer(context, builder, aryty, ary, row, col):
-        # float* to ary[row, col] of a C-contiguous 2-D float32 array (int64 row and column).
-        arr = context.make_array(aryty)(context, builder, ary)
-        row_bytes = builder.mul(row, builder.extract_value(arr.strides, 0))
-        start = builder.gep(builder.bitcast(arr.data, ir.IntType(8).as_pointer()), [row_bytes])
-        return builder.gep(builder.bitcast(start, ir.FloatType().as_pointer()), [col])
-
-    def _as_vector(builder, pointer):
-        return builder.bitcast(pointer, _V8.as_pointer())
-
-    def _arg(context, builder, signature, args, k, ty):
-        # Argument k of an intrinsic's call, cast to the numba type ty.
-        return context.cast(builder, args[k], signature.args[k], ty)
-
-    def _data(context, builder, signature, args, k):
-        # float* to the first element of array argument k.
-        return context.make_array(signature.args[k])(context, builder, args[k]).data
-
-    @intrinsic
-    def _count_trailing_zeros(typingctx, x):
-        # x: uint64, nonzero -> the index of its lowest set bit (LLVM's cttz: one instruction).
-        sig = numba.types.int64(numba.types.uint64)
-
-        def codegen(context, builder, signature, args):
-            fn = builder.module.declare_intrinsic("llvm.cttz", [_I64, ir.IntType(1)])
-            return builder.call(fn, [args[0], ir.Constant(ir.IntType(1), 1)])
-
-        return sig, codegen
-
-    @intrinsic
-    def _tap_logits_8(typingctx, slab, r0, r1, r2, r3, w0, w1, w2, w3, out, offset):
-        # out[offset:offset + 8] = (((0 + w0 slab[r0]) + w1 slab[r1]) + w2 slab[r2]) + w3 slab[r3]
-        # over a row of 8 heads: 4 vector FMAs. slab [P, 8], out 1-D, both float32.
-        if not (_float32_array(slab, 2) and _float32_array(out, 1)):
-            return None
-        sig = numba.types.void(slab, r0, r1, r2, r3, w0, w1, w2, w3, out, offset)
-
-        def codegen(context, builder, signature, args):
-            def arg(k, ty):
-                return _arg(context, builder, signature, args, k, ty)
-
-            acc = ir.Constant(_V8, [0.0] * 8)
-            for k in range(4):
-                row = _element_pointer(context, builder, signature.args[0], args[0],
-                                       arg(1 + k, numba.types.int64), ir.Constant(_I64, 0))
-                acc = _fma8(builder, _splat8(builder, arg(5 + k, numba.types.float32)),
-                            builder.load(_as_vector(builder, row), align=4), acc)
-            target = builder.gep(_data(context, builder, signature, args, 9),
-                                 [arg(10, numba.types.int64)])
-            builder.store(acc, _as_vector(builder, target), align=4)
-            return context.get_dummy_value()
-
-        return sig, codegen
-
-    @intrinsic
-    def _add_scaled_16(typingctx, acc, offset, c, values, row):
-        # acc[offset:offset + 16] += c * values[row, offset:offset + 16]: 2 vector FMAs.
-        # acc 1-D, values [P, C], both float32.
-        if not (_float32_array(acc, 1) and _float32_array(values, 2)):
-            return None
-        sig = numba.types.void(acc, offset, c, values, row)
-
-        def codegen(context, builder, signature, args):
-            def arg(k, ty):
-                return _arg(context, builder, signature, args, k, ty)
-
-            off = arg(1, numba.types.int64)
-            scale = _splat8(builder, arg(2, numba.types.float32))
-            src = _element_pointer(context, builder, signature.args[3], args[3],
-                                   arg(4, numba.types.int64), off)
-            dest = builder.gep(_data(context, builder, signature, args, 0), [off])
-            for half in (0, 8):
-                step = [ir.Constant(_I64, half)]
-                vals = builder.load(_as_vector(builder, builder.gep(src, step)), align=4)
-                target = _as_vector(builder, builder.gep(dest, step))
-                builder.store(_fma8(builder, scale, vals, builder.load(target, align=4)),
-                              target, align=4)
-            return context.get_dummy_value()
-
-        return sig, codegen
-
-    def _score_rows_block(n_queries: int, n_positions: int):
-        """An intrinsic (qs_t, keys, out, start, groups): out[i, p] = sum over d = 0..15
-        (ascending, from 0: one FMA chain per output, the general kernel's order) of
-        qs_t[i, d] * keys[p, d], each a row of 8 heads, for the n_queries queries i and the
-        n_positions * groups positions p from start. qs_t [n_queries, 16, 8], keys [P, 16, 8],
-        out [n_queries, P, 8], float32 (C-contiguous slices of the kernel's arrays). Each
-        position's 16 key vectors are loaded once for all the queries, and n_queries *
-        n_positions accumulators are in flight, so the FMAs do not wait on one chain and no
-        query's 16 vectors need to stay in the 16 ymm registers."""
-
-        @intrinsic
-        def score_rows(typingctx, qs_t, keys, out, start, groups):
-            if not (_float32_array(qs_t, 3) and _float32_array(keys, 3)
-                    and _float32_array(out, 3)):
-                return None
-            sig = numba.types.void(qs_t, keys, out, start, groups)
-
-            def codegen(context, builder, signature, args):
-                q_rows, key_rows = (_as_vector(builder, _data(context, builder, signature, args,
-                                                              k)) for k in (0, 1))
-                out_arr = context.make_array(signature.args[2])(context, builder, args[2])
-                # Vectors (of 8 heads) per query in out: P positions.
-                npos = builder.extract_value(out_arr.shape, 1)
-                out_rows = _as_vector(builder, out_arr.data)
-                first, count = (_arg(context, builder, signature, args, k, numba.types.int64)
-                                for k in (3, 4))
-                with cgutils.for_range(builder, count) as loop:
-                    p = builder.add(first, builder.mul(loop.index, ir.Constant(_I64, n_positions)))
-                    accs = [[ir.Constant(_V8, [0.0] * 8) for _ in range(n_positions)]
-                            for _ in range(n_queries)]
-                    for d in range(16):
-                        qv = [builder.load(builder.gep(q_rows, [ir.Constant(_I64, 16 * i + d)]),
-                                           align=4) for i in range(n_queries)]
-                        for j in range(n_positions):
-                            row = builder.add(builder.mul(builder.add(p, ir.Constant(_I64, j)),
-                                                          ir.Constant(_I64, 16)),
-                                              ir.Constant(_I64, d))
-                            key = builder.load(builder.gep(key_rows, [row]), align=4)
-                            for i in range(n_queries):
-                                accs[i][j] = _fma8(builder, qv[i], key, accs[i][j])
-                    for i in range(n_queries):
-                        base = builder.mul(ir.Constant(_I64, i), npos)
-                        for j in range(n_positions):
-                            at = builder.add(base, builder.add(p, ir.Constant(_I64, j)))
-                            builder.store(accs[i][j], builder.gep(out_rows, [at]), align=4)
-                return context.get_dummy_value()
-
-            return sig, codegen
-
-        return score_rows
-
-    # 4 queries x 2 positions: the score maps 1.37-1.44x faster than one query at a time
-    # (paired medians, 15 rounds; 2 x 4: 1.30-1.34x, 3 x 4: 1.27x, 2 x 6: 1.13x, 8 x 1: 1.17x,
-    # 8 x 2 and 1 x 8 slower: BENCHMARKS.md, "CPU scoring speed against 3483a9b").
-    _MAP_BLOCK_QUERIES, _MAP_BLOCK_POSITIONS = 4, 2
-    _score_rows_4x2 = _score_rows_block(_MAP_BLOCK_QUERIES, _MAP_BLOCK_POSITIONS)
-    # The rest of a tile: one query, one position at a time.
-    _score_rows_1x1 = _score_rows_block(1, 1)
+if numba is not None:
+    from fsnet_jax.runtime.simd import _add_scaled_16, _count_trailing_zeros, _tap_logits_8
 
 
 # float32 exp(y) for y <= 0 as Cephes' expf (range reduction by ln 2 in two parts, a degree-5
@@ -419,59 +250,6 @@ def _kernel(s0, v0, p0, s1, v1, p1, out0, out1, map_h, map_w):  # pragma: no cov
                               map_h, map_w)
 
 
-def _score_maps_kernel(qs, keys_t, out):  # pragma: no cover
-    # qs [Q, H, Dh] scaled queries, keys_t [H, Dh, P] -> out [Q, P, H] = sum_d qs[q, h, d] *
-    # keys_t[h, d, p], d ascending. Per query, the H rows over P are accumulated in a scratch
-    # [H, P] (long loops over P vectorise) and transposed into the [P, H] slab the attention
-    # kernel reads: XLA's einsum to this layout spent most of its time in a transpose.
-    nq, nh, hd = qs.shape
-    npos = keys_t.shape[2]
-    for q in numba.prange(nq):
-        buf = np.empty((nh, npos), np.float32)
-        for h in range(nh):
-            row = buf[h]
-            for p in range(npos):
-                row[p] = 0.0
-            for d in range(hd):
-                c = qs[q, h, d]
-                kd = keys_t[h, d]
-                for p in range(npos):
-                    row[p] += c * kd[p]
-        slab = out[q]
-        for p in range(npos):
-            for h in range(nh):
-                slab[p, h] = buf[h, p]
-
-
-# Query blocks of the official 8 x 16 score maps: a block's queries reuse each tile of keys
-# (128 KB, _MAP_TILE positions) from the L2 cache instead of streaming all 2 MB per query.
-_MAP_QUERIES = 8
-_MAP_TILE = 256
-
-
-def _score_maps_8x16_kernel(qs_t, keys_p, out):  # pragma: no cover
-    # qs_t [Q, 16, 8] scaled queries (head dims x heads), keys_p [P, 16, 8] -> out [Q, P, 8]:
-    # the same sums as _score_maps_kernel (d ascending from 0, one FMA each), written straight
-    # into the [P, H] slabs with the heads as vector lanes: no transpose.
-    nq, npos = qs_t.shape[0], keys_p.shape[0]
-    for block in numba.prange((nq + _MAP_QUERIES - 1) // _MAP_QUERIES):
-        q0 = block * _MAP_QUERIES
-        for p0 in range(0, npos, _MAP_TILE):
-            p1 = min(p0 + _MAP_TILE, npos)
-            q1 = min(q0 + _MAP_QUERIES, nq)
-            groups = (p1 - p0) // _MAP_BLOCK_POSITIONS
-            whole = p0 + groups * _MAP_BLOCK_POSITIONS
-            blocks_end = q0 + (q1 - q0) // _MAP_BLOCK_QUERIES * _MAP_BLOCK_QUERIES
-            for q in range(q0, blocks_end, _MAP_BLOCK_QUERIES):
-                _score_rows_4x2(qs_t[q:q + _MAP_BLOCK_QUERIES], keys_p,
-                                out[q:q + _MAP_BLOCK_QUERIES], p0, groups)
-            # The positions after the last whole group, and the queries after the last whole block,
-            # one query at a time.
-            for q in range(q0, q1):
-                first = whole if q < blocks_end else p0
-                _score_rows_1x1(qs_t[q:q + 1], keys_p, out[q:q + 1], first, p1 - first)
-
-
 # Only contraction into FMAs: no reassociation, so sums keep their order.
 _FLAGS = dict(fastmath={"contract"}, error_model="numpy", cache=True, nogil=True)
 # numba compiles lazily, on the first call.
@@ -483,39 +261,6 @@ _attend_general = numba.njit(**_FLAGS)(_attend_any) if numba is not None else No
 _attend_query = numba.njit(**_FLAGS)(_attend_dispatch) if numba is not None else None
 # The parallel entry points, compiled on their first call too.
 _compiled = numba.njit(parallel=True, **_FLAGS)(_kernel) if numba is not None else None
-_compiled_maps = (numba.njit(parallel=True, **_FLAGS)(_score_maps_kernel)
-                  if numba is not None else None)
-_compiled_maps_8x16 = (numba.njit(parallel=True, **_FLAGS)(_score_maps_8x16_kernel)
-                       if numba is not None else None)
-
-
-def score_maps_cpu(q: np.ndarray, keys: np.ndarray) -> np.ndarray:
-    """Per-pair score maps S[query, position, head] = q_h . k_h(position) / sqrt(head_dim).
-
-    What `epipolar_attention.make_context` computes with an einsum, on the host: XLA's CPU
-    einsum to this layout spends most of its time in a transpose (the pair's encode is 1.21x
-    faster this way, BENCHMARKS.md); the same numbers up to float32 summation order. The
-    official 8 heads x 16 channels have their own kernel (2.3x, the same bits).
-
-    Args:
-      q: [Q, H, Dh] float32 projected queries.
-      keys: [P, H, Dh] float32 projected keys of the sampled map.
-    Returns:
-      [Q, P, H] float32.
-    """
-    q, keys = np.asarray(q, np.float32), np.asarray(keys, np.float32)
-    if q.ndim != 3 or keys.ndim != 3 or q.shape[1:] != keys.shape[1:]:
-        raise ValueError(f"bad score-map inputs: q {q.shape}, keys {keys.shape}")
-    # The same scaling as make_context: a float32 product before the sum.
-    scale = np.float32(1.0) / np.sqrt(np.float32(q.shape[-1]))
-    out = np.empty((q.shape[0], keys.shape[0], q.shape[1]), np.float32)
-    if q.shape[1:] == (8, 16):
-        _compiled_maps_8x16(np.ascontiguousarray((q * scale).transpose(0, 2, 1)),
-                            np.ascontiguousarray(keys.transpose(0, 2, 1)), out)
-    else:
-        _compiled_maps(np.ascontiguousarray(q * scale),
-                       np.ascontiguousarray(keys.transpose(1, 2, 0)), out)
-    return out
 
 
 def available() -> bool:

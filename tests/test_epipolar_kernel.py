@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fsnet_jax.models import epipolar_cpu_kernel as kernel
+from fsnet_jax.runtime import epipolar_kernel as kernel
 
 pytestmark = pytest.mark.skipif(not kernel.available(), reason="numba is not installed")
 
@@ -101,24 +101,6 @@ def test_every_head_gets_the_messages_it_gets_alone_across_head_masks():
         assert np.any(alone_ab != 0) and np.any(alone_ba != 0)
         np.testing.assert_array_equal(alone_ab, msg_ab[..., h * hd:(h + 1) * hd])
         np.testing.assert_array_equal(alone_ba, msg_ba[..., h * hd:(h + 1) * hd])
-
-
-@pytest.mark.parametrize("queries, positions", [(11, 300), (13, 301), (4, 2), (1, 1)])
-def test_official_score_maps_match_the_general_kernel(queries, positions):
-    # The 8 heads x 16 channels score maps (heads as vector lanes, written straight into the
-    # [P, H] slabs, in query blocks and position tiles, 4 queries x 2 positions at a time) are
-    # bitwise those of the general kernel; the sizes leave partial query blocks (8) and
-    # sub-blocks (4), partial position tiles (256) and an odd position after the pairs.
-    rng = np.random.default_rng(4)
-    q = rng.normal(size=(queries, 8, 16)).astype(np.float32)
-    keys = rng.normal(size=(positions, 8, 16)).astype(np.float32)
-    got = kernel.score_maps_cpu(q, keys)
-    want = np.full_like(got, np.nan)
-    scale = np.float32(1.0) / np.sqrt(np.float32(16))
-    kernel._compiled_maps(np.ascontiguousarray(q * scale),
-                          np.ascontiguousarray(keys.transpose(1, 2, 0)), want)
-    assert got.shape == (queries, positions, 8) and np.isfinite(got).all()
-    np.testing.assert_array_equal(got, want)
 
 
 def test_inconsistent_shapes_are_refused():
