@@ -18,7 +18,7 @@ from typing import Any
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "BestHypothesis": "fsnet_jax.scoring",
+    "BestHypothesis": "fsnet_jax.ranking",
     "FSNetScorer": "fsnet_jax.scoring",
     "load_checkpoint": "fsnet_jax.checkpoint.io",
     "save_checkpoint": "fsnet_jax.checkpoint.io",

@@ -12,7 +12,7 @@ import functools
 import os
 import warnings
 from collections.abc import Iterable
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -23,20 +23,11 @@ from fsnet_jax.deprecations import renamed_keywords
 from fsnet_jax.errors import InputError
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures, with_winograd_filters
 from fsnet_jax.preprocessing import preprocess
+from fsnet_jax.ranking import BestHypothesis, best_hypothesis
 from fsnet_jax.runtime import epipolar_kernel as host_attention
 from fsnet_jax.runtime.cpu_memory import keep_freed_memory_mapped, run_cpu_computations_inline
 from fsnet_jax.runtime.score_maps import score_maps_cpu
 from fsnet_jax.runtime.xla_options import check_choice, scoring_cpu_options, uses_xla_own_kernels
-from fsnet_jax.selection import best_index, predicted_max_error
-
-
-class BestHypothesis(NamedTuple):
-    """The hypothesis FSNet prefers: smallest predicted max(e_t, e_R)."""
-
-    index: int
-    error_t: float  # predicted translation error, degrees
-    error_R: float  # predicted rotation error, degrees
-    error: float  # max of the two, degrees
 
 
 def check_fundamentals(fundamentals: Any, name: str = "fundamentals") -> np.ndarray:
@@ -395,16 +386,5 @@ class FSNetScorer:
 
     @staticmethod
     def best(predictions: Any) -> BestHypothesis:
-        """The hypothesis with the smallest predicted max(e_t, e_R); NaN rows never win.
-
-        Args:
-          predictions: [N, 2] (translation, rotation) errors from one of the score methods.
-        """
-        p = np.asarray(predictions, np.float64)
-        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] == 0:
-            raise InputError(f"predictions: expected a non-empty [N, 2] array, got {p.shape}")
-        err = predicted_max_error(p)
-        if not np.isfinite(err).any():
-            raise InputError("predictions: every hypothesis scored NaN; nothing to select")
-        i = best_index(-err)
-        return BestHypothesis(i, float(p[i, 0]), float(p[i, 1]), float(err[i]))
+        """`ranking.best_hypothesis`: the smallest predicted max(e_t, e_R); NaN rows never win."""
+        return best_hypothesis(predictions)

@@ -4,7 +4,8 @@
 with it (Sampson distance below one threshold, the same for every method), refines it on them
 (least squares, then Levenberg-Marquardt on the Sampson error), decomposes it into (R, t) and, when
 the pool has ground truth, measures its pose errors. A scorer is any callable `scorer(pool) ->
-scores [H]`, higher is better; FSNet is wrapped as -max(e_t, e_R) by its caller.
+scores [H]`, higher is better, and the best is `ranking.best_index`'s; FSNet is wrapped as
+-max(e_t, e_R) (`ranking.max_error_cost`) by its caller.
 
 Fundamental pools are scored and refined as F on pixel coordinates; essential pools as E on
 normalised coordinates, with thresholds divided by the mean focal length (LoFTR convention).
@@ -35,6 +36,7 @@ from fsnet_jax.geometry.two_view import (
     sampson_signed,
     translation_error_deg,
 )
+from fsnet_jax.ranking import best_index
 
 Scorer = Callable[[dict[str, Any]], np.ndarray]
 # Errors reported for a pair whose pool is empty: the worst possible, so metrics count a failure.
@@ -87,25 +89,6 @@ class Selection:
             out["err_R"] = float(self.err_R)
             out["err_t"] = float(self.err_t)
         return out
-
-
-def best_index(scores: Any) -> int:
-    """The row with the highest score, NaN counting as worst: the one argmax rule of every
-    method (`select`, the evaluation's methods, validation, `FSNetScorer.best`).
-
-    Args:
-      scores: [H] scores, higher is better (H >= 1).
-    """
-    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
-    return int(np.argmax(np.where(np.isfinite(scores), scores, -np.inf)))
-
-
-def predicted_max_error(predictions: Any) -> np.ndarray:
-    """[N] max(e_t, e_R) of FSNet's [N, 2] (translation, rotation) predictions, degrees: the
-    error FSNet ranks hypotheses by (lower is better; NaN stays NaN). Its negation is FSNet's
-    score, so "the smallest predicted max(e_t, e_R) wins" is `best_index(-predicted_max_error)`.
-    """
-    return np.max(np.asarray(predictions, dtype=np.float64), axis=-1)
 
 
 def _has_intrinsics(pool: dict[str, Any]) -> bool:

@@ -20,7 +20,7 @@ from fsnet_jax.evaluation.runner import evaluate_pairs
 from fsnet_jax.evaluation.sources import PoolRef, from_pools_dir
 from fsnet_jax.hypotheses import generate_pool, pool_index_entry, save_pool, write_pool_index
 from fsnet_jax.metrics import mean_average_accuracy, split_masks
-from fsnet_jax.selection import best_index
+from fsnet_jax.ranking import best_index
 
 NUM = 40
 

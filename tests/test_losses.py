@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from fsnet_jax import ranking
 from fsnet_jax.training import losses
 
 
@@ -60,14 +61,6 @@ def test_make_loss_dispatch_and_errors():
         losses.make_loss({**cfg, "loss": "l2"})
 
 
-def test_selection_cost():
-    pred = np.array([[3.0, 1.0], [2.0, 2.5], [0.0, 9.0]])
-    np.testing.assert_array_equal(losses.selection_cost(pred, "soft_l1"), [3.0, 2.5, 9.0])
-    assert int(np.argmin(losses.selection_cost(pred, "ce"))) == 0  # highest logit
-    assert int(np.argmin(losses.selection_cost(pred, "re1"))) == 2
-    assert int(np.argmin(losses.selection_cost(jnp.asarray(pred), "l1"))) == 1
-
-
 # ----------------------------------------------------------------------------------------------
 # The registry: user losses by import path.
 
@@ -82,14 +75,14 @@ def test_user_loss_by_import_path_with_params_and_selection():
     batch = {"err_t": jnp.array([1.0]), "err_R": jnp.array([2.0]), "re1": jnp.array([0.0])}
     np.testing.assert_allclose(spec.fn(jnp.array([[4.0, 6.0]]), batch), [0.5 * (9 + 16)])
     assert spec.selection_name == "user_losses:first_hypothesis_cost"
-    np.testing.assert_array_equal(losses.selection_cost(np.ones((3, 2)), spec), [0, 1, 2])
+    np.testing.assert_array_equal(ranking.selection_cost(np.ones((3, 2)), spec), [0, 1, 2])
     # Default selection of a user loss: the smallest max of the two outputs.
     default = losses.resolve_loss({**_BASE, "loss": "user_losses:pose_l2"})
-    np.testing.assert_array_equal(losses.selection_cost(np.array([[1.0, 5.0], [3.0, 2.0]]),
+    np.testing.assert_array_equal(ranking.selection_cost(np.array([[1.0, 5.0], [3.0, 2.0]]),
                                                         default), [5.0, 3.0])
     # A built-in selection by name, for a user loss trained like CE.
     ce_sel = losses.resolve_loss({**_BASE, "loss": "user_losses:pose_l2", "loss_selection": "ce"})
-    np.testing.assert_array_equal(losses.selection_cost(np.array([[2.0, 0.0]]), ce_sel), [-2.0])
+    np.testing.assert_array_equal(ranking.selection_cost(np.array([[2.0, 0.0]]), ce_sel), [-2.0])
 
 
 @pytest.mark.parametrize("key,path,message", [

@@ -43,14 +43,8 @@ from fsnet_jax.estimation.evaluation import (
 from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
 from fsnet_jax.models.fsnet import Geometry
 from fsnet_jax.preprocessing import preprocess, read_image
-from fsnet_jax.selection import (
-    Selection,
-    best_index,
-    magsac_scorer,
-    ransac_scorer,
-    select,
-)
-from fsnet_jax.training.losses import selection_cost
+from fsnet_jax.ranking import best_index, selection_cost
+from fsnet_jax.selection import Selection, magsac_scorer, ransac_scorer, select
 
 # The paper's pool-based methods, then the estimator's rows (`fsnet_jax.estimation.evaluation`)
 # on the same correspondences.
@@ -78,7 +72,7 @@ class MethodConfig:
         correspondences (default: the paper's 0-100 split).
       candidate_k: MAGSAC++ candidates FSNet chooses from; None = 10 for F pools, 20 for E.
       loss: the loss the FSNet weights were trained with; it decides how FSNet's outputs rank
-        hypotheses (`training.losses.selection_cost`; for the paper's losses the smallest
+        hypotheses (`ranking.selection_cost`; for the paper's losses the smallest
         predicted max(e_t, e_R) wins).
       seed: base seed of the `random` reference.
     """

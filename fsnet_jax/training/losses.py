@@ -10,7 +10,8 @@ the step averages them. The output channels keep the model's meaning, (translati
 - `re1`: channel 0 regresses the hypothesis' mean Sampson error over the dense ground truth (RE1,
   pixels) with the paper's soft clamp at `re1_scale` pixels; channel 1 is not supervised.
 
-`selection_cost` says, per loss, which hypothesis the model prefers (smallest cost).
+`fsnet_jax.ranking.selection_cost` says, per loss, which hypothesis the model prefers (smallest
+cost; `ranking` holds the rule so that evaluation need not import training).
 
 The registry (`resolve_loss`) holds these four and any user loss named by import path,
 `--config.loss=my_pkg.my_losses:pose_l2`: a function `fn(pred [B, 2], batch, **params) -> [B]`
@@ -37,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fsnet_jax.errors import InputError
+from fsnet_jax.ranking import SELECTION_COSTS, max_error_cost
 
 LOSSES = ("soft_l1", "l1", "ce", "re1")
 # The top-level config keys each built-in loss reads (all in `defaults.base_config`).
@@ -119,23 +121,6 @@ class LossSpec:
     fn: Callable[[jnp.ndarray, Mapping[str, Any]], jnp.ndarray]
     selection: Callable[[Any], Any]
     selection_name: str
-
-
-def max_error_cost(pred: Any) -> Any:
-    """[N, 2] predicted (e_t, e_R) -> [N] max of the two (degrees): the default selection cost."""
-    return pred.max(axis=1)
-
-
-def _ce_cost(pred: Any) -> Any:
-    return -pred[:, 0]
-
-
-def _first_output_cost(pred: Any) -> Any:
-    return pred[:, 0]
-
-
-_BUILTIN_SELECTION = {"soft_l1": max_error_cost, "l1": max_error_cost, "ce": _ce_cost,
-                      "re1": _first_output_cost}
 
 
 def _builtin_loss(name: str, config: Mapping[str, Any]) -> Callable:
@@ -234,11 +219,11 @@ def resolve_loss(config: Mapping[str, Any]) -> LossSpec:
     _check(fn, (pred, batch), pred.shape[0], "config.loss", name, jit=True)
     selection_name = str(config.get("loss_selection") or "")
     if selection_name in LOSSES:
-        selection = _BUILTIN_SELECTION[selection_name]
+        selection = SELECTION_COSTS[selection_name]
     elif selection_name:
         selection = import_function(selection_name, "config.loss_selection")
     else:
-        selection = _BUILTIN_SELECTION.get(name, max_error_cost)
+        selection = SELECTION_COSTS.get(name, max_error_cost)
         selection_name = name if name in LOSSES else "max_error_cost"
     _check(selection, (np.asarray(pred),), pred.shape[0], "config.loss_selection",
            selection_name, jit=False)
@@ -256,24 +241,3 @@ def make_loss(config: Mapping[str, Any]) -> Callable[[jnp.ndarray, Mapping[str, 
       fn(pred [B, 2], batch with 'err_t', 'err_R', 're1' [B]) -> [B] float32.
     """
     return resolve_loss(config).fn
-
-
-def selection_cost(pred: Any, loss: str | LossSpec | Callable[[Any], Any]) -> Any:
-    """Per-hypothesis cost whose minimum is the hypothesis the model prefers.
-
-    Args:
-      pred: [N, 2] model outputs (NumPy or JAX).
-      loss: the built-in loss the model was trained with, a resolved `LossSpec`, or a selection
-        function fn(pred [N, 2]) -> [N].
-
-    Returns:
-      [N]: max(e_t, e_R) for `soft_l1` / `l1` (degrees), -logit for `ce`, predicted RE1 for
-      `re1`, else what the spec's / the given selection function returns.
-    """
-    if isinstance(loss, LossSpec):
-        return loss.selection(pred)
-    if callable(loss):
-        return loss(pred)
-    if loss in _BUILTIN_SELECTION:
-        return _BUILTIN_SELECTION[loss](pred)
-    raise ValueError(f"loss: expected one of {LOSSES}, a LossSpec or a function, got {loss!r}")
