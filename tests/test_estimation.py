@@ -255,7 +255,7 @@ def test_estimator_rows_in_evaluation_beside_the_pool_rows():
 def test_estimator_rows_of_a_fundamental_pool_estimate_f(monkeypatch):
     # A fundamental pool carries intrinsics (for its pose errors), yet its estimator row is F's
     # estimator, as its pool rows are F: the intrinsics only turn the F into a pose.
-    from fsnet_jax.estimation import evaluation
+    from fsnet_jax.evaluation import estimator_rows as evaluation
     from fsnet_jax.evaluation.methods import MethodConfig, PairContext
     from fsnet_jax.hypotheses import generate_pool
 

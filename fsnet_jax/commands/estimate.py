@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"estimation failed: {result.failure_reason}", file=sys.stderr)
     print(f"wrote {args.out}")
     if args.plot:
-        from fsnet_jax.estimation.plotting import draw_estimate
+        from fsnet_jax.plotting import draw_estimate
 
         write_image(args.plot, draw_estimate(image0, image1, kpts0, kpts1, result.inlier_mask,
                                              result.F))

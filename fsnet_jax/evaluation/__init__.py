@@ -5,6 +5,8 @@ Modules, one concept each (behind the top-level `evaluate.py`):
   MegaDepth, or pools built earlier) and the pair list an evaluation walks.
 - `methods`: the scoring methods (RANSAC, MAGSAC++, FSNet and its two MAGSAC++ combinations), all
   selecting through `fsnet_jax.selection.select` on the same pool with the same refinement.
+- `estimator_rows`: the two-view estimator as rows beside them (`estimator_magsac`, ...), on the
+  same pairs' correspondences.
 - `runner`: the loop over pairs: progress bar, per-method timing, skip-and-report of bad pairs.
 - `tables`: metrics per split and the results as a terminal table, Markdown, LaTeX and JSON.
 - `analyses`: the paper's analyses (failure causes, oracle error criteria, mAA against the number

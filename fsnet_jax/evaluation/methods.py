@@ -35,7 +35,7 @@ import numpy as np
 
 from fsnet_jax.deprecations import canonical_method
 from fsnet_jax.errors import InputError
-from fsnet_jax.estimation.evaluation import (
+from fsnet_jax.evaluation.estimator_rows import (
     ESTIMATOR_FSNET_METHODS,
     ESTIMATOR_METHODS,
     estimator_selection,
@@ -46,7 +46,7 @@ from fsnet_jax.preprocessing import preprocess, read_image
 from fsnet_jax.ranking import best_index, selection_cost
 from fsnet_jax.selection import Selection, magsac_scorer, ransac_scorer, select
 
-# The paper's pool-based methods, then the estimator's rows (`fsnet_jax.estimation.evaluation`)
+# The paper's pool-based methods, then the estimator's rows (`evaluation.estimator_rows`)
 # on the same correspondences.
 POOL_METHOD_NAMES = ("ransac", "magsac", "fsnet", "fsnet_corresp_filter", "fsnet_candidate_filter")
 METHOD_NAMES = POOL_METHOD_NAMES + ESTIMATOR_METHODS
