@@ -1,7 +1,7 @@
 """Our two-view estimator against the field's: OpenCV USAC_MAGSAC, poselib, pycolmap, pymagsac.
 
 Every method gets identical inputs: synthetic correspondences from
-`fsnet_jax.estimation.synthetic_matches` (random scenes seen by two cameras, 1 px Gaussian noise,
+`fsnet_jax.data.synthetic_matches` (random scenes seen by two cameras, 1 px Gaussian noise,
 uniform outliers), regimes of --sizes correspondences x --outliers outlier shares, --cases pairs
 each; with --f-cases > 0 an uncalibrated variant (two different unknown focal lengths) runs every
 method's fundamental-matrix estimator too. The error of a pair is max(e_R, e_t) in degrees
@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
-from fsnet_jax.estimation.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry.two_view import (
     normalize_points,
     pose_errors_of_fundamentals,

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fsnet_jax.estimation.synthetic_matches import synthetic_pair
+from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry import minimal_solvers as solvers
 from fsnet_jax.geometry.two_view import normalize_points
 

@@ -3,7 +3,7 @@
 Compares the compiled scorer (`geometry.magsac.magsac_scores`, and `BatchScorer.score` on a
 scorer built once), a NumPy/SciPy implementation of the same formula (the exact incomplete gamma
 functions per residual), and the whole of OpenCV's `cv2.findFundamentalMat(..., cv2.USAC_MAGSAC)`
-(sampling, scoring, local optimisation) on the same matches (`estimation.synthetic_matches`, 40 %
+(sampling, scoring, local optimisation) on the same matches (`data.synthetic_matches`, 40 %
 outliers, 1 px noise). Prints one JSON object; times are medians in milliseconds.
 
     .venv/bin/python benchmarks/magsac_speed.py [--hypotheses 500] [--matches 2000] [--repeats 20]
@@ -69,7 +69,7 @@ def main() -> None:
     import cv2
     import numba
 
-    from fsnet_jax.estimation.synthetic_matches import synthetic_pair
+    from fsnet_jax.data.synthetic_matches import synthetic_pair
     from fsnet_jax.geometry.magsac import BatchScorer, magsac_scores
     from fsnet_jax.hypotheses import generate_pool
 

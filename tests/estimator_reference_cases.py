@@ -35,7 +35,7 @@ def cases():
     """[(name, kind, args, kwargs)]: the inputs of `estimate_relative_pose` ("E") or
     `estimate_fundamental` ("F"), keyword spellings of the estimator before its options
     structs."""
-    from fsnet_jax.estimation.synthetic_matches import synthetic_pair
+    from fsnet_jax.data.synthetic_matches import synthetic_pair
 
     def pair(seed, num, outliers, **kw):
         return synthetic_pair(np.random.default_rng(seed), num, outliers, **kw)

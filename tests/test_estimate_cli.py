@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from fsnet_jax.cli import main
-from fsnet_jax.estimation.synthetic_matches import synthetic_pair
+from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry.two_view import rotation_error_deg, translation_error_deg
 
 

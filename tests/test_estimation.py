@@ -10,10 +10,10 @@ import pytest
 from minimal_solvers_reference import five_point, seven_point
 from scipy.spatial.transform import Rotation
 
+from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.errors import InputError
 from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
 from fsnet_jax.estimation.sampling import prosac_samples, prosac_schedule
-from fsnet_jax.estimation.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry.magsac import BatchScorer, cheiral_scores
 from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
 from fsnet_jax.geometry.refinement import homogeneous, robust_lm

@@ -9,8 +9,8 @@ import pytest
 from fsnet_testing import official_fixture, random_images
 
 import fsnet_jax
+from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
-from fsnet_jax.estimation.synthetic_matches import synthetic_pair
 
 
 class PreferModel:

@@ -5,6 +5,8 @@ Modules, one concept each:
 - `readers`: pairs-with-ground-truth files, ScanNet and MegaDepth (LoFTR layouts) -> records.
 - `overlap`: visual overlap of a pair from depth, and filtering records by overlap.
 - `synthetic`: procedural indoor scenes rendered by exact ray casting.
+- `synthetic_matches`: correspondences of random point scenes with outliers, no images (the
+  estimator's tests and benchmarks).
 - `layouts`: writers of the ScanNet, MegaDepth and pairs layouts for synthetic scenes.
 - `build_pools`: records -> hypothesis pools, parallel and resumable.
 

@@ -1,4 +1,6 @@
-"""Synthetic correspondences for the estimator's tests and `benchmarks/estimator_peers.py`.
+"""Synthetic correspondences for the estimator's tests and benchmarks (`benchmarks/estimator_*.py`,
+`benchmarks/magsac_speed.py`); in the package rather than under tests/ because the benchmarks,
+which do not import the tests' helpers, use it too.
 
 A random scene (points in a box in front of camera 0) seen by two cameras with a random relative
 pose; inliers are the projections with Gaussian pixel noise, outliers are uniform in the image.
