@@ -52,8 +52,8 @@ from fsnet_jax.models.layers import (  # noqa: E402
 )
 from fsnet_jax.models.transformer import EncoderLayer  # noqa: E402
 from fsnet_jax.runtime import score_maps  # noqa: E402
+from fsnet_jax.runtime.scoring_backend import WINOGRAD_ENV, cpu_winograd  # noqa: E402
 from fsnet_jax.runtime.xla_options import scoring_cpu_options  # noqa: E402
-from fsnet_jax.scoring import WINOGRAD_ENV, cpu_winograd  # noqa: E402
 
 
 def scorer_jit(fn):
@@ -232,7 +232,7 @@ def main() -> int:
     # half the direct conv's multiply-adds.
     winograd_saved = sum(x["macs"] // 2 for x in rows if "winograd" in x["ms"])
     best_layer_ms = sum(min(x["ms"].values()) for x in rows)
-    # The variant the scorer runs: Winograd where it chooses it (`scoring.cpu_winograd`).
+    # The variant the scorer runs: Winograd where it chooses it (`scoring_backend.cpu_winograd`).
     scorer_winograd = cpu_winograd(scoring_cpu_options(), "float32",
                                    os.environ.get(WINOGRAD_ENV, "auto"),
                                    os.environ.get("XLA_FLAGS", ""))

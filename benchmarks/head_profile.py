@@ -30,17 +30,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import score_speed  # noqa: E402
 from encode_floor import best_time, conv_macs, emit, scorer_jit, time_conv, traced_convs  # noqa: E402
 
-from fsnet_jax import scoring  # noqa: E402
 from fsnet_jax.models.error_regressor import PreActBlock  # noqa: E402
 from fsnet_jax.models.fsnet import FSNet  # noqa: E402
-from fsnet_jax.runtime import epipolar_kernel  # noqa: E402
+from fsnet_jax.runtime import epipolar_kernel, host_scoring  # noqa: E402
 
 
 def head_inputs(scorer, pair, fundamentals: np.ndarray, geo):
     """The head's inputs for one chunk, as `FSNetScorer` makes them."""
     in_b, in_a, finite = scorer._samples(scorer.variables, jnp.asarray(fundamentals), geo)
-    return (scoring._without_score_maps(pair), *epipolar_kernel.epipolar_attend_cpu(
-        *scorer._host_kernel_inputs(pair, np.asarray(in_b), np.asarray(in_a))), finite)
+    return (host_scoring.without_score_maps(pair), *epipolar_kernel.epipolar_attend_cpu(
+        *host_scoring.host_kernel_inputs(pair, np.asarray(in_b), np.asarray(in_a),
+                                         scorer.model.map_size)), finite)
 
 
 def update_steps(model: FSNet):

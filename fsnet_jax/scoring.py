@@ -1,17 +1,16 @@
 """`FSNetScorer`: jit-compiled, chunked scoring of hypothesis pools with FSNet.
 
 `encode` runs once per pair; hypotheses are scored in fixed-size chunks (the last one padded), so
-any number of hypotheses compiles once per chunk size.
+any number of hypotheses compiles once per chunk size. How the programs run is decided apart:
+the backend policy in `runtime.scoring_backend`, the host kernel's pipeline in
+`runtime.host_scoring`; FSNet's preferred hypothesis is `ranking.best_hypothesis`.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
-import contextlib
 import functools
 import os
 import warnings
-from collections.abc import Iterable
 from typing import Any
 
 import jax
@@ -24,10 +23,11 @@ from fsnet_jax.errors import InputError
 from fsnet_jax.models.fsnet import FSNet, Geometry, PairFeatures, with_winograd_filters
 from fsnet_jax.preprocessing import preprocess
 from fsnet_jax.ranking import BestHypothesis, best_hypothesis
-from fsnet_jax.runtime import epipolar_kernel as host_attention
 from fsnet_jax.runtime.cpu_memory import keep_freed_memory_mapped, run_cpu_computations_inline
+from fsnet_jax.runtime.host_scoring import score_chunks_host
 from fsnet_jax.runtime.score_maps import score_maps_cpu
-from fsnet_jax.runtime.xla_options import check_choice, scoring_cpu_options, uses_xla_own_kernels
+from fsnet_jax.runtime.scoring_backend import cpu_update_rows, scoring_backend
+from fsnet_jax.runtime.xla_options import scoring_cpu_options
 
 
 def check_fundamentals(fundamentals: Any, name: str = "fundamentals") -> np.ndarray:
@@ -47,48 +47,6 @@ def _vector2(value: Any, name: str) -> np.ndarray:
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise InputError(f"{name}: expected 2 finite numbers (x, y), got {value!r}")
     return arr
-
-
-# Query rows per step of the CPU head's epipolar update (`FSNet.head`'s update_rows): with the
-# update's intermediates in cache, the head is faster in one batched regressor than in groups
-# of 8 hypotheses (BENCHMARKS.md, issue 13). 512 with YNNPACK's matmuls (AVX-512 Xeon); with
-# XLA's own (`xla_options.uses_xla_own_kernels`: the scorer's choice or one made in XLA_FLAGS),
-# a whole direction of a hypothesis at the official size (1.04x, AMD EPYC).
-_CPU_UPDATE_ROWS = 512
-_CPU_UPDATE_ROWS_WITHOUT_YNNPACK = 1024
-# Hypotheses per host-kernel call (whole chunks): each query's score-map slab is read from
-# memory once for all of them (BENCHMARKS.md, issue 13).
-_HOST_KERNEL_HYPOTHESES = 64
-
-
-def cpu_update_rows(options: dict[str, Any], xla_flags: str = "") -> int:
-    """Query rows per step of the CPU head's epipolar update for the scoring programs'
-    compiler `options` (`xla_options.scoring_cpu_options`) under the process' `xla_flags`."""
-    return (_CPU_UPDATE_ROWS_WITHOUT_YNNPACK if uses_xla_own_kernels(options, xla_flags)
-            else _CPU_UPDATE_ROWS)
-
-
-WINOGRAD_ENV = "FSNET_JAX_WINOGRAD"
-
-
-def cpu_winograd(options: dict[str, Any], dtype: str, choice: str = "auto",
-                 xla_flags: str = "") -> bool:
-    """Whether the CPU scorer computes the extractor's 3x3 stride-1 convolutions with
-    Winograd's algorithm (`FSNet.winograd`).
-
-    Args:
-      options: the scoring programs' compiler options (`xla_options.scoring_cpu_options`).
-      dtype: the model config's dtype; Winograd is float32 only.
-      choice: 'auto' (on where the programs use XLA's own convolutions,
-        `xla_options.uses_xla_own_kernels` under `xla_flags`: there the encode's XLA program
-        measured 1.33x faster, BENCHMARKS.md, "CPU scoring speed against 3483a9b"; with YNNPACK not
-        measured,
-        so off), 'on' or 'off'. `FSNET_JAX_WINOGRAD` sets it.
-      xla_flags: the process' XLA_FLAGS.
-    """
-    if check_choice(WINOGRAD_ENV, choice) == "off" or dtype != "float32":
-        return False
-    return choice == "on" or uses_xla_own_kernels(options, xla_flags)
 
 
 @functools.lru_cache(maxsize=16)
@@ -112,22 +70,6 @@ def _compiled_functions(model: FSNet):
     return encode, score, samples, head
 
 
-def _read_only(x: Any) -> np.ndarray:
-    """A read-only host view of x: numba compiles its kernel once per argument signature, and the
-    positions of one chunk (views of JAX arrays) are read-only, those of several concatenated not:
-    one signature saves a second compilation (tens of seconds) in the process."""
-    view = np.asarray(x).view()
-    view.setflags(write=False)
-    return view
-
-
-def _without_score_maps(pair: PairFeatures) -> PairFeatures:
-    """The pair as the head reads it: only the queries' parts of the context are used, so the
-    host score maps are left out of the call (they would be copied to the device every chunk)."""
-    return pair._replace(ctx_ab=pair.ctx_ab._replace(scores=None),
-                         ctx_ba=pair.ctx_ba._replace(scores=None))
-
-
 class FSNetScorer:
     """Scores fundamental-matrix hypotheses for image pairs with FSNet.
 
@@ -143,17 +85,15 @@ class FSNetScorer:
         same numbers; XLA's CPU gathers are too slow for the per-hypothesis sampling.
 
     On the CPU, the extractor's 3x3 stride-1 convolutions use Winograd's algorithm where it
-    measured faster (`cpu_winograd`; `FSNET_JAX_WINOGRAD=on|off|auto`, read when a scorer is
-    made).
+    measured faster (`FSNET_JAX_WINOGRAD=on|off|auto`, read when a scorer is made). Those choices
+    are the backend policy's (`runtime.scoring_backend`, the scorer's `backend`); the host path's
+    pipeline is `runtime.host_scoring`.
     """
 
     def __init__(self, config: ml_collections.ConfigDict, variables: dict[str, Any],
                  chunk_size: int = 16, score_maps: bool = True, epipolar_kernel: str = "auto"):
         if chunk_size < 1:
             raise InputError(f"chunk_size must be >= 1, got {chunk_size}")
-        if epipolar_kernel not in ("auto", "host", "xla"):
-            raise InputError(f"epipolar_kernel must be 'auto', 'host' or 'xla', got "
-                             f"{epipolar_kernel!r}")
         # Before the first JAX call below, in case this is the process's first (it only takes
         # effect then); without it the encode page-faults its temporaries every call.
         run_cpu_computations_inline()
@@ -161,21 +101,15 @@ class FSNetScorer:
         if jax.default_backend() == "cpu":
             # Without it every call page-faults its buffers in afresh (runtime.cpu_memory).
             keep_freed_memory_mapped()
-        # Read (and checked) on every backend; only the CPU programs use it.
-        winograd = cpu_winograd(scoring_cpu_options(), str(config.dtype),
-                                os.environ.get(WINOGRAD_ENV, "auto"),
-                                os.environ.get("XLA_FLAGS", "")) and jax.default_backend() == "cpu"
+        # The backend policy: the environment is read (and checked) on every backend.
+        self.backend = scoring_backend(str(config.dtype), score_maps, epipolar_kernel)
+        winograd = self.backend.winograd
         self.model = FSNet.from_config(config, score_maps=score_maps, winograd=winograd)
         self.variables = variables
         self.chunk_size = int(chunk_size)
-        if epipolar_kernel == "auto":
-            epipolar_kernel = ("host" if jax.default_backend() == "cpu" and score_maps
-                               and host_attention.available() else "xla")
-        if epipolar_kernel == "host" and not score_maps:
-            raise InputError("epipolar_kernel='host' needs score_maps=True")
-        self.epipolar_kernel = epipolar_kernel
+        self.epipolar_kernel = self.backend.epipolar_kernel
         self._encode, self._score, self._samples, self._head = _compiled_functions(self.model)
-        if epipolar_kernel == "host":
+        if self.epipolar_kernel == "host":
             # The host path makes the score maps itself (`runtime.score_maps.score_maps_cpu`),
             # so XLA's encode leaves them out.
             self._encode = _compiled_functions(
@@ -267,62 +201,14 @@ class FSNetScorer:
             if self.epipolar_kernel == "xla":
                 out = [self._score(self.variables, pair, chunks[i], geometry) for i in steps]
             else:
-                out = self._score_chunks_host(pair, chunks, geometry, steps)
+                out = score_chunks_host(
+                    lambda c: self._samples(self.variables, c, geometry),
+                    lambda *head_args: self._head(self.variables, *head_args),
+                    pair, chunks, self.chunk_size, self.model.map_size, steps)
         finally:
             if progress:
                 steps.close()  # also when a chunk fails: no bar left open
         return np.asarray(jnp.concatenate([o[:real] for o, real in zip(out, reals, strict=True)]))
-
-    def _score_chunks_host(self, pair: PairFeatures, chunks: list[jnp.ndarray],
-                           geometry: Geometry, steps: Iterable[int]) -> list[jnp.ndarray]:
-        # Host path: sampling positions (jit, per chunk) -> fused taps + attention kernel (numba,
-        # on the host arrays of the pair's score maps and values, no copies), one call for
-        # several chunks (`_HOST_KERNEL_HYPOTHESES`) -> epipolar update + regressor (jit, per
-        # chunk). With several kernel calls, each runs on a worker thread (numba releases the
-        # GIL) while this thread runs the previous call's heads, so the two overlap whether JAX
-        # dispatches CPU work asynchronously or not (`cpu_memory.run_cpu_computations_inline`);
-        # each chunk's numbers are the same as one at a time.
-        slim = _without_score_maps(pair)
-        per_call = max(1, _HOST_KERNEL_HYPOTHESES // self.chunk_size)
-        several_calls = len(chunks) > per_call
-
-        def launch(first: int, executor: concurrent.futures.Executor | None) -> tuple:
-            samples = [self._samples(self.variables, c, geometry)
-                       for c in chunks[first:first + per_call]]
-            inputs = self._host_kernel_inputs(
-                pair, *(np.concatenate([np.asarray(x[k]) for x in samples]) for k in (0, 1)))
-            if executor is None:
-                done = concurrent.futures.Future()
-                done.set_result(host_attention.epipolar_attend_cpu(*inputs))
-                return samples, done
-            return samples, host_attention.epipolar_attend_cpu_in(executor, *inputs)
-
-        with (concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fsnet-host-kernel")
-              if several_calls else contextlib.nullcontext()) as executor:
-            pending, messages, out = launch(0, executor), [], []
-            for i in steps:
-                if i % per_call == 0:
-                    samples, future = pending
-                    if i + per_call < len(chunks):
-                        pending = launch(i + per_call, executor)
-                    msg_a, msg_b = future.result()
-                    ends = np.cumsum([len(x[2]) for x in samples])
-                    messages = [(msg_a[e - n:e], msg_b[e - n:e], x[2])
-                                for e, n, x in zip(ends, np.diff(ends, prepend=0), samples,
-                                                   strict=True)]
-                out.append(self._head(self.variables, slim, *messages[i % per_call]))
-        return out
-
-    def _host_kernel_inputs(self, pair: PairFeatures, in_b: np.ndarray, in_a: np.ndarray
-                            ) -> tuple:
-        """The host kernel's arguments (`epipolar_kernel.epipolar_attend_cpu`) for both
-        directions of N hypotheses (positions [N, Q, D, 2] in B's and in A's map): host arrays,
-        and each chunk's slice of the messages is copied into JAX once, by its head's call
-        (slicing JAX arrays would copy it twice)."""
-        s = self.model.map_size
-        ab, ba = pair.ctx_ab, pair.ctx_ba
-        return ((np.asarray(ab.scores), np.asarray(ab.values), _read_only(in_b)),
-                (np.asarray(ba.scores), np.asarray(ba.values), _read_only(in_a)), (s, s))
 
     @renamed_keywords(image_a="image0", image_b="image1", disp_a="disp0", scale_a="scale0",
                       disp_b="disp1", scale_b="scale1")

@@ -1,5 +1,5 @@
-"""Host-kernel calls spanning several of the CPU scorer's chunks (`scoring._HOST_KERNEL_HYPOTHESES`,
-BENCHMARKS.md issue 13) change no bit of the messages the heads receive.
+"""Host-kernel calls spanning several of the CPU scorer's chunks
+(`runtime.host_scoring.HOST_KERNEL_HYPOTHESES`) change no bit of the messages the heads receive.
 
 (The update on tiles of query rows, `FSNet.head`'s `update_rows`, runs in every host-path scorer
 test: tests/test_model.py pins it to the pure-JAX path, tests/test_parity_official.py, with
@@ -8,15 +8,12 @@ several tiles per hypothesis, to the official outputs.)
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 
-from fsnet_jax import scoring
 from fsnet_jax.models.epipolar_attention import EpipolarContext
 from fsnet_jax.models.fsnet import PairFeatures
-from fsnet_jax.runtime import epipolar_kernel
+from fsnet_jax.runtime import epipolar_kernel, host_scoring
 
 
 def _context(rng: np.random.Generator, q: int, c: int, p: int = 0, h: int = 0) -> EpipolarContext:
@@ -42,18 +39,14 @@ def test_host_kernel_calls_over_several_chunks_change_no_bit(monkeypatch):
                + [np.ones(n, bool)] for i, n in zip(first, chunks, strict=True)}
     # The scorer's jitted parts replaced by stand-ins: a chunk (here its first hypothesis'
     # index) -> its positions, and a head that returns the messages it is given.
-    fake = SimpleNamespace(
-        chunk_size=2, variables=None, model=SimpleNamespace(map_size=map_hw[0]),
-        _samples=lambda v, chunk, geo: samples[chunk],
-        _head=lambda v, slim, msg_a, msg_b, finite: (np.asarray(msg_a), np.asarray(msg_b)))
-    fake._host_kernel_inputs = lambda *args: scoring.FSNetScorer._host_kernel_inputs(fake, *args)
-
     def run():
-        return scoring.FSNetScorer._score_chunks_host(fake, pair, first, None,
-                                                      range(len(chunks)))
+        return host_scoring.score_chunks_host(
+            lambda chunk: samples[chunk],
+            lambda slim, msg_a, msg_b, finite: (np.asarray(msg_a), np.asarray(msg_b)),
+            pair, first, 2, map_hw[0], range(len(chunks)))
 
     together = run()  # one kernel call for the 7 hypotheses
-    monkeypatch.setattr(scoring, "_HOST_KERNEL_HYPOTHESES", 2)
+    monkeypatch.setattr(host_scoring, "HOST_KERNEL_HYPOTHESES", 2)
     alone = run()  # a call per chunk
     for (a0, a1), (b0, b1), n in zip(together, alone, chunks, strict=True):
         assert a0.shape == (n, q, c)

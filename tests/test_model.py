@@ -173,7 +173,7 @@ def test_essential_to_fundamental():
     E = np.random.default_rng(11).normal(size=(2, 3, 3))
     F = FSNetScorer.essential_to_fundamental(E, K_a, K_b)
     np.testing.assert_allclose(K_b.T @ F @ K_a, E, atol=1e-9)
-    with pytest.raises(InputError, match="K_a"):
+    with pytest.raises(InputError, match="K0"):
         FSNetScorer.essential_to_fundamental(E, np.zeros((3, 3)), K_b)
 
 

@@ -18,7 +18,7 @@ from fsnet_testing import official_fixture
 import fsnet_jax
 from fsnet_jax.models.fsnet import FSNet, Geometry, hypothesis_positions
 from fsnet_jax.preprocessing import preprocess
-from fsnet_jax.scoring import WINOGRAD_ENV
+from fsnet_jax.runtime.scoring_backend import WINOGRAD_ENV
 
 ILL_CONDITIONED = (61, 62)
 

@@ -18,8 +18,9 @@ from fsnet_jax.models.layers import (
     winograd_filters,
 )
 from fsnet_jax.preprocessing import preprocess
+from fsnet_jax.runtime.scoring_backend import WINOGRAD_ENV, cpu_winograd
 from fsnet_jax.runtime.xla_options import CPU_WITHOUT_YNNPACK, YNNPACK_OPTION
-from fsnet_jax.scoring import FSNetScorer, cpu_winograd
+from fsnet_jax.scoring import FSNetScorer
 
 
 def direct_conv_float64(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:
@@ -105,7 +106,7 @@ def test_the_scorer_reads_the_setting_and_scores_the_same_up_to_rounding(monkeyp
     fs = random_fundamentals(12, seed=5)
     scores = {}
     for setting in ("off", "on"):
-        monkeypatch.setenv(scoring.WINOGRAD_ENV, setting)
+        monkeypatch.setenv(WINOGRAD_ENV, setting)
         scorer = FSNetScorer(config, variables, chunk_size=8)
         assert scorer.model.winograd is (setting == "on")
         # The host path's encode (a model without score maps) gets the same setting.
@@ -115,7 +116,7 @@ def test_the_scorer_reads_the_setting_and_scores_the_same_up_to_rounding(monkeyp
     assert np.all(np.isfinite(scores["on"]))
     # Outputs of tens of degrees; float32 rounding through the network moves them by ~1e-5.
     np.testing.assert_allclose(scores["on"], scores["off"], rtol=0, atol=1e-3)
-    monkeypatch.setenv(scoring.WINOGRAD_ENV, "sometimes")
+    monkeypatch.setenv(WINOGRAD_ENV, "sometimes")
     with pytest.raises(InputError, match="FSNET_JAX_WINOGRAD"):
         FSNetScorer(config, variables)
 
@@ -179,7 +180,7 @@ def test_encoding_reads_the_precomputed_filters_and_matches_computing_them_inlin
 def test_the_scorer_recomputes_the_filters_when_given_new_weights(monkeypatch):
     """A scorer reused with other weights (training's validation, the sweep report) must not
     encode with the filters of the old ones."""
-    monkeypatch.setenv(scoring.WINOGRAD_ENV, "on")
+    monkeypatch.setenv(WINOGRAD_ENV, "on")
     config = tiny_config()
     a, b = random_images(80, seed=8, height=64)
     fs = random_fundamentals(8, seed=9)

@@ -13,6 +13,7 @@ from fsnet_testing import random_variables, tiny_config
 
 from fsnet_jax import scoring
 from fsnet_jax.models.fsnet import FSNet
+from fsnet_jax.runtime import scoring_backend
 from fsnet_jax.runtime.xla_options import (
     CPU_FAST_COMPILE_OPTIONS,
     CPU_WITHOUT_YNNPACK,
@@ -99,11 +100,11 @@ def test_the_scorer_compiles_with_the_chosen_options(monkeypatch):
     encode = build(model)[0]
     with pytest.raises(Exception, match="xla_no_such_option"):
         encode(random_variables(config, seed=0), image, image)
-    assert scoring.cpu_update_rows({}) == 512
-    assert scoring.cpu_update_rows(CPU_WITHOUT_YNNPACK) == 1024
+    assert scoring_backend.cpu_update_rows({}) == 512
+    assert scoring_backend.cpu_update_rows(CPU_WITHOUT_YNNPACK) == 1024
     # A choice made in XLA_FLAGS counts as well (there the scorer adds no option).
-    assert scoring.cpu_update_rows({}, f"--{YNNPACK_OPTION}=") == 1024
-    assert scoring.cpu_update_rows({}, f"--{YNNPACK_OPTION}=dot,conv") == 512
+    assert scoring_backend.cpu_update_rows({}, f"--{YNNPACK_OPTION}=") == 1024
+    assert scoring_backend.cpu_update_rows({}, f"--{YNNPACK_OPTION}=dot,conv") == 512
 
 
 def test_which_kernels_the_programs_use():
