@@ -41,31 +41,23 @@ def sampson(F: jax.Array, x0: jax.Array, x1: jax.Array) -> jax.Array:
     return _finite_or_inf(jnp.abs(sampson_signed(jnp.asarray(F), x0, x1)))
 
 
+def _squared_line_distance(c: jax.Array, line: list) -> jax.Array:
+    """d^2 of a point to a line (a, b, .) given c = the line at the point: c^2 / (a^2 + b^2)."""
+    return _safe_div(c * c, line[0] ** 2 + line[1] ** 2)
+
+
 @jax.jit
 def symmetric_epipolar(F: jax.Array, x0: jax.Array, x1: jax.Array) -> jax.Array:
-    """Symmetric epipolar distance sqrt(d(x1, F x0)^2 + d(x0, F^T x1)^2).
-
-    Args:
-      F: [H, 3, 3] hypotheses; x0, x1: [M, 2] coordinates.
-
-    Returns:
-      [H, M] distances; +inf where undefined.
-    """
+    """SED sqrt(d(x1, F x0)^2 + d(x0, F^T x1)^2) of [H, 3, 3] hypotheses at [M, 2] coordinates:
+    [H, M] distances in the coordinates' units, +inf where undefined."""
     l1, l0, c = epipolar_lines(jnp.asarray(F), x0, x1)
-    d1 = _safe_div(c * c, l1[0] ** 2 + l1[1] ** 2)
-    d0 = _safe_div(c * c, l0[0] ** 2 + l0[1] ** 2)
-    return _finite_or_inf(jnp.sqrt(d0 + d1))
+    return _finite_or_inf(jnp.sqrt(_squared_line_distance(c, l0)
+                                   + _squared_line_distance(c, l1)))
 
 
 @jax.jit
 def epipolar(F: jax.Array, x0: jax.Array, x1: jax.Array) -> jax.Array:
-    """Distance from x1 to its epipolar line F x0 in image 1.
-
-    Args:
-      F: [H, 3, 3] hypotheses; x0, x1: [M, 2] coordinates.
-
-    Returns:
-      [H, M] distances; +inf where undefined.
-    """
+    """d(x1, F x0), the distance from x1 to its epipolar line in image 1, of [H, 3, 3] hypotheses
+    at [M, 2] coordinates: [H, M] distances in the coordinates' units, +inf where undefined."""
     l1, _, c = epipolar_lines(jnp.asarray(F), x0, x1)
-    return _finite_or_inf(jnp.sqrt(_safe_div(c * c, l1[0] ** 2 + l1[1] ** 2)))
+    return _finite_or_inf(jnp.sqrt(_squared_line_distance(c, l1)))

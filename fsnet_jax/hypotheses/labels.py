@@ -12,16 +12,9 @@ from fsnet_jax.geometry.two_view import pose_errors_of_fundamentals
 __all__ = ["dense_sampson_errors", "pose_errors_of_fundamentals"]
 
 
-def dense_sampson_errors(
-    fundamentals: np.ndarray,
-    depth0: np.ndarray,
-    K0: np.ndarray,
-    K1: np.ndarray,
-    T_0to1: np.ndarray,
-    depth1: np.ndarray | None = None,
-    step: int = 8,
-    rel_depth_tol: float = 0.2,
-) -> np.ndarray:
+def dense_sampson_errors(fundamentals: np.ndarray, depth0: np.ndarray, K0: np.ndarray,
+                         K1: np.ndarray, T_0to1: np.ndarray, depth1: np.ndarray | None = None,
+                         step: int = 8, rel_depth_tol: float = 0.2) -> np.ndarray:
     """RE1 of each hypothesis: the mean Sampson distance over dense ground-truth correspondences.
 
     Args:
@@ -31,7 +24,6 @@ def dense_sampson_errors(
     Returns:
       [H] float64 pixels; +inf when no dense correspondence survives or none is finite.
     """
-    d0, d1 = dense_correspondences(
-        depth0, K0, K1, T_0to1, depth1=depth1, step=step, rel_depth_tol=rel_depth_tol
-    )
+    d0, d1 = dense_correspondences(depth0, K0, K1, T_0to1, depth1=depth1, step=step,
+                                   rel_depth_tol=rel_depth_tol)
     return mean_dense_residual(sampson, fundamentals, d0, d1)
