@@ -31,6 +31,11 @@ class NearestToF:
         return np.stack([100.0 * d, 50.0 * d], axis=1)
 
 
+# Its 10 inliers of 80 are not significant: the case pins the loop with the test off (max_nfa,
+# which came after the reference was recorded, is inf).
+NO_SIGNIFICANCE_TEST = {"max_nfa": float("inf")}
+
+
 def cases():
     """[(name, kind, args, kwargs)]: the inputs of `estimate_relative_pose` ("E") or
     `estimate_fundamental` ("F"), keyword spellings of the estimator before its options
@@ -68,7 +73,7 @@ def cases():
     p = pair(9, 80, 0.5, calibrated=False)
     out.append(("F_80_50_fsnet", "F", (p["kpts0"], p["kpts1"]),
                 dict(images, method="fsnet", scorer=NearestToF(p["F"]),
-                     fsnet_max_hypotheses=100)))
+                     fsnet_max_hypotheses=100, **NO_SIGNIFICANCE_TEST)))
     p = pair(10, 2000, 0.5)
     out.append(("E_2000_50", "E", (p["kpts0"], p["kpts1"], p["K0"], p["K1"]),
                 {"batch_size": 128, "trials_factor": 1.5}))

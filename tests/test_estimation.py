@@ -331,12 +331,15 @@ def test_rival_models_recover_the_basin_the_best_sample_missed():
     pair = synthetic_pair(np.random.default_rng([0, 0, 60, 75, 6]), 60, 0.75)
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
     # (Without the cheirality test: with it, the wrong basin's model, which puts inliers
-    # behind a camera, never wins, and the loop's best alone is 0.6 degrees off.)
-    alone = estimate_relative_pose(*args, rival_models=0, cheirality=False)
-    rivals = estimate_relative_pose(*args, cheirality=False)
+    # behind a camera, never wins, and the loop's best alone is 0.6 degrees off.) The
+    # significance test off: the wrong basin's model is not significant, and the loop's best
+    # alone is found after sampling would give up on insignificant support (the rivals find it
+    # before, tests/test_estimation_significance.py).
+    alone = estimate_relative_pose(*args, rival_models=0, cheirality=False, max_nfa=np.inf)
+    rivals = estimate_relative_pose(*args, cheirality=False, max_nfa=np.inf)
     assert rivals.model_score > alone.model_score
     assert _pose_error(rivals, pair) < 3.0 < 10.0 < _pose_error(alone, pair)
-    assert _pose_error(estimate_relative_pose(*args, rival_models=0), pair) < 3.0
+    assert _pose_error(estimate_relative_pose(*args, rival_models=0, max_nfa=np.inf), pair) < 3.0
 
     pair = synthetic_pair(np.random.default_rng([0, 1, 200, 50, 2]), 200, 0.5, calibrated=False)
     T = np.eye(4)

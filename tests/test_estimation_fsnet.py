@@ -74,8 +74,9 @@ def test_corresp_filter_uses_fsnet_only_for_few_correspondences():
 def test_fsnet_scores_the_sampled_hypotheses_capped():
     x0, x1, _, _, minor = _two_motions(60, 35)
     stub = PreferModel(minor["F"])
+    # (The significance test off: FSNet's choice among 64 raw samples is no significant model.)
     res = estimate_fundamental(x0, x1, method="fsnet", scorer=stub, fsnet_max_hypotheses=64,
-                               **IMAGES)
+                               max_nfa=np.inf, **IMAGES)
     assert res.success and res.fsnet_used and stub.calls == [64]
     # FSNet's choice among the sampled hypotheses is the start of the final refinement.
     assert res.fsnet_error_t == pytest.approx(stub.predictions[:, 0].min())

@@ -47,15 +47,24 @@ import time
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from fsnet_jax.atomic_io import json_dumps
 from fsnet_jax.deprecations import canonical_method
 from fsnet_jax.errors import InputError
+from fsnet_jax.estimation.degeneracy import inlier_degeneracy, point_degeneracy
 from fsnet_jax.estimation.sampling import (
     prosac_samples,
     prosac_schedule,
     schedule_size,
     uniform_samples,
+)
+from fsnet_jax.estimation.significance import (
+    SCALES,
+    chance_shares,
+    log10_nfa,
+    min_significant_support,
+    null_pairs,
 )
 from fsnet_jax.geometry.magsac import BatchScorer, cheiral_scores
 from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
@@ -81,6 +90,14 @@ FINAL_TAU_FACTOR = 4.5
 # below this share of threshold_px, at least `min_loss_scale` of it.
 ADAPT_BELOW = 0.5
 MIN_LOSS_SCALE = 0.33
+# Model significance (`max_nfa`, `estimation.significance`): sampling gives up once no model is
+# significant after the samples that, with the stopping confidence, draw one all-inlier sample
+# from this inlier share (or the share a significant model would need, if higher): the least
+# inlier share that the estimator is sure to find.
+EXIT_INLIER_SHARE = 0.25
+DEFAULT_MAX_NFA = 1.0
+# With progress=True, a sampling loop still running after this many seconds shows a bar.
+PROGRESS_AFTER_S = 2.0
 
 
 @dataclasses.dataclass
@@ -116,6 +133,10 @@ class TwoViewEstimate:
     fsnet_error_t: float | None = None  # FSNet's predicted errors (degrees) of the chosen model
     fsnet_error_R: float | None = None
     fsnet_used: bool = False
+    # log10 of the model's number of false alarms at threshold_px (lower is better: the expected
+    # number of models as well supported by random matches; `estimation.significance`); None
+    # where no model was found. Significant: below log10(max_nfa), 0 by default.
+    log10_nfa: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as a dict: arrays as nested lists, the inlier mask as a list of bools;
@@ -199,18 +220,6 @@ def _check_options(method, threshold_px, confidence, min_iterations, max_iterati
     return s
 
 
-def _degeneracy(x: np.ndarray) -> str | None:
-    """Why the points of one image cannot support a model, or None."""
-    c = x - x.mean(axis=0)
-    ev = np.linalg.eigvalsh(c.T @ c / len(x))
-    scale = max(1.0, float(np.abs(x).max()))
-    if ev[1] <= (1e-9 * scale) ** 2:
-        return "all points identical"
-    if ev[0] <= 1e-12 * ev[1]:
-        return "all points collinear"
-    return None
-
-
 # ------------------------------------------------------------------------------------------------
 # The loop
 
@@ -239,6 +248,10 @@ class _Problem:
     support_px: float  # the inlier threshold of the stopping criterion
     cheirality: bool = False  # E: score only the correspondences in front of both cameras
     distinct_px: float = 0.0  # the inlier threshold of the distinctness test (the user's)
+    max_nfa: float = DEFAULT_MAX_NFA  # the significance level (inf: no test)
+    null0: np.ndarray | None = None  # [P, 3] re-paired correspondences (`significance`)
+    null1: np.ndarray | None = None
+    progress: bool = False  # a progress bar once sampling has run PROGRESS_AFTER_S
 
     @property
     def sample_size(self) -> int:
@@ -285,6 +298,15 @@ class _Problem:
     def residuals(self, model: np.ndarray) -> np.ndarray:
         """[M] Sampson distances (pixels) of one model to every correspondence."""
         return _sampson_px(self.pixel(model), self.x0h, self.x1h)
+
+    def significance(self, model: np.ndarray) -> tuple[float, float]:
+        """log10 NFA of one model at threshold_px, and its chance share within threshold_px."""
+        if self.null0 is None:
+            self.null0, self.null1 = null_pairs(self.x0h, self.x1h)
+        radii = np.asarray(SCALES) * self.threshold_px
+        alpha = chance_shares(self.pixel(model), self.null0, self.null1, radii)
+        return (log10_nfa(self.kind, self.residuals(model), alpha, radii),
+                float(alpha[SCALES.index(1.0)]))
 
 
 def _required_samples(inlier_ratio: float, s: int, confidence: float) -> float:
@@ -351,7 +373,21 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
     sampled: list = []
     n_sampled = 0
     needed = float(max(min_iterations, 1))
-    while drawn < max_iterations and (drawn < min_iterations or drawn < needed):
+    # Significance (`max_nfa`): until a model is significant, sampling stops after give_up draws.
+    testing = math.isfinite(prob.max_nfa)
+    significant = not testing
+    give_up = max(float(min_iterations), _required_samples(EXIT_INLIER_SHARE, s, confidence))
+    least_alpha = 1.0
+    t_loop, bar = time.perf_counter(), None
+    while drawn < max_iterations and (drawn < min_iterations or drawn < needed) and (
+            significant or drawn < give_up):
+        if bar is not None:
+            bar.n = drawn
+            bar.set_postfix(best_support=best_support, refresh=False)
+            bar.update(0)
+        elif prob.progress and time.perf_counter() - t_loop > PROGRESS_AFTER_S:
+            bar = tqdm(total=max_iterations, initial=drawn, desc=f"estimate {prob.kind}",
+                       unit="sample", leave=False, dynamic_ncols=True)
         batch = int(min(max_iterations - drawn,
                         max(batch_size // 4, min(batch_size, needed - drawn))))
         batch = max(batch, 1)
@@ -405,6 +441,16 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
                 if q_lo > best_q:
                     best, best_q, best_support = refined, q_lo, support_lo
             needed = trials_factor * _required_samples(best_support / m, s, confidence)
+            if not significant:
+                # The least support a significant model could have, at the smallest chance
+                # share of the models that were best so far (a model of a higher share needs
+                # more support, and one poor model must not end the search early).
+                nfa, alpha = prob.significance(best)
+                significant = nfa < math.log10(prob.max_nfa)
+                least_alpha = min(least_alpha, alpha)
+                k_min = min_significant_support(prob.kind, m, least_alpha, prob.max_nfa)
+                give_up = max(float(min_iterations), _required_samples(
+                    max(EXIT_INLIER_SHARE, min(k_min / m, 1.0)), s, confidence))
             if order is not None:
                 # PROSAC draws from the top of the score order: an all-inlier sample is as
                 # likely as the best model's inlier share there (over at least 20 s points, so
@@ -414,6 +460,8 @@ def _sample_and_score(prob: _Problem, rng: np.random.Generator, order: np.ndarra
                 needed = min(needed, trials_factor * _required_samples(
                     float(np.mean(r_top < prob.support_px)), s, confidence))
         timings["local_optimization"] += time.perf_counter() - t3
+    if bar is not None:
+        bar.close()
     return _LoopResult(best, best_q, drawn, refinements, candidates, sampled, timings,
                        previous_bests)
 
@@ -511,8 +559,70 @@ def noise_scale_px(x0: np.ndarray, x1: np.ndarray, F: np.ndarray, tau_px: float,
     return float(1.4826 * np.median(r[keep]) * math.sqrt(n / (n - dof))), n
 
 
-def _estimate(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale,
-              **kw) -> TwoViewEstimate:
+_COMPILED: set = set()
+
+
+def _compile(kind: str) -> float:
+    """Seconds spent compiling (or loading from numba's cache) the kernels of `kind`'s
+    estimator: the first call per process runs a small fixed problem first, so that the
+    call's own timings measure the estimate alone (reported apart as timings["compile"])."""
+    if kind in _COMPILED:
+        return 0.0
+    _COMPILED.add(kind)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    X = np.c_[rng.uniform(-2, 2, (40, 2)), rng.uniform(4, 8, 40)]
+    x0 = X[:, :2] / X[:, 2:] * 500 + [320, 240]
+    Y = X + [0.5, 0.0, 0.1]
+    x1 = Y[:, :2] / Y[:, 2:] * 500 + [320, 240]
+    if kind == "E":
+        estimate_relative_pose(x0, x1, K, K, max_iterations=200)
+    else:
+        estimate_fundamental(x0, x1, max_iterations=200)
+    return time.perf_counter() - t0
+
+
+def _estimate(kind: str, kpts0, kpts1, K0, K1, *, seed, max_nfa, **kw) -> TwoViewEstimate:
+    """`_estimate_adaptive` with a fresh seed for seed=None, and its model's significance and
+    degeneracy checked at threshold_px (a failure where either test fails)."""
+    compile_s = _compile(kind)
+    if seed is None:
+        seed = int(np.random.default_rng().integers(2**63))
+    elif isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed: expected a non-negative integer or None, got {seed!r}")
+    if not (isinstance(max_nfa, (int, float, np.number)) and max_nfa > 0):
+        raise InputError(f"max_nfa: expected a positive number (inf: no significance test), "
+                         f"got {max_nfa!r}")
+    res = _estimate_adaptive(kind, kpts0, kpts1, K0, K1, seed=int(seed), max_nfa=max_nfa, **kw)
+    if compile_s:
+        res.timings["compile"] = compile_s
+    if not res.success:
+        return res
+    t0 = time.perf_counter()
+    x0 = np.asarray(kpts0, np.float64)
+    x1 = np.asarray(kpts1, np.float64)
+    mask = res.inlier_mask
+    reason = inlier_degeneracy(kind, x0[mask], x1[mask], res.threshold_px)
+    thr = float(res.threshold_px)
+    x0h, x1h = homogeneous(x0), homogeneous(x1)
+    radii = np.asarray(SCALES) * thr
+    null0, null1 = null_pairs(x0h, x1h)
+    nfa = log10_nfa(kind, _sampson_px(res.F, x0h, x1h), chance_shares(res.F, null0, null1, radii),
+                    radii)
+    timings = dict(res.timings, significance=time.perf_counter() - t0)
+    timings["total"] = timings.get("total", 0.0) + timings["significance"]
+    if reason is None and nfa >= math.log10(max_nfa):
+        reason = "not significant"
+    if reason is None:
+        return dataclasses.replace(res, log10_nfa=nfa, timings=timings)
+    return dataclasses.replace(
+        _failure(kind, res.method, len(x0), reason, res.iterations, thr, res.seed, timings,
+                 res.refinements), log10_nfa=nfa)
+
+
+def _estimate_adaptive(kind: str, kpts0, kpts1, K0, K1, *, noise_adaptive, min_loss_scale,
+                       **kw) -> TwoViewEstimate:
     """`_estimate_at_scale`, and where the first estimate's inliers are much more precise than
     threshold_px says (noise scale below ADAPT_BELOW * threshold_px), a second estimate with
     every internal scale (MAGSAC++ tau_max, the support counts, the last polish) shrunk to the
@@ -613,7 +723,7 @@ def _estimate_at_scale(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, score
                        seed, tau_factor, batch_size, lo_iterations, local_optimization,
                        final_iterations, num_candidates, fsnet_max_hypotheses,
                        stopping_inliers, trials_factor, bail_out, final_starts, rival_models,
-                       final_tau_factor, cheirality, extra_starts=(),
+                       final_tau_factor, cheirality, max_nfa, progress, extra_starts=(),
                        distinct_px=None) -> TwoViewEstimate:
     t_start = time.perf_counter()
     x0 = _points(kpts0, "kpts0")
@@ -651,7 +761,7 @@ def _estimate_at_scale(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, score
         return _failure(kind, method, m, f"fewer than {s} correspondences ({m})", 0,
                         threshold_px, seed, timings)
     for x in (x0, x1):
-        reason = _degeneracy(x)
+        reason = point_degeneracy(x)
         if reason is not None:
             timings["total"] = time.perf_counter() - t_start
             return _failure(kind, method, m, reason, 0, threshold_px, seed, timings)
@@ -665,7 +775,8 @@ def _estimate_at_scale(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, score
         tau_px=float(tau_factor * threshold_px), threshold_px=float(threshold_px),
         scorer=BatchScorer(x0, x1, float(tau_factor * threshold_px), support_px),
         support_px=support_px, cheirality=bool(cheirality) and kind == "E",
-        distinct_px=float(distinct_px or threshold_px))
+        distinct_px=float(distinct_px or threshold_px), max_nfa=float(max_nfa),
+        progress=bool(progress))
     rng = np.random.default_rng(seed)
     order = None if scores is None else np.argsort(-scores, kind="stable")
     k_candidates = int(num_candidates or DEFAULT_CANDIDATES[kind])
@@ -785,7 +896,8 @@ _DOC_ARGS = """
       confidence: stop once an all-inlier sample was drawn with this probability.
       min_iterations, max_iterations: bounds on the number of minimal samples; min_iterations
         None (the default) is min(DEFAULT_MIN_ITERATIONS = 50, max_iterations).
-      seed: the random generator's seed; the same seed gives the same result.
+      seed: the random generator's seed; the same seed gives the same result. None: fresh
+        randomness, the seed drawn reported in the result's `seed` (pass it to repeat the run).
       tau_factor: MAGSAC++ tau_max = tau_factor * threshold_px.
       stopping_inliers: which correspondences are the inlier share w of the stopping criterion:
         "threshold" (within threshold_px, poselib's count; the default) or "tau" (within
@@ -831,9 +943,21 @@ _DOC_ARGS = """
       num_candidates: models FSNet rescores ("fsnet_candidate_filter"; default 20 for E, 10
         for F).
       fsnet_max_hypotheses: sampled hypotheses FSNet scores ("fsnet").
+      max_nfa: the significance level: the model is accepted when its number of false alarms
+        (the expected number of models as well supported by random matches,
+        `estimation.significance`) is below max_nfa; 1 by default, smaller is stricter, inf
+        turns the test (and sampling's early exit on insignificant support) off. The result's
+        `log10_nfa` reports it.
+      progress: a progress bar (stderr) once sampling has run for PROGRESS_AFTER_S seconds.
+
+    The first call per process and kind also compiles (or loads from numba's on-disk cache)
+    the compiled kernels, on a small fixed problem: its seconds are timings["compile"], apart
+    from the estimate's stages and "total".
 
     Returns:
-      A `TwoViewEstimate`; degenerate input gives success=False and a failure_reason.
+      A `TwoViewEstimate`; degenerate input (points on a line, F's inliers on a plane) and a
+      model random matches could have supported (failure_reason "not significant") give
+      success=False and a failure_reason.
 
     Raises:
       InputError: naming the argument, for wrong shapes, non-finite keypoints or intrinsics,
@@ -846,13 +970,14 @@ def estimate_relative_pose(
     scorer: Any = None, method: str = "magsac", match_scores: Any = None,
     threshold_px: float = 1.0, confidence: float = 0.9999,
     min_iterations: int | None = None, max_iterations: int = DEFAULT_MAX_ITERATIONS,
-    seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256,
+    seed: int | None = 0, tau_factor: float = 3.0, batch_size: int = 256,
     lo_iterations: int = 5, local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
     final_starts: int = 3, rival_models: int = 6, final_tau_factor: float = FINAL_TAU_FACTOR,
     cheirality: bool = True, noise_adaptive: bool = True,
-    min_loss_scale: float = MIN_LOSS_SCALE,
+    min_loss_scale: float = MIN_LOSS_SCALE, max_nfa: float = DEFAULT_MAX_NFA,
+    progress: bool = False,
 ) -> TwoViewEstimate:
     """Relative pose of a calibrated pair: E, R, t (x1 = R x0 + t, unit t) from matches.
 
@@ -869,7 +994,8 @@ def estimate_relative_pose(
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
         trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts,
         rival_models=rival_models, final_tau_factor=final_tau_factor, cheirality=cheirality,
-        noise_adaptive=noise_adaptive, min_loss_scale=min_loss_scale)
+        noise_adaptive=noise_adaptive, min_loss_scale=min_loss_scale, max_nfa=max_nfa,
+        progress=progress)
 
 
 def estimate_fundamental(
@@ -877,13 +1003,14 @@ def estimate_fundamental(
     method: str = "magsac", match_scores: Any = None, threshold_px: float = 1.0,
     confidence: float = 0.9999, min_iterations: int | None = None,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
-    seed: int = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
+    seed: int | None = 0, tau_factor: float = 3.0, batch_size: int = 256, lo_iterations: int = 5,
     local_optimization: str = "irls", final_iterations: int = 30,
     num_candidates: int | None = None, fsnet_max_hypotheses: int = 500,
     stopping_inliers: str = "threshold", trials_factor: float = 1.0, bail_out: bool = True,
     final_starts: int = 3, rival_models: int = 6, final_tau_factor: float = FINAL_TAU_FACTOR,
     cheirality: bool = True, noise_adaptive: bool = True,
-    min_loss_scale: float = MIN_LOSS_SCALE,
+    min_loss_scale: float = MIN_LOSS_SCALE, max_nfa: float = DEFAULT_MAX_NFA,
+    progress: bool = False,
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate(
@@ -896,7 +1023,8 @@ def estimate_fundamental(
         fsnet_max_hypotheses=fsnet_max_hypotheses, stopping_inliers=stopping_inliers,
         trials_factor=trials_factor, bail_out=bail_out, final_starts=final_starts,
         rival_models=rival_models, final_tau_factor=final_tau_factor, cheirality=cheirality,
-        noise_adaptive=noise_adaptive, min_loss_scale=min_loss_scale)
+        noise_adaptive=noise_adaptive, min_loss_scale=min_loss_scale, max_nfa=max_nfa,
+        progress=progress)
 
 
 estimate_relative_pose.__doc__ += _DOC_ARGS
