@@ -1,102 +1,155 @@
-"""A small FSNet trained on generated synthetic scenes, on 2 CPU cores.
+"""FSNet trained from scratch on generated synthetic scenes: the recipe, sized by the argument.
 
-    python train.py --config configs/synthetic_cpu.py --workdir runs/synthetic_cpu
+    python train.py --config configs/synthetic_cpu.py --workdir runs/synthetic_cpu_s0 \
+        --config.data.synthetic.data_dir=runs/synthetic_data --config.seed=0
 
-Expected duration on a 2-core CPU: ~15 minutes to render 440 scenes and build their pools
-(cached in WORKDIR/data, done once), then ~35 minutes of training (5000 steps of 16 pairs x 4
-hypotheses, 64x64 input, validation every 500 steps included): about 50 minutes in all. The log
-reports the held-out mAA@10 of the model's selection next to random and oracle selection from
-the same pools; the final validation adds RANSAC and MAGSAC++ and the gain over random with a
-bootstrap interval. Measured result: BENCHMARKS.md ("Learning evidence").
+The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"):
+- 96 px input (24 x 24 feature maps; epipolar queries every 3 map pixels, 8 x 8 of them, as many
+  as at 64 px: a 96 px step costs about 3x a 64 px one instead of 4.6x with 12 x 12 queries),
+  antialiased resize (`model.resize = 'area'`), square 256 x 256 renders (nothing cropped away);
+- 24 epipolar samples 16 official pixels apart: 1.5 map pixels per step over 36 map pixels, so
+  every co-visible ground-truth match has a sample within 1 map pixel (line coverage 100 % on
+  the held-out pairs; 15 samples at spacing 8 reached about 55 %);
+- the paper's soft-L1 plus a dual-softmax matching term on the features after the shared
+  layers (`loss_terms.dual_softmax_matching`: dense supervision from depth), 4 hypotheses per
+  pair and step from distinct error bins, training pools with a quarter of their hypotheses
+  from minimal samples of ground-truth inliers (the low-error models a real pool holds);
+- scenes in the paper's regime: 10-60 % overlap, a third with untextured walls. Splits from
+  disjoint seeds: 400 training scenes, 40 validation scenes (checkpoints, the correspondence
+  filter's threshold), 150 test scenes (the report: at least 600 pairs, of which at least 150
+  with at most 25 SIFT correspondences).
+The end of training writes WORKDIR/report.json (`fsnet_jax.training.report`): FSNet, the
+correspondence and candidate filters, MAGSAC++, RANSAC, random and oracle per split, with the
+paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir` reuses the data.
 
-A smoke run of the same pipeline (about 3 minutes): add `--config.total_steps=200
---config.data.synthetic.train_scenes=20 --config.data.synthetic.val_scenes=4`.
+Variants (the argument):
+- none: the recipe above for 2 CPU cores: the data, then 4000 steps of 12 pairs x 4 hypotheses
+  (measured durations: BENCHMARKS.md).
+- `ablation`: the loss ablation's cells on the same recipe, shorter (1500 steps, 150 training
+  scenes) so that a sweep of several cells x 2 seeds fits a CPU day; its report scores the
+  validation pairs:
 
-`configs/synthetic_cpu.py:ablation` is the variant the loss ablation sweep runs (BENCHMARKS.md,
-"Loss ablation"): 46 scenes and 100 steps. Measured on 2 cores shared with other jobs (load
-average ~25): ~20 min to generate the data, then under 2 hours for 4 losses x 2 seeds (1 h 50
-min including a relaunch; start-up and compilation are a large part of it), then 2-9 min per
-run to score the held-out pairs:
+      python -m fsnet_jax.training.sweep --config configs/synthetic_cpu.py:ablation \
+          --workdir runs/loss_ablation --seeds 0,1 \
+          --sweep loss=soft_l1,l1,fsnet_jax.training.losses:ignore_labels
 
-    python -m fsnet_jax.training.sweep --config configs/synthetic_cpu.py:ablation \
-        --workdir runs/loss_ablation --sweep loss=soft_l1,l1,ce,re1 --seeds 0,1 --parallel 4
+- `gpu`: the same recipe at the official model size (256 px input, official widths, 45
+  samples 8 px apart, as the paper), batch 32 pairs x 4 hypotheses, 50k steps, 2000 training
+  scenes: one GPU.
+- `smoke`: the whole pipeline in a few minutes (8 scenes per split, 30 steps), for trying a
+  change end to end.
 """
 
 import ml_collections
 
+from fsnet_jax.config import official_model_config
 from fsnet_jax.training.defaults import base_config
+
+VARIANTS = (None, "", "ablation", "gpu", "smoke")
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
-    """`arg`: None (the full run) or 'ablation' (the loss ablation's smaller variant)."""
-    if arg not in (None, "", "ablation"):
-        raise ValueError(f"configs/synthetic_cpu.py: unknown variant {arg!r} (expected "
-                         "'ablation' or none)")
+    """`arg`: None (the CPU recipe), 'ablation', 'gpu' or 'smoke' (see the module docstring)."""
+    if arg not in VARIANTS:
+        raise ValueError(f"configs/synthetic_cpu.py: unknown variant {arg!r} (expected one of "
+                         "'ablation', 'gpu', 'smoke' or none)")
     c = base_config()
-    c.total_steps = 5000
-    c.batch_size = 16
-    c.learning_rate = 3e-4
+    c.total_steps = 4000
+    c.batch_size = 12
+    c.learning_rate = 5e-4
     c.lr_schedule = "cosine"
     c.lr_final_fraction = 0.05
-    c.warmup_steps = 100
+    c.warmup_steps = 200
+    c.grad_clip_norm = 1.0
     c.log_every = 25
     c.checkpoint_every = 500
-    c.eval_every = 500
+    c.eval_every = 1000
     c.keep_checkpoints = 2
+    c.loss_terms = ml_collections.ConfigDict({"dual_softmax_matching": 1.0})
 
     m = c.model
-    m.image_size = 64  # 16x16 feature maps, 8x8 epipolar queries
+    m.image_size = 96  # 24 x 24 feature maps
+    m.query_step = 3  # 8 x 8 epipolar queries
     m.initial_dim = 16
     m.block_dims = (16, 24, 32, 32)
     m.d_model = 32
     m.num_heads = 4
     m.layer_names = ("self", "cross", "cross-epi")
-    m.num_samples = 15
+    m.num_samples = 24
+    m.sample_spacing = 16.0  # official pixels: 6 network pixels = 1.5 map pixels at 96 px
     m.regressor_dim = 64
+    m.resize = "area"
 
     d = c.data
     d.workers = 1
     d.hypotheses_per_pair = 4  # each pair encoded once for 4 hypotheses from distinct bins
     d.prefetch = 4
-    d.max_val_pairs = 400
+    d.max_val_pairs = 200
     d.val_loss_batches = 4
-    d.val_chunk_size = 100
+    d.val_chunk_size = 128
     s = d.synthetic
     s.enabled = True
     s.seed = 0
     s.train_scenes = 400
     s.val_scenes = 40
+    s.test_scenes = 150
     s.pairs_per_scene = 5
-    s.image_size = (320, 240)  # rendered size (SIFT needs the detail; the network sees 64x64)
-    s.overlap_range = (0.35, 0.75)
+    s.image_size = (256, 256)  # square: the centre crop keeps the whole render
+    s.overlap_range = (0.1, 0.6)
     s.rotation_range = (5.0, 40.0)
     # Baselines long enough for parallax: with short ones every line through the
     # infinite-homography point passes near the match, and translation errors are invisible.
     s.baseline_range = (0.5, 2.0)  # metres
-    s.untextured_prob = 0.2
+    s.untextured_prob = 0.35
     s.noise = 2.0
     s.kinds = ("essential",)  # 5-point pools hold far more good hypotheses than 7-point F
     s.num_hypotheses = 128
+    s.inlier_fraction = 0.25
     s.workers = 2
     if arg == "ablation":
-        # Sized for a 2-core machine shared with other jobs (BENCHMARKS.md, "Loss ablation"):
-        # a short run at a higher constant rate, validation on 40 pairs for the curves (the
-        # sweep's report scores every held-out pair).
-        c.total_steps = 100
-        c.learning_rate = 1e-3
-        c.lr_schedule = "constant"
-        c.warmup_steps = 10
-        c.log_every = 25
-        c.checkpoint_every = 50
-        c.eval_every = 50
+        c.total_steps = 1500
+        c.warmup_steps = 100
+        c.checkpoint_every = 500
+        c.eval_every = 500
         c.evals.validation.final_methods = ()  # RANSAC / MAGSAC++ do not depend on the loss
-        d.max_val_pairs = 40
+        d.max_val_pairs = 100
         d.val_loss_batches = 1
         # Batches built in the trainer's process: with runs side by side (--parallel) an idle
-        # grain worker per run holds ~0.9 GB and imports JAX at start-up for little gain at
-        # this batch size (the batches do not depend on the number of workers).
+        # grain worker per run holds ~0.9 GB and imports JAX at start-up for little gain.
         d.workers = 0
-        s.train_scenes = 30
-        s.val_scenes = 16
-        s.num_hypotheses = 64
+        s.train_scenes = 150
+        s.val_scenes = 40
+        s.test_scenes = 0
+    elif arg == "gpu":
+        official = official_model_config()
+        for key in ("image_size", "initial_dim", "block_dims", "d_model", "num_heads",
+                    "layer_names", "num_samples", "sample_spacing", "query_step",
+                    "regressor_dim"):
+            m[key] = official[key]
+        c.total_steps = 50_000
+        c.batch_size = 32
+        c.learning_rate = 2e-4
+        c.warmup_steps = 1000
+        c.checkpoint_every = 2000
+        c.eval_every = 5000
+        d.workers = 8
+        d.prefetch = 16
+        d.max_val_pairs = 400
+        s.image_size = (512, 512)
+        s.train_scenes = 2000
+        s.val_scenes = 80
+        s.test_scenes = 150
+        s.workers = 8
+    elif arg == "smoke":
+        c.total_steps = 30
+        c.warmup_steps = 5
+        c.log_every = 10
+        c.checkpoint_every = 30
+        c.eval_every = 30
+        d.max_val_pairs = 20
+        d.val_loss_batches = 1
+        d.workers = 0
+        s.train_scenes = 8
+        s.val_scenes = 4
+        s.test_scenes = 4
     return c

@@ -120,6 +120,27 @@ def split_masks(num_correspondences: Any) -> dict[str, np.ndarray]:
     return {"0-100": low, "100-inf": ~low, "all": np.ones(low.shape, dtype=bool)}
 
 
+def correspondence_splits(num_correspondences: Any, edges: Sequence[int] = (25, 100)
+                          ) -> dict[str, np.ndarray]:
+    """Boolean masks of pairs by correspondence count, split at `edges` (inclusive upper ends).
+
+    Args:
+      num_correspondences: [P] correspondences per pair.
+      edges: increasing split ends; (25, 100) gives "0-25" (M <= 25), "26-100", "100-inf"
+        (M > 100, named as the paper's split), plus "all".
+    Returns:
+      {name: [P] bool}, in order, "all" last.
+    """
+    m = np.asarray(num_correspondences).reshape(-1)
+    out, lo = {}, 0
+    for hi in edges:
+        out[f"{lo}-{hi}"] = (m >= lo) & (m <= hi)
+        lo = hi + 1
+    out[f"{edges[-1]}-inf"] = m > edges[-1]
+    out["all"] = np.ones(m.shape, dtype=bool)
+    return out
+
+
 def _split_maa(errors_deg: np.ndarray, max_threshold: int) -> float:
     return mean_average_accuracy(errors_deg, max_threshold) if errors_deg.size else float("nan")
 

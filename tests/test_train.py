@@ -44,7 +44,8 @@ def make_pools(folder: Path, num_pairs: int = 4, hypotheses: int = 6, seed: int 
                exact_first: bool = True) -> Path:
     """Pools of random image pairs whose hypotheses are the ground-truth pose perturbed by known
     angles, so err_R / err_t are exact; with `exact_first` hypothesis 0 is the ground truth.
-    Images are 80x64 (so the crop geometry is exercised)."""
+    Images are 80x64 (so the crop geometry is exercised); each has a depth map (a plane 3 m
+    away, `.npy`) recorded in its pool, for the line coverage and the matching loss term."""
     import cv2
 
     rng = np.random.default_rng(seed)
@@ -60,6 +61,7 @@ def make_pools(folder: Path, num_pairs: int = 4, hypotheses: int = 6, seed: int 
             path.parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(path), img[..., ::-1])
             paths.append(str(path))
+            np.save(folder / "images" / f"{p}_{name}_depth.npy", np.full((64, 80), 3.0, np.float32))
         R = _rotation(rng.normal(size=3), rng.uniform(5, 20))
         t = rng.normal(size=3)
         t /= np.linalg.norm(t)
@@ -84,6 +86,8 @@ def make_pools(folder: Path, num_pairs: int = 4, hypotheses: int = 6, seed: int 
             "err_R": np.array(eR), "err_t": np.array(et), "re1": np.array(eR) / 2 + 0.1,
             "K0": K, "K1": K, "T_0to1": T, "image0": paths[0], "image1": paths[1],
             "image_shape0": np.array([64, 80]), "image_shape1": np.array([64, 80]),
+            "depth0": str(folder / "images" / f"{p}_a_depth.npy"),
+            "depth1": str(folder / "images" / f"{p}_b_depth.npy"),
         }
         save_pool(out / f"pair{p}.npz", pool)
         entries.append(pool_index_entry(pool, f"pair{p}.npz"))
@@ -333,8 +337,18 @@ def test_validation_and_logs(pools, tmp_path):
     summary = train(train_config(pools, total_steps=2, eval_every=2, checkpoint_every=2,
                                  tensorboard=True,
                                  **{"data.val_pools": (str(pools),), "data.val_loss_batches": 1,
+                                    "data.test_pools": (str(pools),),
+                                    "loss_terms": {"dual_softmax_matching": 0.5},
                                     "evals.validation.final_methods": ("ransac",),
                                     "data.val_chunk_size": 4}), tmp_path / "val")
+    # The line coverage is measured at start-up (the pools record depth maps) and the held-out
+    # report written at the end, on the test pools.
+    assert 0.0 <= summary["line_coverage"]["coverage"] <= 1.0
+    assert summary["line_coverage"]["pairs"] == 4
+    report = json.loads((tmp_path / "val" / "report.json").read_text())
+    assert report["test_pairs"] == 4 and report["val_pairs"] == 4
+    assert report["splits"]["all"]["oracle"]["mAA_max"] == pytest.approx(1.0)
+    assert set(report["paired"]["all"]["fsnet_minus_magsac"]) >= {"mean", "low", "high"}
     val = summary["final_validation"]
     assert val["val_pairs"] == 4 and val["val_skipped"] == 0
     # Hypothesis 0 of every pool is exact, so the oracle picks errors of 0.
@@ -344,6 +358,11 @@ def test_validation_and_logs(pools, tmp_path):
     records = read_metrics(tmp_path / "val")
     assert any("val_maa" in r and r["step"] == 2 for r in records)
     assert any("loss" in r for r in records)
+    # The matching term is logged beside the pose loss; the objective is their weighted sum.
+    logged = [r for r in records if "term_dual_softmax_matching" in r]
+    assert logged and all(r["term_dual_softmax_matching"] > 0 for r in logged)
+    assert logged[-1]["loss"] == pytest.approx(
+        logged[-1]["pose_loss"] + 0.5 * logged[-1]["term_dual_softmax_matching"], rel=1e-4)
     assert (tmp_path / "val" / "curves.png").stat().st_size > 1000
     assert list((tmp_path / "val" / "tensorboard").iterdir())
     assert (tmp_path / "val" / "model_best" / "config.json").is_file()

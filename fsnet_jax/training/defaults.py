@@ -42,6 +42,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.loss = "soft_l1"
     c.loss_selection = ""  # '' = the loss's own; else a built-in name or 'module.path:function'
     c.loss_params = ml_collections.ConfigDict()  # keyword arguments of a user loss
+    # Auxiliary terms added to the loss, name -> weight (fsnet_jax/training/loss_terms.py);
+    # none in the paper.
+    c.loss_terms = ml_collections.ConfigDict()
     c.soft_l1_scale = 25.0  # t_s, degrees
     c.ce_threshold = 10.0  # label: max(e_R, e_t) < this, degrees
     c.ce_weight_power = 2.0  # w in (1 + f)^w
@@ -66,6 +69,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.seed = 0  # pair order and hypothesis draws
     c.data.train_pools = ()  # pool folders with pools.json (e.g. OUT/fundamental)
     c.data.val_pools = ()
+    # Pools of the test split, reported on at the end of training (`training.report`); the
+    # validation pools choose checkpoints and thresholds.
+    c.data.test_pools = ()
     c.data.image_root = ""  # folder relative image paths in the pools are read from
     c.data.min_hypotheses = 2  # pairs with smaller pools are left out of training
     c.data.bin_edges = DEFAULT_BIN_EDGES  # degrees
@@ -84,6 +90,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.val_chunk_size = 50  # hypotheses per scoring call in validation
     c.data.synthetic = ml_collections.ConfigDict()
     c.data.synthetic.enabled = False  # generate and cache data in WORKDIR/data if absent
+    c.data.synthetic.data_dir = ""  # '' = WORKDIR/data; runs sharing one generate it once
+    c.data.synthetic.test_scenes = 0  # scenes of the test split (0 = none)
+    c.data.synthetic.inlier_fraction = 0.0  # training pools: share from ground-truth inliers
 
     # The evaluators of validation (big_vision's config.evals; fsnet_jax.training.validation):
     # methods of every validation, those added at the end of training, refinement or not.

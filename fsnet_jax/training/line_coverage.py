@@ -15,7 +15,7 @@ Coordinates are feature-map pixels of the 1/4-resolution maps (`models.epipolar_
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -135,8 +135,10 @@ def line_coverage(model_config: ml_collections.ConfigDict,
     covered = total = 0
     per_pair = []
     for p in pairs:
+        shapes = [None if p.get(k) is None else tuple(int(x) for x in p[k])
+                  for k in ("image_shape0", "image_shape1")]
         c, t = pair_line_coverage(model, p["K0"], p["K1"], p["T_0to1"], p["depth0"], p["depth1"],
-                                  p.get("image_shape0"), p.get("image_shape1"))
+                                  *shapes)
         covered, total = covered + c, total + t
         per_pair.append(c / t if t else float("nan"))
     return {"coverage": covered / total if total else float("nan"), "covered": covered,
@@ -154,3 +156,32 @@ def warn_if_low(result: Mapping[str, Any], where: str) -> bool:
                       "spacing spans the feature map", UserWarning, stacklevel=2)
         return True
     return False
+
+
+def entries_line_coverage(model_config: ml_collections.ConfigDict, entries: Sequence[Any],
+                          max_pairs: int = 50) -> dict[str, Any] | None:
+    """`line_coverage` on the first `max_pairs` pool entries (`input_pipeline.PoolEntry`) that
+    record depth maps and a ground-truth pose; None when none does (the pools hold no depth
+    paths: pairs without depth, or pools built before they were recorded). Unreadable pairs are
+    skipped and counted (`skipped`)."""
+    from fsnet_jax.data.pair import load_depth
+    from fsnet_jax.hypotheses import read_pool_arrays
+
+    pairs, skipped = [], 0
+    for entry in entries:
+        if len(pairs) >= max_pairs:
+            break
+        if not entry.depth0 or not entry.depth1:
+            continue
+        try:
+            pool = read_pool_arrays(entry.pool_file, ("K0", "K1", "T_0to1", "image_shape0",
+                                                      "image_shape1"))
+            if any(pool[k] is None for k in ("K0", "K1", "T_0to1")):
+                continue
+            pairs.append({**pool, "depth0": load_depth(entry.depth0),
+                          "depth1": load_depth(entry.depth1)})
+        except Exception:  # noqa: BLE001 - a diagnostic never stops a run; counted
+            skipped += 1
+    if not pairs:
+        return None
+    return {**line_coverage(model_config, pairs), "skipped": skipped}

@@ -105,6 +105,18 @@ def re1(pred: jnp.ndarray, re1_gt: jnp.ndarray, scale: float = 10.0) -> jnp.ndar
     return jnp.abs(jnp.tanh(re1_gt / scale) - jnp.tanh(pred[:, 0] / scale))
 
 
+def ignore_labels(pred: jnp.ndarray, batch: Mapping[str, jnp.ndarray]) -> jnp.ndarray:
+    """A sanity check for ablations, not a loss to train with: it ignores the ground truth and
+    pulls both outputs to 45 degrees, so a model trained with it ranks hypotheses by chance. An
+    ablation must put it clearly below the paper's loss (its interval excludes 0); by import
+    path, `--config.loss=fsnet_jax.training.losses:ignore_labels`.
+
+    Returns:
+      [B] |e_t - 45| + |e_R - 45| (degrees).
+    """
+    return jnp.abs(pred[:, 0] - 45.0) + jnp.abs(pred[:, 1] - 45.0)
+
+
 @dataclass(frozen=True)
 class LossSpec:
     """A resolved training loss.

@@ -132,21 +132,26 @@ def _step_compiler_options(config: ml_collections.ConfigDict) -> dict[str, Any] 
     return None
 
 
-def _steps_key(config: ml_collections.ConfigDict, loss: Any, model: FSNet, mesh: Mesh) -> tuple:
+def _steps_key(config: ml_collections.ConfigDict, loss: Any, model: FSNet, mesh: Mesh,
+               terms: tuple = ()) -> tuple:
     """What `make_train_step` / `make_eval_step`'s programs depend on: the model (a hashable
     Flax module), the optimizer's settings (total_steps only for the cosine schedule; not the
-    learning rate, an argument of the step), the loss and its parameters, the mesh."""
+    learning rate, an argument of the step), the loss and its parameters, the auxiliary terms
+    and their weights, the mesh."""
     optimizer = _optimizer_settings(config)
     loss_settings = {"loss": loss.name, "loss_params": dict(config.get("loss_params") or {}),
-                     **{k: config.get(k) for k in BUILTIN_PARAMS.get(loss.name, ())}}
+                     **{k: config.get(k) for k in BUILTIN_PARAMS.get(loss.name, ())},
+                     "loss_terms": [(t.name, t.weight) for t in terms]}
     return (model, json.dumps(optimizer, sort_keys=True, default=str),
             json.dumps(loss_settings, sort_keys=True, default=str), mesh,
             json.dumps(_step_compiler_options(config), sort_keys=True))
 
 
-def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> StateSetup:
-    """Mesh over every device, model, optimizer, loss, compiled steps; resumes from the newest
-    checkpoint in `workdir` (else starts fresh, from `config.init_from` if set)."""
+def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any,
+                terms: tuple = ()) -> StateSetup:
+    """Mesh over every device, model, optimizer, loss (and auxiliary `terms`,
+    `loss_terms.resolve_loss_terms`), compiled steps; resumes from the newest checkpoint in
+    `workdir` (else starts fresh, from `config.init_from` if set)."""
 
     devices = np.array(jax.devices())
     if config.batch_size % devices.size:
@@ -186,7 +191,7 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
             lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated),
             jax.eval_shape(make_state, None))
         state, data_state = ckpt.restore(abstract)
-    key = _steps_key(config, loss, model, mesh)
+    key = _steps_key(config, loss, model, mesh, terms)
     options = _step_compiler_options(config)
     if key not in _JITTED_STEPS:
         _JITTED_STEPS[key] = (
@@ -196,7 +201,7 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any) -> 
                         make_optimizer, ml_collections.ConfigDict(
                             {k: v for k, v in _optimizer_settings(config).items()
                              if v is not None})),
-                        loss_fn),
+                        loss_fn, tuple(terms)),
                     in_shardings=(replicated, sharded, replicated),
                     out_shardings=(replicated, replicated), donate_argnums=0,
                     compiler_options=options),

@@ -41,14 +41,22 @@ from fsnet_jax.scoring import FSNetScorer
 from fsnet_jax.training.data_setup import setup_data
 from fsnet_jax.training.distributed import PreemptionRequest, maybe_initialize_distributed
 from fsnet_jax.training.input_pipeline import BatchIterator
+from fsnet_jax.training.line_coverage import (
+    COVERAGE_RADIUS,
+    entries_line_coverage,
+    warn_if_low,
+)
+from fsnet_jax.training.loss_terms import needs_matches, resolve_loss_terms
 from fsnet_jax.training.losses import resolve_loss
 from fsnet_jax.training.metrics_log import MetricsWriter, jsonable, plot_curves
+from fsnet_jax.training.report import format_report, selection_report
 from fsnet_jax.training.state_setup import setup_state
 from fsnet_jax.training.validation import run_evals
 
 log = logging.getLogger(__name__)
 CONFIG_NAME = "config.json"
 SUMMARY_NAME = "train_summary.json"
+REPORT_NAME = "report.json"  # the held-out selection report (training.report), test split
 
 
 class TrainingDiverged(RuntimeError):
@@ -112,8 +120,9 @@ class TrainLog:
                     "config.grad_clip_norm and run again.")
         now = time.perf_counter()
         elapsed = max(now - self.window_start, 1e-9)
-        mean = {k: float(np.mean([m[k] for m in fetched])) for k in ("loss", "grad_norm",
-                                                                     "pred_t", "pred_R")}
+        # Every metric of the step but its finiteness flag: the loss, its parts (pose loss and
+        # auxiliary terms), the gradient norm and the mean predictions.
+        mean = {k: float(np.mean([m[k] for m in fetched])) for k in fetched[0] if k != "finite"}
         self.writer.write(step, **mean, steps_per_s=self.window_steps / elapsed,
                           pairs_per_s=self.window_steps * self.batch_size / elapsed,
                           input_wait_share=self.window_wait / elapsed,
@@ -150,22 +159,31 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
     workdir.mkdir(parents=True, exist_ok=True)
     chief = jax.process_index() == 0
     config = ml_collections.ConfigDict(config.to_dict())  # a private, unlocked copy
-    loss = resolve_loss(config)  # a bad loss path fails here, before any data is made or read
+    # A bad loss or loss term fails here, before any data is made or read.
+    loss = resolve_loss(config)
+    terms = resolve_loss_terms(config)
     data = setup_data(config, workdir)
+    coverage = entries_line_coverage(config.model, data.val_entries or data.train_entries)
+    if chief and coverage is not None:
+        log.info("line coverage %.1f %% (%d of %d co-visible ground-truth matches of %d pairs "
+                 "have an epipolar sample within %g map pixel)", 100 * coverage["coverage"],
+                 coverage["covered"], coverage["matches"], coverage["pairs"], COVERAGE_RADIUS)
+        warn_if_low(coverage, "config.model")
     if chief:
         write_json(workdir / CONFIG_NAME, _config_json(config))
     # From here on a SIGTERM / SIGINT is recorded, not fatal: one that arrives while the state
     # is restored or the step compiled stops the run after its first step (with several
     # processes it would otherwise be swallowed by JAX's own SIGTERM handler).
     with PreemptionRequest() as preemption:
-        run = setup_state(config, workdir, loss)
+        run = setup_state(config, workdir, loss, terms)
         preemption.any_process = run.any_process
         ckpt, start = run.ckpt, run.start
         d = config.data
         common = dict(global_batch_size=int(config.batch_size),
                       image_size=int(config.model.image_size), loss=config.loss,
                       bin_edges=tuple(d.bin_edges),
-                      hypotheses_per_pair=int(d.get("hypotheses_per_pair", 1)))
+                      hypotheses_per_pair=int(d.get("hypotheses_per_pair", 1)),
+                      resize=str(config.model.get("resize", "bilinear")))
         val_batches = []
         if data.val_entries and int(d.val_loss_batches) > 0:
             val_data = BatchIterator(data.val_entries, seed=int(d.seed) + 1, workers=0, **common)
@@ -178,7 +196,8 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
         batches = BatchIterator(data.train_entries, seed=int(d.seed), workers=int(d.workers),
                                 prefetch=int(d.prefetch),
                                 start_batch=int(run.data_state["next_batch"]),
-                                perturbation=perturbation, **common)
+                                perturbation=perturbation, matches=needs_matches(terms),
+                                **common)
         scorer = None
         if data.val_entries:
             scorer = FSNetScorer(config.model, _host_variables(run.state),
@@ -265,11 +284,28 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
                "val_pairs": len(data.val_entries), "devices": int(run.mesh.devices.size),
                "processes": jax.process_count(), "input_wait_s": round(logger.input_wait_s, 3),
                "skipped_pairs": batches.skipped, "best_val_maa": best_value,
-               "tensorboard": writer.tensorboard_backend, "preempted": preempted}
+               "tensorboard": writer.tensorboard_backend, "preempted": preempted,
+               "line_coverage": None if coverage is None else {
+                   k: coverage[k] for k in ("coverage", "covered", "matches", "pairs")}}
     if preempted:
         return summary
     if last_val:
         summary["final_validation"] = last_val
+    if chief and data.test_entries:
+        # The held-out report on the test split (the validation split chose checkpoints and
+        # chooses the correspondence filter's threshold): the final weights, as exported.
+        if scorer is None:
+            scorer = FSNetScorer(config.model, _host_variables(state),
+                                 chunk_size=int(config.data.val_chunk_size))
+        scorer.variables = _host_variables(state)
+        report = selection_report(scorer, data.test_entries, data.val_entries, loss,
+                                  None if coverage is None else coverage["coverage"],
+                                  progress=bool(config.progress))
+        write_json(workdir / REPORT_NAME, report)
+        log.info("held-out report (%s):\n%s", workdir / REPORT_NAME, format_report(report))
+        summary["report"] = {split: {m: report["splits"][split][m]["mAA_max"]
+                                     for m in ("fsnet", "fsnet_corresp_filter", "magsac")}
+                             for split in ("0-25", "all")}
     if chief:
         _export(workdir, "model_last", config.model, _host_variables(state))
         write_json(workdir / SUMMARY_NAME, jsonable(summary))

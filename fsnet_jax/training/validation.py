@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import logging
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,6 +44,7 @@ from fsnet_jax.training.defaults import (
 from fsnet_jax.training.input_pipeline import PoolEntry
 from fsnet_jax.training.losses import LossSpec, resolve_loss
 
+log = logging.getLogger(__name__)
 THRESHOLDS = np.arange(1, 11)
 RANDOM_HOOK = "random_expectation"
 
@@ -222,7 +224,9 @@ def run_evals(scorer: Any, entries: Sequence[PoolEntry], config: ml_collections.
 def main(argv: Sequence[str] | None = None) -> int:
     """`python -m fsnet_jax.training.validation --workdir DIR`: selection metrics of a trained
     run's exported model on its validation pools (or others), next to random, oracle, RANSAC and
-    MAGSAC++; writes DIR/validation.json and prints it."""
+    MAGSAC++; writes DIR/validation.json and prints it. With `--out FILE`: the held-out
+    selection report (`training.report`) on the run's test pools, the correspondence filter's
+    threshold chosen on its validation pools, written to FILE and printed as a table."""
     from fsnet_jax.checkpoint.io import load_checkpoint
     from fsnet_jax.scoring import FSNetScorer
     from fsnet_jax.training.input_pipeline import list_pools
@@ -237,10 +241,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--refine", action="store_true",
                    help="refine the selections (default: as the run's config, normally not)")
     p.add_argument("--chunk-size", type=int, default=100, help="hypotheses per scoring call")
+    p.add_argument("--out", help="write the held-out selection report (per split and method, "
+                   "paired bootstrap against MAGSAC++, ceiling ladder, line coverage) to this "
+                   "JSON file instead of the validation metrics")
+    p.add_argument("--test-pools", nargs="+",
+                   help="with --out: the pools reported on (default: the run's test_pools, "
+                   "else its val_pools)")
     args = p.parse_args(argv)
     workdir = Path(args.workdir)
+    if not (workdir / "config.json").is_file():
+        raise InputError(f"--workdir {workdir}: no config.json (not a training workdir)")
+    if args.out:
+        out = Path(args.out)
+        if out.is_dir() or not out.absolute().parent.is_dir():
+            raise InputError(f"--out {out}: expected a file path in an existing folder")
     run = json.loads((workdir / "config.json").read_text())
     config, variables = load_checkpoint(Path(args.weights or workdir / "model_best"))
+    if args.out:
+        return _write_report(args, run, config, variables, Path(args.out))
     entries, _ = list_pools(args.pools or run["data"]["val_pools"], 1,
                             run["data"].get("image_root") or None)
     ev = (run.get("evals") or {}).get("validation") or evals_config().validation.to_dict()
@@ -254,6 +272,32 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"[{result['val_maa_gain_lo']:+.4f}, {result['val_maa_gain_hi']:+.4f}]) on "
           f"{result['val_pairs']} pairs ({result['val_skipped']} skipped: "
           f"{result['val_skipped_reasons']})")
+    return 0
+
+
+def _write_report(args: argparse.Namespace, run: dict[str, Any],
+                  config: ml_collections.ConfigDict, variables: dict[str, Any],
+                  out: Path) -> int:
+    """`main --out`: the held-out selection report of the exported model."""
+    from fsnet_jax.scoring import FSNetScorer
+    from fsnet_jax.training.input_pipeline import list_pools
+    from fsnet_jax.training.line_coverage import entries_line_coverage
+    from fsnet_jax.training.report import format_report, selection_report
+
+    image_root = run["data"].get("image_root") or None
+    val_entries, _ = list_pools(run["data"]["val_pools"], 1, image_root)
+    test_pools = args.test_pools or run["data"].get("test_pools")
+    if not test_pools:
+        log.warning("the run has no test pools: reporting on its validation pools, on which "
+                    "the correspondence filter's threshold is also chosen (pass --test-pools)")
+        test_pools = run["data"]["val_pools"]
+    test_entries, _ = list_pools(test_pools, 1, image_root)
+    coverage = entries_line_coverage(config, test_entries)
+    report = selection_report(FSNetScorer(config, variables, chunk_size=args.chunk_size),
+                              test_entries, val_entries, resolve_loss(run),
+                              None if coverage is None else coverage["coverage"], progress=True)
+    write_json(out, report)
+    print(format_report(report))
     return 0
 
 

@@ -36,8 +36,10 @@ def prepare_data(root: Path, runs: Sequence[Run], configs: dict[str, ml_collecti
             shared.mkdir(parents=True, exist_ok=True)
             with open(shared / ".lock", "w") as lock:
                 fcntl.flock(lock, fcntl.LOCK_EX)
-                ensure_synthetic_data(ml_collections.ConfigDict(configs[run.name].to_dict()),
-                                      shared)
+                config = ml_collections.ConfigDict(configs[run.name].to_dict())
+                # The sweep keeps its data under DIR/data/<key> whatever the config's data_dir.
+                config.data.synthetic.data_dir = ""
+                ensure_synthetic_data(config, shared)
             done.add(run.data_key)
         run.workdir.mkdir(parents=True, exist_ok=True)
         link = run.workdir / "data"

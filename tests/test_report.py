@@ -1,0 +1,90 @@
+"""The held-out selection report: its keys, the paired bootstrap on made-up errors, the expected
+random pick and the ladder, and the correspondence filter's threshold chosen on validation only."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fsnet_jax.training.report import (
+    EVALUATED_METHODS,
+    POOL_ERRORS_HOOK,
+    REPORT_METHODS,
+    REPORT_SPLITS,
+    build_report,
+    choose_corresp_threshold,
+    expected_pick_metrics,
+    format_report,
+)
+
+
+def held_out(ncorr, errors, pools=None):
+    """A `held_out_errors`-shaped dict with err_R = err_t = the given max errors."""
+    p = len(ncorr)
+    pools = pools if pools is not None else [np.array([1.0, 50.0])] * p
+    return {"pairs": [f"p{i}" for i in range(p)], "num_correspondences": np.asarray(ncorr),
+            "errors": {m: {"err_R": np.asarray(e, float), "err_t": np.asarray(e, float)}
+                       for m, e in errors.items()},
+            "analyses": [{POOL_ERRORS_HOOK: {"max_err": np.asarray(x, float)}} for x in pools],
+            "skipped": {}}
+
+
+def test_report_keys_and_paired_bootstrap():
+    rng = np.random.default_rng(0)
+    ncorr = np.array([5] * 40 + [60] * 40 + [500] * 40)
+    # FSNet is right (0.5 deg) on every few-correspondence pair where MAGSAC++ is wrong (30 deg);
+    # elsewhere both are right.
+    fs = np.full(120, 0.5)
+    mg = np.where(ncorr <= 25, 30.0, 0.5)
+    errors = {m: rng.uniform(0, 90, 120) for m in EVALUATED_METHODS}
+    errors["fsnet"], errors["magsac"] = fs, mg
+    report = build_report(held_out(ncorr, errors), None, line_coverage=0.97)
+    json.dumps(report)  # serialisable as it is
+    assert set(report["splits"]) == set(REPORT_SPLITS)
+    for split in REPORT_SPLITS:
+        assert set(report["splits"][split]) == set(REPORT_METHODS)
+        for m in REPORT_METHODS:
+            assert set(report["splits"][split][m]) == {"mAA_max", "auc10", "pairs"}
+        assert set(report["paired"][split]["fsnet_minus_magsac"]) >= {"mean", "low", "high"}
+    assert report["line_coverage"] == 0.97
+    assert report["splits"]["0-25"]["fsnet"]["pairs"] == 40
+    assert report["splits"]["all"]["magsac"]["pairs"] == 120
+    low = report["paired"]["0-25"]["fsnet_minus_magsac"]
+    # Per pair FSNet is accurate at every threshold from 1 to 10 and MAGSAC++ at none.
+    assert low["mean"] == pytest.approx(1.0) and low["low"] == pytest.approx(1.0)
+    same = report["paired"]["100-inf"]["fsnet_minus_magsac"]
+    assert same["mean"] == same["low"] == same["high"] == 0.0
+    assert "fsnet_corresp_filter" in format_report(report)
+
+
+def test_threshold_is_chosen_on_validation_only():
+    # Validation: FSNet wins up to 25 correspondences and loses above, so T = 25.
+    v_ncorr = np.array([10, 20, 50, 80])
+    val = held_out(v_ncorr, {"fsnet": [0.5, 0.5, 40.0, 40.0], "magsac": [40.0, 40.0, 0.5, 0.5]})
+    # The test pairs would choose T = 100 (FSNet wins everywhere), and must not be asked.
+    t_ncorr = np.array([10, 50, 80, 300])
+    test_errors = {m: np.full(4, 5.0) for m in EVALUATED_METHODS}
+    test_errors["fsnet"] = np.array([0.5, 0.5, 0.5, 40.0])
+    test_errors["magsac"] = np.array([40.0, 40.0, 40.0, 0.5])
+    t_best, _ = choose_corresp_threshold(t_ncorr, test_errors["fsnet"], test_errors["magsac"])
+    assert t_best == 100
+    report = build_report(held_out(t_ncorr, test_errors), val)
+    assert report["corresp_threshold"]["value"] == 25
+    # On the test pairs the filter uses FSNet for the first pair only.
+    filt = report["splits"]["all"]["fsnet_corresp_filter"]["mAA_max"]
+    assert filt == pytest.approx(1.0 / 4 + 0.5 / 4 * 0 + 1.0 / 4)
+
+
+def test_expected_random_pick_and_ladder():
+    pools = [np.array([0.5, 0.5, 50.0, 50.0]), np.array([15.0, 50.0])]
+    rand = expected_pick_metrics(pools)
+    # Pair 1: half its hypotheses are accurate at every threshold; pair 2 never.
+    assert rand["mAA_max"] == pytest.approx(0.25)
+    lt10 = expected_pick_metrics(pools, 10.0)
+    assert lt10["mAA_max"] == pytest.approx(0.5)  # pair 1 always right, pair 2 keeps its pool
+    lt20 = expected_pick_metrics(pools, 20.0)
+    assert lt20["mAA_max"] == pytest.approx(0.5)  # 15 degrees is still wrong at every threshold
+    # LoFTR's AUC@10 of the picks (0.5, 15): recall rises linearly to 1/2 at 0.5 degrees,
+    # then stays: (0.5 * 0.5 / 2 + 9.5 * 0.5) / 10.
+    assert lt10["auc10"] == pytest.approx(0.4875, abs=1e-9)
+    assert 0.2 < rand["auc10"] < 0.28
