@@ -37,6 +37,25 @@ def test_paper_config_rejects_an_unknown_variant():
         _module("fsnet_paper").get_config("kitchen,fundamental")
 
 
-def test_synthetic_cpu_config_loads():
-    c = _module("synthetic_cpu").get_config()
-    assert c.data.synthetic.enabled and c.batch_size == 16
+def test_synthetic_cpu_variants_are_valid_models_that_cover_their_lines():
+    from fsnet_jax.config import official_model_config, validate_model_config
+
+    module = _module("synthetic_cpu")
+    for variant in (None, "ablation", "gpu", "smoke"):
+        c = module.get_config(variant)
+        validate_model_config(c.model)
+        assert c.data.synthetic.enabled and c.model.resize == "area"
+        assert dict(c.loss_terms) == {"dual_softmax_matching": 1.0}
+        # Samples at most 2 map pixels apart, so every point they span is within 1 map pixel
+        # of one, spanning at least the official 1.375 map sides (88 of 64 map pixels): the
+        # line coverage measured on rendered pairs is 100 % (BENCHMARKS.md).
+        step = c.model.sample_spacing * c.model.image_size / 256 / 4
+        side = c.model.image_size / 4
+        assert step <= 2.0 and (c.model.num_samples - 1) * step >= 1.375 * side
+    gpu, official = module.get_config("gpu").model, official_model_config()
+    assert all(gpu[k] == official[k] for k in ("image_size", "block_dims", "d_model",
+                                                "num_samples", "sample_spacing", "query_step"))
+    assert module.get_config().data.synthetic.test_scenes > 0
+    assert module.get_config("ablation").data.synthetic.test_scenes == 0
+    with pytest.raises(ValueError, match="unknown variant"):
+        module.get_config("tpu")
