@@ -23,7 +23,7 @@ correspondence and candidate filters, MAGSAC++, RANSAC, random and oracle per sp
 paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir` reuses the data.
 
 Variants (the argument):
-- none: the recipe above for 2 CPU cores: the data, then 4000 steps of 12 pairs x 4 hypotheses
+- none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
   (measured durations: BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the same recipe, shorter (1500 steps, 150 training
   scenes) so that a sweep of several cells x 2 seeds fits a CPU day; its report scores the
@@ -54,7 +54,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         raise ValueError(f"configs/synthetic_cpu.py: unknown variant {arg!r} (expected one of "
                          "'ablation', 'gpu', 'smoke' or none)")
     c = base_config()
-    c.total_steps = 4000
+    c.total_steps = 3500
     c.batch_size = 12
     c.learning_rate = 5e-4
     c.lr_schedule = "cosine"
