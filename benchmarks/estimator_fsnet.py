@@ -50,6 +50,7 @@ from estimator_peers import RUNNERS, _parse_options, pair_error, paired_bootstra
 
 from fsnet_jax.data.build_pools import pair_seed
 from fsnet_jax.estimation import estimate_relative_pose
+from fsnet_jax.estimation.options import option_structs
 from fsnet_jax.hypotheses import read_pool_arrays, read_pool_index
 from fsnet_jax.preprocessing import read_image
 
@@ -103,7 +104,7 @@ def run_method(pair: dict[str, Any], method: str, scorer: Any, seed: int,
     else:
         kw = {"scorer": scorer, "image0": pair["image0"], "image1": pair["image1"]}
     r = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
-                               method=method, seed=seed, **kw)
+                               **option_structs(method=method, seed=seed, **kw))
     dt = time.perf_counter() - t
     rec = {"error": round(pair_error(pair, "E", (r.R, r.t) if r.success else None), 4),
            "time": round(dt, 5), "num_inliers": int(r.num_inliers)}

@@ -32,6 +32,7 @@ import numpy as np
 
 from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+from fsnet_jax.estimation.options import option_structs
 from fsnet_jax.geometry.two_view import (
     normalize_points,
     pose_errors_of_fundamentals,
@@ -53,6 +54,8 @@ def _poselib_camera(poselib, K):
 
 
 def run_ours(pair, kind, **options):
+    """Our estimate; `options`: the estimator's keywords, its option structs' fields flat."""
+    options = option_structs(**options)
     if kind == "E":
         r = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
                                    **options)

@@ -80,11 +80,32 @@ def cases():
     return out
 
 
-def run(kind, args, kwargs):
-    from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+def run(kind, args, kwargs, flat: bool = False):
+    """The case's estimate: its options in the option structs (flat=False) or as the flat
+    keywords of the estimator before them (deprecated)."""
+    from fsnet_jax.estimation import (
+        FSNetOptions,
+        RansacOptions,
+        RefineOptions,
+        estimate_fundamental,
+        estimate_relative_pose,
+    )
+    from fsnet_jax.estimation.options import FLAT_OPTIONS
 
     fn = estimate_relative_pose if kind == "E" else estimate_fundamental
-    return fn(*args, **kwargs)
+    if flat:
+        return fn(*args, **kwargs)
+    fields = {"ransac": {}, "refine": {}, "fsnet": {}}
+    plain = {}
+    for key, value in kwargs.items():
+        if key in FLAT_OPTIONS:
+            struct, field = FLAT_OPTIONS[key]
+            fields[struct][field] = value
+        else:
+            plain[key] = value
+    return fn(*args, ransac=RansacOptions(**fields["ransac"]),
+              refine=RefineOptions(**fields["refine"]), fsnet=FSNetOptions(**fields["fsnet"]),
+              **plain)
 
 
 def main() -> int:

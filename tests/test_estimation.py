@@ -500,7 +500,7 @@ def test_noise_adaptation_shrinks_the_loss_to_precise_matches():
     # noise (tau_max 3 px) the best model is 36 degrees off; the second estimate at the measured
     # noise scale (tau_max 1 px) recovers the pose. The reported inliers are still those within
     # the user's threshold_px.
-    from fsnet_jax.estimation.estimator import noise_scale_px
+    from fsnet_jax.estimation.noise import noise_scale_px
 
     pair = _real_pair("scene0017/0_1")
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])

@@ -10,7 +10,11 @@ import pytest
 
 from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.errors import InputError
-from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+from fsnet_jax.estimation import (
+    RansacOptions,
+    estimate_fundamental,
+    estimate_relative_pose,
+)
 from fsnet_jax.estimation.significance import (
     chance_shares,
     log10_nfa,
@@ -52,19 +56,21 @@ def test_random_matches_are_not_significant(kind, n):
 
 def test_max_nfa_sets_the_level_and_inf_turns_the_test_off():
     x0, x1 = _noise(0, 60)
-    off = estimate_relative_pose(x0, x1, K, K, max_nfa=math.inf, max_iterations=3000)
+    off = estimate_relative_pose(x0, x1, K, K,
+                                 ransac=RansacOptions(max_nfa=math.inf, max_iterations=3000))
     assert off.success and off.log10_nfa > 0.0  # reported, not tested
     pair = synthetic_pair(np.random.default_rng(4), 60, 0.5)
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
     res = estimate_relative_pose(*args)
     assert res.success and res.log10_nfa < -3
     # A level below the model's NFA rejects it; the same model and NFA otherwise.
-    strict = estimate_relative_pose(*args, max_nfa=10.0 ** (res.log10_nfa - 1))
+    strict = estimate_relative_pose(
+        *args, ransac=RansacOptions(max_nfa=10.0 ** (res.log10_nfa - 1)))
     assert not strict.success and strict.failure_reason == "not significant"
     assert strict.log10_nfa == pytest.approx(res.log10_nfa)
     for bad in (0.0, -1.0, "1", None):
         with pytest.raises(InputError, match="max_nfa"):
-            estimate_relative_pose(*args, max_nfa=bad)
+            RansacOptions(max_nfa=bad)
 
 
 @pytest.mark.parametrize("kind", ["E", "F"])
@@ -164,12 +170,12 @@ def test_nfa_falls_with_support_and_matches_the_least_significant_support():
 
 
 def test_progress_bar_and_compile_time_are_reported_apart(monkeypatch, capsys):
-    from fsnet_jax.estimation import estimator
+    from fsnet_jax.estimation import estimator, ransac
 
     pair = synthetic_pair(np.random.default_rng(3), 80, 0.5)
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
     monkeypatch.setattr(estimator, "_COMPILED", set())
-    monkeypatch.setattr(estimator, "PROGRESS_AFTER_S", 0.0)
+    monkeypatch.setattr(ransac, "PROGRESS_AFTER_S", 0.0)
     first = estimate_relative_pose(*args, progress=True)
     assert first.timings["compile"] > 0
     assert "estimate E" in capsys.readouterr().err

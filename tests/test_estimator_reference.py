@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from estimator_reference_cases import FIELDS, REFERENCE, cases, run
@@ -29,3 +31,17 @@ def test_results_match_the_recorded_reference(case, reference):
             # The same arithmetic in the same order: equal to rounding (1e-9 leaves room for a
             # summation order changed by a refactor, far below any pose difference).
             np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=f"{name}: {f}")
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c[0] in ("F_100_20_tau", "E_100_50_plain")],
+                         ids=lambda c: c[0])
+def test_flat_option_keywords_still_work_with_a_deprecation_warning(case, reference):
+    name, kind, args, kwargs = case
+    with pytest.warns(DeprecationWarning, match="RansacOptions") as record:
+        res = run(kind, args, kwargs, flat=True)
+    assert record[0].filename == __file__ or "estimator_reference_cases" in record[0].filename
+    np.testing.assert_array_equal(res.inlier_mask, reference[f"{name}/inlier_mask"])
+    np.testing.assert_allclose(res.F, reference[f"{name}/F"], rtol=1e-9, atol=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        run(kind, args, kwargs)  # the structs: no warning

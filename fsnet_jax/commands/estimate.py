@@ -40,7 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--confidence", type=float, default=0.9999, help="RANSAC confidence")
     p.add_argument("--max-iterations", type=int,
                    help="most minimal samples (default: the estimator's, "
-                   "fsnet_jax.estimation.estimator.DEFAULT_MAX_ITERATIONS)")
+                   "fsnet_jax.estimation.options.DEFAULT_MAX_ITERATIONS)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     p.add_argument("--no-prosac", action="store_true",
                    help="sample uniformly even when the matches have scores")
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         load_matches,
         sift_correspondences_rgb,
     )
-    from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+    from fsnet_jax.estimation import RansacOptions, estimate_fundamental, estimate_relative_pose
     from fsnet_jax.preprocessing import read_image
 
     if (args.K0 is None) != (args.K1 is None):
@@ -95,11 +95,12 @@ def run(args: argparse.Namespace) -> int:
 
         config, variables = load_checkpoint(weights)
         scorer = FSNetScorer(config, variables)
+    budget = {} if args.max_iterations is None else {"max_iterations": args.max_iterations}
+    # (The floor of min_iterations follows a smaller max_iterations down.)
+    ransac = RansacOptions(confidence=args.confidence, **budget)
     kwargs = dict(image0=image0, image1=image1, scorer=scorer, method=args.method,
                   match_scores=None if args.no_prosac else scores, threshold_px=args.threshold,
-                  confidence=args.confidence, seed=args.seed)
-    if args.max_iterations is not None:
-        kwargs.update(max_iterations=args.max_iterations)  # the floor follows it down
+                  ransac=ransac, seed=args.seed, progress=True)
     try:
         if K0 is not None:
             result = estimate_relative_pose(kpts0, kpts1, K0, K1, **kwargs)
