@@ -55,7 +55,7 @@ def adapted_scale(kind: str, x0: np.ndarray, x1: np.ndarray, K0: np.ndarray | No
         x0n = normalize_points(x0, K0)
         x1n = normalize_points(x1, K1)
         front = cheiral_scores(first.E[None], first.F[None], x0, x1, x0n, x1n,
-                               ransac.tau_factor * thr, thr)[2][0]
+                               ransac.tau_factor * thr, thr, front_px=0.0)[2][0]
     sigma, n = noise_scale_px(x0, x1, first.F, ransac.tau_factor * thr, front,
                               dof=5 if kind == "E" else 7)
     # Adapt only when even a high estimate of the noise (two standard errors of the median's

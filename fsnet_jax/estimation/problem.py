@@ -161,7 +161,8 @@ class EssentialProblem(TwoViewProblem):
               ) -> tuple[np.ndarray, np.ndarray]:
         if self.cheirality:
             q, support, _ = cheiral_scores(models, self.pixel(models), self.x0, self.x1,
-                                           self.x0n, self.x1n, self.tau_px, self.support_px)
+                                           self.x0n, self.x1n, self.tau_px, self.support_px,
+                                           front_px=0.0)
             return q, support
         return super().score(models, bail_quality)
 
@@ -169,7 +170,8 @@ class EssentialProblem(TwoViewProblem):
         mask = self.residuals(model) < px
         if self.cheirality:
             mask &= cheiral_scores(model[None], self.pixel(model)[None], self.x0, self.x1,
-                                   self.x0n, self.x1n, self.tau_px, self.support_px)[2][0]
+                                   self.x0n, self.x1n, self.tau_px, self.support_px,
+                                   front_px=px)[2][0]
         return mask
 
 

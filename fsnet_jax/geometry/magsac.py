@@ -280,7 +280,7 @@ def _front(Rx0_0, Rx0_1, Rx0_2, u1, v1, t0, t1, t2):  # pragma: no cover - compi
 
 
 @numba.njit(cache=True, nogil=True)
-def _cheiral_kernel(E, F, x0, x1, x0n, x1n, inv_tau2, table_sq, support2,
+def _cheiral_kernel(E, F, x0, x1, x0n, x1n, inv_tau2, table_sq, support2, front2,
                     quality, support, pose, front):  # pragma: no cover - compiled
     """MAGSAC++ quality of essential matrices counting only the correspondences that the
     model's pose puts in front of both cameras.
@@ -289,7 +289,9 @@ def _cheiral_kernel(E, F, x0, x1, x0n, x1n, inv_tau2, table_sq, support2,
     (Ra, t), (Ra, -t), (Rb, t), (Rb, -t) (the order of `geometry.two_view`); quality[h] is the
     largest over the poses of sum_m q(r_hm^2 / tau^2) over the correspondences in front (r: the
     pixel Sampson distance to F[h]), pose[h] that pose's index, support[h] its count within
-    support2, front[h] its in-front mask.
+    support2, front[h] its in-front mask (False beyond front2, which is at least tau^2 and
+    support2: only correspondences within it are tested, their terms being the only non-zero
+    ones; the sums and counts are the same).
     """
     n = x0.shape[0]
     W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -314,6 +316,10 @@ def _cheiral_kernel(E, F, x0, x1, x0n, x1n, inv_tau2, table_sq, support2,
             r2s[m] = r2
             u = r2 * inv_tau2
             q[m] = table_at(table_sq, u) if u < 1.0 else 0.0
+            if not r2 < front2:
+                for k in range(4):
+                    fr[k, m] = False
+                continue
             for k in range(2):
                 R = Ra if k == 0 else Rb
                 p0 = R[0, 0] * x0n[m, 0] + R[0, 1] * x0n[m, 1] + R[0, 2]
@@ -335,13 +341,17 @@ def _cheiral_kernel(E, F, x0, x1, x0n, x1n, inv_tau2, table_sq, support2,
 
 
 def cheiral_scores(E: np.ndarray, F: np.ndarray, kpts0: np.ndarray, kpts1: np.ndarray,
-                   x0n: np.ndarray, x1n: np.ndarray, tau_px: float, support_px: float
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   x0n: np.ndarray, x1n: np.ndarray, tau_px: float, support_px: float,
+                   front_px: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """MAGSAC++ quality of essential matrices over the correspondences in front of both cameras.
 
     E: [H, 3, 3] essential matrices (normalised coordinates, any scale); F: [H, 3, 3] the same
     models in pixels; kpts0, kpts1: [M, 2] pixels; x0n, x1n: [M, 2] normalised coordinates;
-    tau_px: MAGSAC++ tau_max (pixels); support_px: the support count's threshold (pixels).
+    tau_px: MAGSAC++ tau_max (pixels); support_px: the support count's threshold (pixels);
+    front_px: the in-front test runs only for the correspondences within max(front_px, tau_px,
+    support_px) of each model (pixels; the mask is False beyond; None: all). Qualities and
+    counts do not depend on it; where few correspondences lie near a model (random matches),
+    the test is most of the cost.
 
     Returns quality [H] (higher is better: `BatchScorer`'s quality, with the terms of the
     correspondences that the model's best pose puts behind a camera dropped; the pose is the
@@ -364,10 +374,12 @@ def cheiral_scores(E: np.ndarray, F: np.ndarray, kpts0: np.ndarray, kpts1: np.nd
         H = len(E)
         q, n, f = np.empty(H), np.empty(H, np.int64), np.empty((H, M), np.bool_)
         table_sq = np.ascontiguousarray(quality_tables(squared=True)[0], np.float64)
+        front2 = (np.inf if front_px is None
+                  else max(float(front_px), float(tau_px), float(support_px)) ** 2)
         _cheiral_kernel(E, F, np.ascontiguousarray(kpts0, np.float64),
                         np.ascontiguousarray(kpts1, np.float64),
                         np.ascontiguousarray(x0n, np.float64),
                         np.ascontiguousarray(x1n, np.float64), 1.0 / tau_px**2, table_sq,
-                        support_px**2, q, n, np.empty(H, np.int64), f)
+                        support_px**2, front2, q, n, np.empty(H, np.int64), f)
         quality[finite], support[finite], front[finite] = q, n, f
     return quality, support, front
