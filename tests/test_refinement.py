@@ -4,14 +4,19 @@ import numpy as np
 import pytest
 from geometry_synthetic import make_scene, model_distance
 from minimal_solvers_reference import five_point, seven_point
+from scipy.spatial.transform import Rotation
 
 from fsnet_jax.geometry.refinement import (
     eight_point,
+    homogeneous,
     lm_essential,
     lm_fundamental,
     project_to_essential,
+    refine,
     refine_essential,
     refine_fundamental,
+    robust_lm,
+    rodrigues,
 )
 from fsnet_jax.geometry.two_view import (
     fundamental_from_essential,
@@ -102,3 +107,30 @@ def test_refinement_survives_too_few_or_degenerate_inliers():
     assert np.all(np.isfinite(F))
     E = refine_essential(s.E, s.kpts0[:3], s.kpts1[:3], s.K0, s.K1)
     assert model_distance(E, s.E) < 1e-9
+
+
+def test_rodrigues_is_scipys_rotation_vector_map():
+    scale = np.r_[np.ones(10), np.full(10, 1e-9)][:, None]  # and below the small-angle cut
+    w = np.random.default_rng(0).normal(size=(20, 3)) * scale
+    np.testing.assert_allclose(rodrigues(w), Rotation.from_rotvec(w).as_matrix(), atol=1e-15)
+    assert rodrigues(np.zeros(3)).shape == (3, 3) and np.array_equal(rodrigues(np.zeros(3)),
+                                                                     np.eye(3))
+
+
+def test_refine_chooses_the_algorithm_by_its_option():
+    s = make_scene(5, n=80, noise_px=0.5, outlier_ratio=0.2)
+    inl = s.inlier
+    F0 = s.F + 1e-3 * np.abs(s.F).max() * np.random.default_rng(1).normal(size=(3, 3))
+    np.testing.assert_array_equal(refine(F0, s.kpts0[inl], s.kpts1[inl], "F"),
+                                  refine_fundamental(F0, s.kpts0[inl], s.kpts1[inl]))
+    np.testing.assert_array_equal(
+        refine(s.E, s.kpts0[inl], s.kpts1[inl], "E", s.K0, s.K1),
+        refine_essential(s.E, s.kpts0[inl], s.kpts1[inl], s.K0, s.K1))
+    robust = refine(F0, s.kpts0, s.kpts1, "F", method="magsac", tau_px=3.0)
+    np.testing.assert_array_equal(robust, robust_lm(F0, homogeneous(s.kpts0),
+                                                    homogeneous(s.kpts1), "F", 3.0)[0])
+    assert model_distance(robust, s.F) < model_distance(F0 / np.linalg.norm(F0), s.F)
+    with pytest.raises(ValueError, match="method"):
+        refine(F0, s.kpts0, s.kpts1, "F", method="ransac")
+    with pytest.raises(ValueError, match="intrinsics"):
+        refine(s.E, s.kpts0, s.kpts1, "E")
