@@ -38,6 +38,7 @@ class _ConstantScorer:
     programming error when `bug`."""
 
     image_size = 32
+    resize = "bilinear"
 
     def __init__(self, bug=False):
         self.bug = bug
