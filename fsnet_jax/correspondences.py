@@ -11,13 +11,15 @@ External matches (SuperPoint+SuperGlue, LoFTR, ...): an `.npz` with `keypoints0`
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from fsnet_jax.errors import InputError
+from fsnet_jax.atomic_io import read_npz
+from fsnet_jax.errors import InputError, InputWarning
 
 
 @dataclass(frozen=True)
@@ -130,19 +132,15 @@ def load_matches(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.nd
 
     Returns:
       (kpts0 [M, 2], kpts1 [M, 2], scores [M] or None), float64; pixel coordinates (x, y).
+      Rows with a NaN or inf (in either keypoint or the score) are dropped with an
+      `InputWarning` giving their count.
 
     Raises:
       InputError naming the file for a missing or unreadable file, missing keys, non-numeric
       data or inconsistent shapes.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such matches file")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {key: data[key] for key in data.files}
-    except (OSError, ValueError) as err:
-        raise InputError(f"{path}: not a readable .npz matches file ({err})") from err
+    arrays = read_npz(path, "matches file")
     missing = [k for k in ("keypoints0", "keypoints1") if k not in arrays]
     if missing:
         raise InputError(
@@ -169,4 +167,39 @@ def load_matches(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, np.nd
                 f"{path}: scores must be {len(out[0])} numbers, got {s.dtype} {s.shape}"
             )
         scores = s.reshape(-1).astype(np.float64)
+    finite = np.all(np.isfinite(out[0]), axis=1) & np.all(np.isfinite(out[1]), axis=1)
+    if scores is not None:
+        finite &= np.isfinite(scores)
+    if not finite.all():
+        # One policy for every command that reads matches (hypotheses, build-pools, estimate):
+        # a NaN row is no match; it is dropped, and said.
+        bad = np.flatnonzero(~finite)
+        warnings.warn(f"{path}: dropped {len(bad)} of {len(finite)} matches with non-finite "
+                      f"coordinates or scores (first: row {bad[0]})", InputWarning, stacklevel=2)
+        out = [a[finite] for a in out]
+        scores = scores[finite] if scores is not None else None
     return out[0], out[1], scores
+
+
+def keypoints_outside(kpts: np.ndarray, image_shape: tuple[int, ...]) -> np.ndarray:
+    """[M] bool: the keypoints (x, y pixels) outside the image rectangle [0, W] x [0, H]."""
+    h, w = int(image_shape[0]), int(image_shape[1])
+    x, y = kpts[:, 0], kpts[:, 1]
+    return (x < 0) | (x > w) | (y < 0) | (y > h)
+
+
+def check_matches_in_images(kpts0: np.ndarray, kpts1: np.ndarray, shape0: tuple[int, ...],
+                            shape1: tuple[int, ...], source: str, strict: bool = False) -> None:
+    """Matches whose keypoints lie outside their images (found on other images, or at another
+    scale): an `InputWarning` with the count, an InputError when `strict`."""
+    outside = keypoints_outside(kpts0, shape0) | keypoints_outside(kpts1, shape1)
+    n = int(outside.sum())
+    if not n:
+        return
+    first = int(np.flatnonzero(outside)[0])
+    msg = (f"{source}: {n} of {len(outside)} matches lie outside the images (image0 "
+           f"{shape0[1]}x{shape0[0]}, image1 {shape1[1]}x{shape1[0]} px; first: row {first}, "
+           f"{kpts0[first].tolist()} -> {kpts1[first].tolist()})")
+    if strict:
+        raise InputError(msg + "; were they found on these images, at this size?")
+    warnings.warn(msg + " (--strict refuses them)", InputWarning, stacklevel=2)

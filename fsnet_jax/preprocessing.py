@@ -100,6 +100,8 @@ def preprocess(image: np.ndarray, size: int = 256, name: str = "image",
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Reads an image file as HxWx3 RGB uint8; a clear error names the file if it cannot."""
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise InputError(f"image file {path} is a folder; expected an image file")
     if not os.path.isfile(path):
         raise InputError(f"image file {path} does not exist")
     data = np.fromfile(path, dtype=np.uint8)

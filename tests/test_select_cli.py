@@ -160,7 +160,7 @@ def test_hypotheses_with_sift_and_empty_pools(tmp_path, capsys):
     assert _run(["hypotheses", "--image0", tmp_path / "blank.png", "--image1",
                  tmp_path / "blank.png", "--out", empty_out]) == 0
     assert "empty: too_few_correspondences" in capsys.readouterr().out
-    assert _run(["select", "--pool", empty_out, "--method", "ransac"]) == 0
+    assert _run(["select", "--pool", empty_out, "--method", "ransac"]) == 1  # no answer
     assert json.loads(capsys.readouterr().out)["index"] == -1
 
 

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
+from fsnet_jax.atomic_io import folder_mode
 from fsnet_jax.checkpoint.official import infer_config, state_dict_to_variables
 from fsnet_jax.checkpoint.torch_pickle import load_torch_state_dict
 from fsnet_jax.config import config_from_dict, config_to_dict
@@ -117,6 +118,7 @@ def save_checkpoint(out_dir: str | os.PathLike, config: ml_collections.ConfigDic
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
+        os.chmod(tmp, folder_mode())  # mkdtemp's 0700 would hide the checkpoint from others
         (tmp / "config.json").write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
         # Host arrays written by this process alone: in a multi-process job only the chief
         # exports, and orbax's default would wait at a barrier for the other processes.

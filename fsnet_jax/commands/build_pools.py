@@ -51,6 +51,9 @@ def register(subparsers) -> None:
                    help="grid step in pixels of the dense ground truth for RE1 (default 8)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--strict", action="store_true",
+                   help="skip (and count) pairs whose --matches lie outside their images "
+                   "(default: a warning with the count)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -79,6 +82,7 @@ def _records(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from fsnet_jax.atomic_io import check_output_dir
     from fsnet_jax.data.build_pools import BuildConfig, build_pools
 
     for flag, value, low in (("--num", args.num, 1), ("--workers", args.workers, 1),
@@ -86,6 +90,10 @@ def run(args: argparse.Namespace) -> int:
                              ("--max-keypoints", args.max_keypoints, 0)):
         if value < low:
             raise InputError(f"{flag}: expected >= {low}, got {value}")
+    if args.matches and not Path(args.matches).is_dir():
+        raise InputError(f"--matches {args.matches}: not a folder (expected <pair name>.npz "
+                         "files)")
+    check_output_dir(args.out, "--out")
     records = _records(args)
     if args.limit is not None:
         records = records[: max(args.limit, 0)]
@@ -95,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
     config = BuildConfig(
         kinds=kinds, num=args.num, seed=args.seed, add_ground_truth=args.add_gt,
         matches_dir=args.matches, max_keypoints=args.max_keypoints, dense_step=args.dense_step,
+        strict_keypoints=args.strict,
     )
     summary = build_pools(records, args.out, config, workers=args.workers,
                           progress=not args.no_progress)

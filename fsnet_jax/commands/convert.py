@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,8 +21,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import jax
 
+    from fsnet_jax.atomic_io import check_output_dir
     from fsnet_jax.checkpoint.io import load_checkpoint, save_checkpoint
+    from fsnet_jax.errors import InputError
 
+    # The output before the work: reading and mapping a checkpoint takes a while.
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"OUT_DIR {out}: is a file; expected a folder to create")
+    if out.exists() and not args.force:
+        raise InputError(f"OUT_DIR {out}: already exists (pass --force to replace it)")
+    check_output_dir(out.parent if out.exists() else out, "OUT_DIR")
     config, variables = load_checkpoint(args.input)
     out = save_checkpoint(args.output, config, variables, overwrite=args.force)
     n = sum(x.size for x in jax.tree.leaves(variables))

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+import time
+import warnings
 from pathlib import Path
 
+import numpy as np
+
 from fsnet_jax.deprecations import add_renamed_argument, choice_with_renames
-from fsnet_jax.errors import InputError
+from fsnet_jax.errors import EXIT_NO_ANSWER, EXIT_OK, InputError, InputWarning
 
 METHODS = ("magsac", "fsnet_candidate_filter", "fsnet_corresp_filter", "fsnet")
 
@@ -49,20 +54,46 @@ def register(subparsers) -> None:
     p.add_argument("--no-mutual", action="store_true", help="skip the mutual-NN check for SIFT")
     p.add_argument("--out", required=True, help="output .json")
     p.add_argument("--plot", help="picture (.jpg / .png): inliers and epipolar lines")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse matches outside the images (default: a warning with the count)")
     p.set_defaults(func=run)
 
 
+def _warm_up(kind: str) -> float:
+    """Seconds of a first estimate on a tiny exact pair: numba compiles the estimator's kernels
+    (or loads them from its cache) on the first call of a process, which would otherwise be
+    counted as the estimation's own time."""
+    from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+
+    rng = np.random.default_rng(0)
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+    X = np.c_[rng.uniform(-1, 1, (40, 2)), rng.uniform(3, 6, 40)]
+    c, s = np.cos(0.1), np.sin(0.1)
+    R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    x0 = X @ K.T
+    x1 = (X @ R.T + [0.5, 0.0, 0.0]) @ K.T
+    x0, x1 = x0[:, :2] / x0[:, 2:], x1[:, :2] / x1[:, 2:]
+    t = time.perf_counter()
+    if kind == "E":
+        estimate_relative_pose(x0, x1, K, K, max_iterations=50)
+    else:
+        estimate_fundamental(x0, x1, max_iterations=50)
+    return time.perf_counter() - t
+
+
 def run(args: argparse.Namespace) -> int:
-    from fsnet_jax.atomic_io import write_image, write_json
-    from fsnet_jax.commands.hypotheses import read_matrix
+    from fsnet_jax.atomic_io import check_output_file, write_image, write_json
+    from fsnet_jax.commands.inputs import read_intrinsics
     from fsnet_jax.correspondences import (
         SiftConfig,
+        check_matches_in_images,
         load_matches,
         sift_correspondences_rgb,
     )
     from fsnet_jax.estimation import RansacOptions, estimate_fundamental, estimate_relative_pose
     from fsnet_jax.preprocessing import read_image
 
+    # Arguments first, each error naming its own flag, then the outputs, then the inputs.
     if (args.K0 is None) != (args.K1 is None):
         raise InputError("--K0 and --K1: give both intrinsics or neither")
     if args.method != "magsac" and not args.weights:
@@ -71,12 +102,25 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--plot {args.plot}: expected a .jpg or .png file name")
     if args.max_iterations is not None and args.max_iterations < 1:
         raise InputError(f"--max-iterations: expected >= 1, got {args.max_iterations}")
-    K0 = read_matrix(args.K0, (3, 3), "intrinsics") if args.K0 else None
-    K1 = read_matrix(args.K1, (3, 3), "intrinsics") if args.K1 else None
+    if not (math.isfinite(args.threshold) and args.threshold > 0):
+        raise InputError(f"--threshold: expected a positive number of pixels, got "
+                         f"{args.threshold}")
+    if not 0.0 < args.confidence < 1.0:
+        raise InputError(f"--confidence: expected a probability in (0, 1), got {args.confidence}")
+    if args.max_keypoints < 1 or not 0.0 < args.ratio <= 1.0:
+        raise InputError(f"--max-keypoints / --ratio: expected >= 1 and a ratio in (0, 1], got "
+                         f"{args.max_keypoints} / {args.ratio}")
+    check_output_file(args.out, "--out")
+    if args.plot:
+        check_output_file(args.plot, "--plot")
+    K0 = read_intrinsics(args.K0, "--K0") if args.K0 else None
+    K1 = read_intrinsics(args.K1, "--K1") if args.K1 else None
     image0, image1 = read_image(args.image0), read_image(args.image1)
     if args.matches:
         kpts0, kpts1, scores = load_matches(args.matches)
         source = args.matches
+        check_matches_in_images(kpts0, kpts1, image0.shape, image1.shape, f"--matches {source}",
+                                strict=args.strict)
     else:
         config = SiftConfig(max_keypoints=args.max_keypoints, ratio=args.ratio,
                             mutual=not args.no_mutual)
@@ -86,8 +130,8 @@ def run(args: argparse.Namespace) -> int:
     scorer, weights = None, args.weights
     if weights and args.method == "magsac":
         # MAGSAC++ alone never calls FSNet: loading (and compiling) the model would be wasted.
-        print(f"fsnet-jax estimate: warning: --weights {weights} is not used by --method magsac "
-              "(not read); pass an fsnet_* method to score with FSNet", file=sys.stderr)
+        warnings.warn(f"--weights {weights} is not used by --method magsac (not read); pass an "
+                      "fsnet_* method to score with FSNet", InputWarning, stacklevel=1)
         weights = None
     if weights:
         from fsnet_jax.checkpoint.io import load_checkpoint
@@ -101,23 +145,28 @@ def run(args: argparse.Namespace) -> int:
     kwargs = dict(image0=image0, image1=image1, scorer=scorer, method=args.method,
                   match_scores=None if args.no_prosac else scores, threshold_px=args.threshold,
                   ransac=ransac, seed=args.seed, progress=True)
+    warmup_s = _warm_up("E" if K0 is not None else "F")
     try:
         if K0 is not None:
             result = estimate_relative_pose(kpts0, kpts1, K0, K1, **kwargs)
         else:
             result = estimate_fundamental(kpts0, kpts1, **kwargs)
     except InputError as err:
-        # Name the file the bad array came from.
-        raise InputError(f"{source}: {err}") from err
+        if str(err).startswith(("kpts0", "kpts1", "match_scores")):
+            raise InputError(f"{source}: {err}") from err  # name the file the array came from
+        raise
     record = {"image0": str(args.image0), "image1": str(args.image1), "matches": source,
-              "num_matches": int(len(kpts0)), "weights": weights, **result.to_dict()}
+              "num_matches": int(len(kpts0)), "weights": weights, **result.to_dict(),
+              "first_call_seconds": round(warmup_s, 4)}
     write_json(args.out, record)
+    timing = (f"{result.timings['total'] * 1e3:.0f} ms; the first call's numba compilation "
+              f"or cache load, {warmup_s:.1f} s, not included")
     if result.success:
         what = "relative pose (E, R, t)" if result.kind == "E" else "fundamental matrix"
         print(f"{what}: {result.num_inliers} of {len(kpts0)} matches are inliers "
-              f"({result.iterations} samples, {result.timings['total'] * 1e3:.0f} ms)")
+              f"({result.iterations} samples, {timing})")
     else:
-        print(f"estimation failed: {result.failure_reason}", file=sys.stderr)
+        print(f"estimation failed: {result.failure_reason} ({timing})", file=sys.stderr)
     print(f"wrote {args.out}")
     if args.plot:
         from fsnet_jax.plotting import draw_estimate
@@ -125,4 +174,4 @@ def run(args: argparse.Namespace) -> int:
         write_image(args.plot, draw_estimate(image0, image1, kpts0, kpts1, result.inlier_mask,
                                              result.F))
         print(f"wrote {args.plot}")
-    return 0 if result.success else 1
+    return EXIT_OK if result.success else EXIT_NO_ANSWER

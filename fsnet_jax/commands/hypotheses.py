@@ -16,24 +16,6 @@ from fsnet_jax.deprecations import add_renamed_argument
 from fsnet_jax.errors import InputError
 
 
-def read_matrix(path: str, shape: tuple[int, int], what: str) -> np.ndarray:
-    """A whitespace-separated text matrix of `shape` (InputError naming the file otherwise)."""
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{path}: no such {what} file")
-    try:
-        m = np.loadtxt(p, dtype=np.float64, ndmin=2)
-    except ValueError as err:
-        raise InputError(
-            f"{path}: expected a {shape[0]}x{shape[1]} {what} of numbers ({err})"
-        ) from err
-    if m.size == shape[0] * shape[1] and m.shape != shape:
-        m = m.reshape(shape)  # tolerate the 9 or 16 values on one line
-    if m.shape != shape or not np.all(np.isfinite(m)):
-        raise InputError(f"{path}: expected a finite {shape[0]}x{shape[1]} {what}, got {m.shape}")
-    return m
-
-
 def read_depth(path: str, scale: float) -> np.ndarray:
     """A depth map: `.npy` as stored, or a 16-bit `.png` times `scale` (0 = no depth)."""
     import cv2
@@ -91,26 +73,53 @@ def register(subparsers) -> None:
     p.add_argument("--no-mutual", action="store_true", help="skip the mutual-NN check for SIFT")
     p.add_argument("--index", action="store_true",
                    help="also record the pool in pools.json next to --out")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse matches outside the images (default: a warning with the count)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from fsnet_jax.correspondences import SiftConfig, load_matches, sift_correspondences_rgb
+    from fsnet_jax.atomic_io import check_output_file
+    from fsnet_jax.commands.inputs import read_intrinsics, read_matrix
+    from fsnet_jax.correspondences import (
+        SiftConfig,
+        check_matches_in_images,
+        load_matches,
+        sift_correspondences_rgb,
+    )
     from fsnet_jax.data.build_pools import pair_seed
     from fsnet_jax.data.pair import load_image
-    from fsnet_jax.hypotheses import add_to_pool_index, generate_pool, pool_index_entry, save_pool
+    from fsnet_jax.hypotheses import (
+        POOL_INDEX_NAME,
+        add_to_pool_index,
+        generate_pool,
+        pool_index_entry,
+        save_pool,
+    )
 
-    if args.num < 0:
-        raise InputError(f"--num: expected a non-negative count, got {args.num}")
+    # Arguments first (each error naming its flag), then the outputs, then the inputs.
+    if args.num < 1:
+        raise InputError(f"--num: expected at least 1 hypothesis, got {args.num}")
     if (args.K0 is None) != (args.K1 is None):
         raise InputError("--K0 and --K1: give both intrinsics or neither")
-    K0 = read_matrix(args.K0, (3, 3), "intrinsics") if args.K0 else None
-    K1 = read_matrix(args.K1, (3, 3), "intrinsics") if args.K1 else None
-    T = read_matrix(args.T_0to1, (4, 4), "pose") if args.T_0to1 else None
-    if args.kind == "essential" and K0 is None:
+    if args.T_0to1 and args.K0 is None:
+        raise InputError("--T-0to1 needs --K0 and --K1: the pose errors of the hypotheses are "
+                         "measured with the intrinsics")
+    if (args.depth0 or args.depth1) and (args.K0 is None or args.T_0to1 is None):
+        raise InputError("--depth0 / --depth1 need --K0, --K1 and --T-0to1 (the depth check "
+                         "projects through the ground-truth pose)")
+    if args.kind == "essential" and args.K0 is None:
         raise InputError("--kind essential needs --K0 and --K1")
-    if args.add_gt and (K0 is None or T is None):
+    if args.add_gt and (args.K0 is None or args.T_0to1 is None):
         raise InputError("--add-gt needs --K0, --K1 and --T-0to1")
+    if not (args.depth_scale > 0 and np.isfinite(args.depth_scale)):
+        raise InputError(f"--depth-scale: expected a positive factor, got {args.depth_scale}")
+    out = check_output_file(args.out, "--out")
+    if args.index:
+        check_output_file(out.parent / POOL_INDEX_NAME, "--index")
+    K0 = read_intrinsics(args.K0, "--K0") if args.K0 else None
+    K1 = read_intrinsics(args.K1, "--K1") if args.K1 else None
+    T = read_matrix(args.T_0to1, (4, 4), "pose", "--T-0to1") if args.T_0to1 else None
     depth0 = read_depth(args.depth0, args.depth_scale) if args.depth0 else None
     depth1 = read_depth(args.depth1, args.depth_scale) if args.depth1 else None
 
@@ -119,6 +128,8 @@ def run(args: argparse.Namespace) -> int:
     if args.matches:
         kpts0, kpts1, scores = load_matches(args.matches)
         source = args.matches
+        check_matches_in_images(kpts0, kpts1, image0.shape, image1.shape,
+                                f"--matches {source}", strict=args.strict)
     else:
         config = SiftConfig(
             max_keypoints=args.max_keypoints, ratio=args.ratio, mutual=not args.no_mutual
@@ -128,15 +139,14 @@ def run(args: argparse.Namespace) -> int:
 
     pool = generate_pool(
         kpts0, kpts1, kind=args.kind, num=args.num,
-        seed=pair_seed(args.seed, args.name or Path(args.out).stem), K0=K0, K1=K1, T_0to1=T,
+        seed=pair_seed(args.seed, args.name or out.stem), K0=K0, K1=K1, T_0to1=T,
         depth0=depth0, depth1=depth1, add_ground_truth=args.add_gt, scores=scores,
     )
     pool["image0"], pool["image1"] = str(args.image0), str(args.image1)
     pool["image_shape0"] = np.array(image0.shape[:2], dtype=np.int64)
     pool["image_shape1"] = np.array(image1.shape[:2], dtype=np.int64)
-    save_pool(args.out, pool)
+    save_pool(out, pool)
     if args.index:
-        out = Path(args.out)
         add_to_pool_index(out.parent, pool_index_entry(pool, out.name))
 
     h, m = len(pool["fundamentals"]), len(kpts0)

@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from fsnet_jax.deprecations import add_renamed_argument
-from fsnet_jax.errors import InputError
+from fsnet_jax.errors import InputError, InputWarning
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(.jpg/.png)")
     p.add_argument("--chunk-size", type=int, default=16,
                    help="hypotheses per compiled call (memory vs. speed; default 16)")
+    p.add_argument("--allow-size-mismatch", action="store_true",
+                   help="score a pool on images of another size than it was built on (a "
+                   "warning instead of an error)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -43,6 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _load_matrices(path: str, key: str) -> tuple[np.ndarray, dict]:
     """[N, 3, 3] from a .npy, or `key` of a pool .npz (with the pool's other arrays)."""
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{path}: is a folder; expected a .npy array or a pool .npz")
     if not p.is_file():
         raise InputError(f"{path}: no such file")
     if p.suffix == ".npz":
@@ -52,6 +58,10 @@ def _load_matrices(path: str, key: str) -> tuple[np.ndarray, dict]:
         if key not in pool:
             raise InputError(f"{path}: pool has no {key!r} (it holds {sorted(pool)})")
         return np.asarray(pool[key]), pool
+    with open(p, "rb") as f:
+        if not f.read(6).startswith(b"\x93NUMPY"):
+            raise InputError(f"{path}: not a .npy array (no NumPy header); expected an [N, 3, 3] "
+                             "array written by numpy.save, or a pool .npz")
     try:
         arr = np.load(p, allow_pickle=False)
     except (ValueError, OSError) as err:
@@ -61,23 +71,43 @@ def _load_matrices(path: str, key: str) -> tuple[np.ndarray, dict]:
     return arr, {}
 
 
-def _hypotheses(args: argparse.Namespace) -> np.ndarray:
-    from fsnet_jax.commands.hypotheses import read_matrix
+def _hypotheses(args: argparse.Namespace) -> tuple[np.ndarray, dict]:
+    """([N, 3, 3] fundamental matrices, the pool they came from or {})."""
+    from fsnet_jax.commands.inputs import check_intrinsics, read_intrinsics
     from fsnet_jax.scoring import FSNetScorer, check_fundamentals
 
     if args.fundamentals:
-        fs, _ = _load_matrices(args.fundamentals, "fundamentals")
-        return check_fundamentals(fs, f"--fundamentals {args.fundamentals}").astype(np.float64)
+        fs, pool = _load_matrices(args.fundamentals, "fundamentals")
+        return check_fundamentals(fs, f"--fundamentals {args.fundamentals}").astype(
+            np.float64), pool
     es, pool = _load_matrices(args.essentials, "essentials")
     if args.K0 and args.K1:
-        k0 = read_matrix(args.K0, (3, 3), "intrinsics")
-        k1 = read_matrix(args.K1, (3, 3), "intrinsics")
+        k0 = read_intrinsics(args.K0, "--K0")
+        k1 = read_intrinsics(args.K1, "--K1")
     elif "K0" in pool and "K1" in pool:
-        k0, k1 = pool["K0"], pool["K1"]
+        k0 = check_intrinsics(pool["K0"], f"--essentials {args.essentials}: K0")
+        k1 = check_intrinsics(pool["K1"], f"--essentials {args.essentials}: K1")
     else:
         raise InputError("--essentials needs --K0 and --K1 (intrinsics text files)")
     es = check_fundamentals(es, f"--essentials {args.essentials}")
-    return FSNetScorer.essential_to_fundamental(es, k0, k1)
+    return FSNetScorer.essential_to_fundamental(es, k0, k1), pool
+
+
+def _check_image_sizes(pool: dict, images: tuple[np.ndarray, np.ndarray], source: str,
+                       allow_mismatch: bool) -> None:
+    """The pool's hypotheses are in pixels of the images it was built from: scoring them on
+    images of another size would score other geometry."""
+    for i, image in enumerate(images):
+        want = pool.get(f"image_shape{i}")
+        if want is None:
+            continue
+        want, got = tuple(int(v) for v in want), tuple(image.shape[:2])
+        if want != got:
+            msg = (f"{source}: the pool was built on a {want[1]}x{want[0]} image{i}, but "
+                   f"--image{i} is {got[1]}x{got[0]} (its F is in the pool's pixels)")
+            if not allow_mismatch:
+                raise InputError(msg + "; pass --allow-size-mismatch to score it anyway")
+            warnings.warn(msg, InputWarning, stacklevel=2)
 
 
 def _json_number(x: float) -> float | None:
@@ -85,9 +115,7 @@ def _json_number(x: float) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import warnings
-
-    from fsnet_jax.atomic_io import write_image, write_json
+    from fsnet_jax.atomic_io import check_output_file, write_image, write_json
     from fsnet_jax.checkpoint.io import load_checkpoint
     from fsnet_jax.preprocessing import read_image
     from fsnet_jax.scoring import FSNetScorer
@@ -96,8 +124,17 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--chunk-size must be >= 1, got {args.chunk_size}")
     if args.plot and Path(args.plot).suffix.lower() not in (".jpg", ".jpeg", ".png"):
         raise InputError(f"--plot {args.plot}: expected a .jpg or .png file name")
+    if args.fundamentals and (args.K0 or args.K1):
+        raise InputError("--K0 / --K1 serve --essentials only (fundamental matrices are in "
+                         "pixels already); drop them or pass --essentials")
+    if args.out:
+        check_output_file(args.out, "--out")
+    if args.plot:
+        check_output_file(args.plot, "--plot")
     image0, image1 = read_image(args.image0), read_image(args.image1)
-    fundamentals = _hypotheses(args)
+    fundamentals, pool = _hypotheses(args)
+    _check_image_sizes(pool, (image0, image1), args.fundamentals or args.essentials,
+                       args.allow_size_mismatch)
     if fundamentals.shape[0] == 0:
         raise InputError("no hypotheses to score (the hypothesis file is empty)")
     config, variables = load_checkpoint(args.weights)

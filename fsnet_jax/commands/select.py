@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import sys
 
 
 def register(subparsers) -> None:
@@ -11,7 +13,8 @@ def register(subparsers) -> None:
         "select",
         help="select the best hypothesis of a pool (RANSAC / MAGSAC++) and refine it",
         description="Scores every hypothesis of a pool, refines the best on its inliers (least "
-        "squares + Levenberg-Marquardt) and prints R, t and, with ground truth, err_R / err_t.",
+        "squares + Levenberg-Marquardt) and prints R, t and, with ground truth, err_R / err_t. "
+        "Exit status 1 for an empty pool (nothing to select; the JSON says why).",
     )
     p.add_argument("--pool", required=True, help="pool .npz (from `fsnet-jax hypotheses`)")
     p.add_argument("--method", required=True, choices=("ransac", "magsac"))
@@ -27,14 +30,18 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fsnet_jax.atomic_io import write_json
-    from fsnet_jax.errors import InputError
+    from fsnet_jax.atomic_io import check_output_file, write_json
+    from fsnet_jax.errors import EXIT_NO_ANSWER, EXIT_OK, InputError
     from fsnet_jax.hypotheses import load_pool
     from fsnet_jax.selection import magsac_scorer, ransac_scorer, select
 
     for name in ("threshold", "tau_max", "inlier_threshold"):
-        if not getattr(args, name) > 0:
-            raise InputError(f"--{name.replace('_', '-')}: expected a positive number of pixels")
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise InputError(f"--{name.replace('_', '-')}: expected a positive number of pixels, "
+                             f"got {value}")
+    if args.out:
+        check_output_file(args.out, "--out")
     pool = load_pool(args.pool)
     if args.method == "ransac":
         scorer = ransac_scorer(args.threshold)
@@ -47,7 +54,14 @@ def run(args: argparse.Namespace) -> int:
     out["num_hypotheses"] = int(len(pool["fundamentals"]))
     if sel.index >= 0:
         out["score"] = float(sel.scores[sel.index])
+    if sel.index < 0:
+        why = pool.get("empty_reason") or "no hypothesis"
+        out["failure_reason"] = f"empty pool ({why})"
     if args.out:
         write_json(args.out, out)
     print(json.dumps(out, indent=2))
-    return 0
+    if sel.index < 0:
+        print(f"fsnet-jax select: {args.pool}: nothing to select, the pool holds no hypotheses "
+              f"({why})", file=sys.stderr)
+        return EXIT_NO_ANSWER
+    return EXIT_OK

@@ -50,6 +50,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fsnet_jax.atomic_io import check_output_dir
     from fsnet_jax.data.layouts import write_synthetic
     from fsnet_jax.data.synthetic import SynthConfig
 
@@ -75,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         config.validate()
     except ValueError as err:
         raise InputError(str(err)) from err
+    check_output_dir(args.out, "--out")
     summary = write_synthetic(args.out, args.layout, args.scenes, args.pairs_per_scene, config,
                               seed=args.seed, workers=args.workers,
                               progress=not args.no_progress, overwrite=args.overwrite)

@@ -61,6 +61,8 @@ class BuildConfig:
       inlier_fraction, inlier_threshold_px: share of each pool drawn from minimal samples of the
         ground-truth inliers, and their Sampson threshold in pixels (training pools;
         `hypotheses.generation`); 0 = uniform samples only.
+      strict_keypoints: skip a pair whose external matches lie outside its images (default: a
+        warning with the count, and the pool is built).
     """
 
     kinds: tuple[str, ...] = ("fundamental",)
@@ -75,6 +77,7 @@ class BuildConfig:
     rel_depth_tol: float = 0.2
     inlier_fraction: float = 0.0
     inlier_threshold_px: float = 2.0
+    strict_keypoints: bool = False
 
 
 def pair_seed(seed: int, name: str) -> int:
@@ -121,15 +124,18 @@ def _read_depth(path: str, which: str, image_shape: tuple[int, ...]) -> np.ndarr
 
 def _correspondences(record: PairRecord, image0, image1, config: BuildConfig):
     if config.matches_dir is not None:
-        from fsnet_jax.correspondences import load_matches
+        from fsnet_jax.correspondences import check_matches_in_images, load_matches
 
         path = Path(config.matches_dir) / f"{record.name}.npz"
         if not path.is_file():
             raise SkipPair("missing matches", f"{path} not found")
         try:
-            return load_matches(path)
+            kpts0, kpts1, scores = load_matches(path)
+            check_matches_in_images(kpts0, kpts1, image0.shape, image1.shape, str(path),
+                                    strict=config.strict_keypoints)
         except InputError as err:
             raise SkipPair("corrupt matches", str(err)) from err
+        return kpts0, kpts1, scores
     from fsnet_jax.correspondences import SiftConfig, sift_correspondences_rgb
 
     sift = SiftConfig(max_keypoints=config.max_keypoints, ratio=config.ratio, mutual=config.mutual)

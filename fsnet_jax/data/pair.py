@@ -101,6 +101,8 @@ def relative_pose(T_a: np.ndarray, T_b: np.ndarray, convention: str) -> np.ndarr
 def load_image(path: str | os.PathLike) -> np.ndarray:
     """Reads an image file as uint8 RGB [H, W, 3]; raises InputError naming the file otherwise."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder; expected an image file")
     try:
         buf = np.fromfile(path, dtype=np.uint8)
     except OSError as err:

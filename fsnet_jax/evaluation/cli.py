@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fsnet_jax.errors import InputError
+from fsnet_jax.errors import InputError, run_reporting_errors
 from fsnet_jax.evaluation.analyses import ANALYSIS_NAMES, NEEDS_FSNET
 from fsnet_jax.evaluation.methods import FSNET_METHODS, METHOD_NAMES, POOL_METHOD_NAMES
 from fsnet_jax.evaluation.sources import (
@@ -33,9 +33,9 @@ DEFAULT_TRAIN_WORKDIR = "runs/synthetic_cpu"
 _EXPORT_CANDIDATES = ("model_best", "model_last", "")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(prog: str = "evaluate.py") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="evaluate.py",
+        prog=prog,
         description="Relative-pose evaluation of hypothesis scoring (RANSAC, MAGSAC++, FSNet and "
         "its MAGSAC++ combinations) on shared hypothesis pools: the paper's table (mAA@10 and "
         "median errors on the 0-100 / 100-inf / all correspondence splits) in the terminal, "
@@ -228,7 +228,7 @@ def _fsnet(weights: str, chunk_size: int):
 
 def run(args: argparse.Namespace) -> int:
     """Runs one evaluation (see the module docstring); returns the exit code."""
-    from fsnet_jax.atomic_io import atomic_path, write_json
+    from fsnet_jax.atomic_io import atomic_path, check_output_dir, check_output_file, write_json
     from fsnet_jax.evaluation import analyses as an
     from fsnet_jax.evaluation import runner, tables
     from fsnet_jax.evaluation.methods import MethodConfig, check_methods
@@ -251,11 +251,19 @@ def run(args: argparse.Namespace) -> int:
     if weights is None:
         skipped_analyses = [n for n in names if n in NEEDS_FSNET]
         if skipped_analyses:
-            print(f"evaluate.py: note: {', '.join(skipped_analyses)} need FSNet weights; "
+            print(f"{getattr(args, 'prog', 'evaluate.py')}: note: "
+                  f"{', '.join(skipped_analyses)} need FSNet weights; "
                   "skipped", file=sys.stderr)
         names = [n for n in names if n not in NEEDS_FSNET]
 
     cache = Path(args.cache) if args.cache else default_cache_dir()
+    # Every output is checked before the work: the results, their Markdown / LaTeX / plots
+    # beside them, and the cache (generated data, built pools, the default results folder).
+    if args.out:
+        out = Path(args.out)
+        for path in (out, out.with_suffix(".md"), out.with_suffix(".tex")):
+            check_output_file(path, "--out")
+    check_output_dir(cache, "--cache" if args.cache else "cache folder ($FSNET_JAX_CACHE)")
     config = MethodConfig(
         ransac_threshold_px=args.ransac_threshold, magsac_tau_max_px=args.magsac_tau,
         inlier_threshold_px=args.inlier_threshold, refine=not args.no_refine,
@@ -352,15 +360,12 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of `evaluate.py`: InputError -> message on stderr and exit status 2."""
+def main(argv: list[str] | None = None, prog: str = "evaluate.py") -> int:
+    """Entry point of `evaluate.py` and `fsnet-jax evaluate`; the exit codes of
+    `fsnet_jax.errors` (an InputError or OSError: a message on stderr and exit status 2)."""
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    parser = build_parser()
-    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(prog)
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = parser.parse_args(argv)
-    args.argv = argv
-    try:
-        return run(args)
-    except (InputError, FileNotFoundError) as err:
-        print(f"evaluate.py: error: {err}", file=sys.stderr)
-        return 2
+    args.argv, args.prog = argv, prog
+    return run_reporting_errors(prog, lambda: run(args))

@@ -178,7 +178,9 @@ def generate_pool(
         dist = np.asarray(sampson(F_gt[None], kpts0[finite], kpts1[finite]))[0]
         inliers = finite[dist < float(inlier_threshold_px)]
     wanted_inlier = int(round(int(num) * float(inlier_fraction))) if len(inliers) >= s else 0
-    if len(finite) < s:
+    if int(num) == 0:
+        empty_reason = "none_requested"  # not the points' fault
+    elif len(finite) < s:
         empty_reason = "too_few_correspondences"
     else:
         count = draw(np.random.default_rng(seed), finite, int(num) - wanted_inlier)

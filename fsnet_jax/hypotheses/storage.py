@@ -24,7 +24,8 @@ files (`data.build_pools`), and rebuilding a folder by hand is `fsnet-jax build-
 | num_requested    | []       | int64   | the requested pool size
 | seed             | []       | int64   | the sampling seed
 | gt_index         | []       | int64   | row of the added ground-truth model, -1 if none
-| empty_reason     | []       | str     | "" or why H = 0: "too_few_correspondences", "degenerate"
+| empty_reason     | []       | str     | "" or why H = 0: "too_few_correspondences", "degenerate",
+|                  |          |         | "none_requested" (num = 0)
 | essentials       | [H, 3, 3]| float64 | E = K1^T F K0 for normalised coordinates, unit norm (K)
 | K0, K1           | [3, 3]   | float64 | intrinsics, pixels (when known)
 | T_0to1           | [4, 4]   | float64 | ground-truth pose, x1 = R x0 + t (when known)
@@ -53,14 +54,13 @@ from __future__ import annotations
 
 import json
 import os
-import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fsnet_jax.atomic_io import write_json, write_npz
+from fsnet_jax.atomic_io import read_npz, write_json, write_npz
 from fsnet_jax.errors import InputError
 
 FORMAT_VERSION = 2
@@ -81,6 +81,19 @@ def _python_scalars(pool: dict[str, Any]) -> dict[str, Any]:
         if pool.get(key) is not None:
             pool[key] = int(pool[key])
     return pool
+
+
+def _check_format_version(value: np.ndarray, path: Path) -> None:
+    """InputError unless a pool's format_version is an integer from 1 to FORMAT_VERSION (a
+    float, 0 or a negative number is no version this package wrote)."""
+    v = np.asarray(value)
+    if v.ndim != 0 or not np.issubdtype(v.dtype, np.integer) or int(v) < 1:
+        raise InputError(f"{path}: pool format_version must be an integer from 1 to "
+                         f"{FORMAT_VERSION}, got {v.tolist()!r} (not a pool fsnet-jax wrote)")
+    if int(v) > FORMAT_VERSION:
+        raise InputError(f"{path}: pool format_version {int(v)} is newer than this fsnet-jax "
+                         f"reads ({FORMAT_VERSION}); update fsnet-jax, or rebuild the pools with "
+                         "this version (`fsnet-jax build-pools ... --out NEW_FOLDER`)")
 
 
 def read_pool_arrays(path: str | os.PathLike, keys: Sequence[str]) -> dict[str, Any]:
@@ -153,19 +166,11 @@ def load_pool(path: str | os.PathLike) -> dict[str, Any]:
       InputError naming the file when it is missing, not an `.npz`, or not a valid pool.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such pool file")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            pool: dict[str, Any] = _python_scalars({key: data[key] for key in data.files})
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        raise InputError(f"{path}: not a readable .npz pool ({err})") from err
+    raw = read_npz(path, "pool")
+    if "format_version" in raw:
+        _check_format_version(raw["format_version"], path)
+    pool: dict[str, Any] = _python_scalars(raw)
     validate_pool(pool, str(path))
-    version = pool.get("format_version", FORMAT_VERSION)
-    if version > FORMAT_VERSION:
-        raise InputError(f"{path}: pool format_version {version} is newer than supported "
-                         f"({FORMAT_VERSION}); update fsnet-jax, or rebuild the pools with this "
-                         "version (`fsnet-jax build-pools ... --out NEW_FOLDER`)")
     pool.setdefault("gt_index", -1)
     pool.setdefault("empty_reason", "" if len(pool["fundamentals"]) else "degenerate")
     return pool

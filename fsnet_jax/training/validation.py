@@ -29,8 +29,8 @@ from typing import Any
 import ml_collections
 import numpy as np
 
-from fsnet_jax.atomic_io import write_json
-from fsnet_jax.errors import InputError
+from fsnet_jax.atomic_io import check_output_file, write_json
+from fsnet_jax.errors import InputError, run_reporting_errors
 from fsnet_jax.evaluation.methods import FSNET_METHODS, FSNetPoolPredictor, MethodConfig
 from fsnet_jax.evaluation.runner import evaluate_pairs
 from fsnet_jax.evaluation.sources import PoolRef
@@ -221,18 +221,15 @@ def run_evals(scorer: Any, entries: Sequence[PoolEntry], config: ml_collections.
                     methods=tuple(ev.methods), refine=bool(ev.refine))
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """`python -m fsnet_jax.training.validation --workdir DIR`: selection metrics of a trained
-    run's exported model on its validation pools (or others), next to random, oracle, RANSAC and
-    MAGSAC++; writes DIR/validation.json and prints it. With `--out FILE`: the held-out
-    selection report (`training.report`) on the run's test pools, the correspondence filter's
-    threshold chosen on its validation pools, written to FILE and printed as a table."""
-    from fsnet_jax.checkpoint.io import load_checkpoint
-    from fsnet_jax.scoring import FSNetScorer
-    from fsnet_jax.training.input_pipeline import list_pools
-
-    p = argparse.ArgumentParser(prog="python -m fsnet_jax.training.validation",
-                                description=main.__doc__)
+def main(argv: Sequence[str] | None = None,
+         prog: str = "python -m fsnet_jax.training.validation") -> int:
+    """`fsnet-jax validate --workdir DIR` (or `python -m fsnet_jax.training.validation`):
+    selection metrics of a trained run's exported model on its validation pools (or others),
+    next to random, oracle, RANSAC and MAGSAC++; writes DIR/validation.json and prints it. With
+    `--out FILE`: the held-out selection report (`training.report`) on the run's test pools, the
+    correspondence filter's threshold chosen on its validation pools, written to FILE and
+    printed as a table."""
+    p = argparse.ArgumentParser(prog=prog, description=main.__doc__)
     p.add_argument("--workdir", required=True, help="training workdir (holds config.json)")
     p.add_argument("--weights", help="exported model folder (default WORKDIR/model_best)")
     p.add_argument("--pools", nargs="+", help="pool folders (default: the run's val_pools)")
@@ -248,14 +245,27 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="with --out: the pools reported on (default: the run's test_pools, "
                    "else its val_pools)")
     args = p.parse_args(argv)
+    return run_reporting_errors(prog, lambda: _validate_command(args))
+
+
+def _validate_command(args: argparse.Namespace) -> int:
+    from fsnet_jax.checkpoint.io import load_checkpoint
+    from fsnet_jax.scoring import FSNetScorer
+    from fsnet_jax.training.input_pipeline import list_pools
+
+    if args.chunk_size < 1:
+        raise InputError(f"--chunk-size: expected >= 1, got {args.chunk_size}")
     workdir = Path(args.workdir)
     if not (workdir / "config.json").is_file():
-        raise InputError(f"--workdir {workdir}: no config.json (not a training workdir)")
+        raise InputError(f"--workdir {workdir}: not a training run (no config.json)")
     if args.out:
-        out = Path(args.out)
-        if out.is_dir() or not out.absolute().parent.is_dir():
-            raise InputError(f"--out {out}: expected a file path in an existing folder")
-    run = json.loads((workdir / "config.json").read_text())
+        check_output_file(args.out, "--out")
+    else:
+        check_output_file(workdir / "validation.json", "--workdir")
+    try:
+        run = json.loads((workdir / "config.json").read_text())
+    except ValueError as err:
+        raise InputError(f"{workdir / 'config.json'}: not valid JSON ({err})") from err
     config, variables = load_checkpoint(Path(args.weights or workdir / "model_best"))
     if args.out:
         return _write_report(args, run, config, variables, Path(args.out))

@@ -32,13 +32,14 @@ import logging
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from fsnet_jax.atomic_io import write_json
-from fsnet_jax.errors import InputError
+from fsnet_jax.atomic_io import check_output_dir, write_json
+from fsnet_jax.errors import EXIT_BAD_INPUT, InputError
 from fsnet_jax.training.sweep.plan import Run, is_finished, parse_seeds, plan_sweep, train_command
 from fsnet_jax.training.sweep.report import report_markdown, write_report
 from fsnet_jax.training.sweep.run import prepare_data, run_all, visible_gpus
@@ -49,11 +50,11 @@ SPEC_NAME = "sweep.json"
 _SHARD_DONE = -1  # this shard's runs are done, others are not: no report yet
 
 
-def _parse_args(argv: Sequence[str]):
+def _parse_args(argv: Sequence[str], prog: str):
     import argparse
 
     p = argparse.ArgumentParser(
-        prog="python -m fsnet_jax.training.sweep", description=__doc__.split("\n\n")[0],
+        prog=prog, description=__doc__.split("\n\n")[0],
         epilog="Any --config.KEY=VALUE is passed to every run (as to train.py).")
     p.add_argument("--config", help="config file, as for train.py (configs/X.py[:arg]); "
                    "default: the one recorded in WORKDIR/sweep.json")
@@ -75,22 +76,40 @@ def _parse_args(argv: Sequence[str]):
         if not a.startswith("--config."):
             p.error(f"unrecognized argument {a!r} (overrides are --config.KEY=VALUE)")
         overrides.append(a)
-    args.overrides = overrides
+    args.overrides, args.prog = overrides, prog
     return args, p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Runs (or resumes) the sweep, then writes its report; see the module docstring."""
+def main(argv: Sequence[str] | None = None,
+         prog: str = "python -m fsnet_jax.training.sweep") -> int:
+    """Runs (or resumes) the sweep, then writes its report; see the module docstring. While it
+    runs, SIGTERM unwinds like Ctrl-C, so that no training run is orphaned (`fsnet-jax sweep`
+    and `python -m fsnet_jax.training.sweep` alike; the previous handler is restored)."""
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM,
+                                 lambda signum, frame: sys.exit(128 + signum))
+    try:
+        return _main(argv, prog)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None, prog: str) -> int:
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # children use the GPUs
     logging.basicConfig(level=logging.INFO, format="%(asctime)s sweep: %(message)s",
                         datefmt="%H:%M:%S")
     from absl import logging as absl_logging
 
     absl_logging.set_verbosity(absl_logging.WARNING)
-    args, parser = _parse_args(sys.argv[1:] if argv is None else argv)
-    if argv is None:  # the command line: SIGTERM unwinds like Ctrl-C, so no run is orphaned
-        signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    args, parser = _parse_args(sys.argv[1:] if argv is None else [str(a) for a in argv], prog)
     root = Path(args.workdir)
+    try:
+        check_output_dir(root, "--workdir")
+    except InputError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     import jax
 
     xla_before = _use_xla_cache(root / "xla_cache")
@@ -130,8 +149,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         ", ".join(missing))
         report = write_report(root, done, args.resamples, args.chunk_size, missing)
     except InputError as err:
-        print(f"sweep: error: {err}", file=sys.stderr)
-        return 2
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     finally:
         for name, value in xla_before.items():
             jax.config.update(name, value)
@@ -175,7 +194,7 @@ def _run(root: Path, runs: list[Run], configs: dict, spec: dict, args) -> int:
     log.info("%d runs trained in %.0f s, %d skipped, %d failed", len(todo) - len(failed),
              time.perf_counter() - t0, len(mine) - len(todo), len(failed))
     if failed:
-        print(f"sweep: error: runs failed: {', '.join(failed)} (see RUN/train.log; rerunning "
+        print(f"{args.prog}: error: runs failed: {', '.join(failed)} (see RUN/train.log; rerunning "
               "the command resumes them)", file=sys.stderr)
         return 1
     if n > 1 and not all(is_finished(r, configs[r.name]) for r in runs):

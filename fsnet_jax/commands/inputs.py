@@ -1,0 +1,85 @@
+"""What the commands read, checked against what it must be and against each other.
+
+Text matrices (intrinsics, poses) and intrinsics that a camera can have (matches against their
+images: `correspondences.check_matches_in_images`). Each error names the flag or file and the
+real cause: a NaN in K is reported as a NaN at its row and column, a negative focal length as
+such, not as a shape or a degenerate point set further down.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fsnet_jax.errors import InputError
+
+# Largest focal length and principal-point coordinate accepted, pixels. A focal length of 1e7 px
+# on a 10,000 px wide image is a 0.06 degree field of view; beyond that the normalised
+# coordinates (x - c) / f lose the precision that the solvers need, and K far larger (1e300)
+# overflows them outright.
+MAX_INTRINSIC_PX = 1e7
+
+
+def read_matrix(path: str, shape: tuple[int, int], what: str, flag: str = "") -> np.ndarray:
+    """A whitespace-separated text matrix of `shape` (9 or 16 values on one line are fine).
+
+    Raises:
+      InputError naming `flag` and the file: missing, a folder, not numbers, the wrong number of
+      values, or a NaN / inf (with its row and column).
+    """
+    where = f"{flag} {path}" if flag else str(path)
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{where}: is a folder; expected a {what} text file")
+    if not p.is_file():
+        raise InputError(f"{where}: no such {what} file")
+    try:
+        m = np.loadtxt(p, dtype=np.float64, ndmin=2)
+    except (ValueError, UnicodeDecodeError) as err:
+        raise InputError(
+            f"{where}: expected a {shape[0]}x{shape[1]} {what} of numbers ({err})"
+        ) from err
+    if m.size == shape[0] * shape[1] and m.shape != shape:
+        m = m.reshape(shape)  # tolerate the 9 or 16 values on one line
+    if m.shape != shape:
+        raise InputError(f"{where}: expected a {shape[0]}x{shape[1]} {what}, got "
+                         f"{m.size} values in shape {m.shape}")
+    bad = np.argwhere(~np.isfinite(m))
+    if len(bad):
+        r, c = (int(v) for v in bad[0])
+        raise InputError(f"{where}: the {what} holds {m[r, c]} at row {r}, column {c} "
+                         f"({len(bad)} non-finite value(s)); expected finite numbers")
+    return m
+
+
+def check_intrinsics(K: np.ndarray, name: str) -> np.ndarray:
+    """`K` as [3, 3] float64 if a pinhole camera can have it: positive focal lengths, at most
+    MAX_INTRINSIC_PX, the last row (0, 0, 1).
+
+    Raises:
+      InputError naming `name` and what is wrong with K.
+    """
+    K = np.asarray(K, np.float64)
+    if K.shape != (3, 3):
+        raise InputError(f"{name}: expected a 3x3 intrinsics matrix, got shape {K.shape}")
+    if not np.all(np.isfinite(K)):
+        r, c = (int(v) for v in np.argwhere(~np.isfinite(K))[0])
+        raise InputError(f"{name}: intrinsics hold {K[r, c]} at row {r}, column {c}")
+    fx, fy = K[0, 0], K[1, 1]
+    if fx <= 0 or fy <= 0:
+        raise InputError(f"{name}: focal lengths must be positive, got fx={fx:g}, fy={fy:g} "
+                         "(K[0, 0], K[1, 1])")
+    if not np.allclose(K[2], (0.0, 0.0, 1.0)):
+        raise InputError(f"{name}: the last row of K must be 0 0 1, got {K[2].tolist()}")
+    big = np.abs(K[:2]).max()
+    if big > MAX_INTRINSIC_PX:
+        raise InputError(f"{name}: intrinsics entries up to {big:.3g} px; expected focal lengths "
+                         f"and principal point within {MAX_INTRINSIC_PX:.0e} px (pixels, not "
+                         "metres or a scaled matrix?)")
+    return K
+
+
+def read_intrinsics(path: str, flag: str) -> np.ndarray:
+    """A 3x3 intrinsics text file that `check_intrinsics` accepts (InputError naming `flag`)."""
+    return check_intrinsics(read_matrix(path, (3, 3), "intrinsics", flag), f"{flag} {path}")
