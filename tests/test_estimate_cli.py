@@ -76,8 +76,11 @@ def test_estimate_errors_name_the_argument(tmp_path):
     cv2.imwrite(str(tmp_path / "a.png"), _texture(0))
     run = _cli("--image0", "a.png", "--image1", "a.png", "--matches", "m.npz", "--out",
                "r.json", cwd=tmp_path)
-    assert run.returncode == 2 and "m.npz" in run.stderr
-    assert not (tmp_path / "r.json").exists()
+    # NaN rows are dropped and counted (as hypotheses and build-pools do); none is left, so
+    # the estimate finds no model: exit 1, the JSON says why.
+    assert run.returncode == 1 and "m.npz: dropped 10 of 10 matches" in run.stderr
+    assert "fewer than 7 correspondences (0)" in json.loads(
+        (tmp_path / "r.json").read_text())["failure_reason"]
 
 
 def test_estimate_magsac_does_not_read_the_weights(tmp_path, monkeypatch, capsys):

@@ -105,25 +105,26 @@ def _pair_counts(summary, methods):
     return {s: (first[s]["pairs"] if first else 0) for s in SPLITS}
 
 
+TERMINAL_LEGEND = "mAA@10 (e_R/e_t/max), AUC of max(e_R, e_t): higher better; medians (deg): lower"
+
+
 def format_terminal(summary: dict, methods: Sequence[str], kind: str) -> str:
-    """The table in the paper's layout as plain text (Table 2: splits side by side)."""
+    """The paper's table as plain text: one block per correspondence split (the paper sets the
+    splits side by side, 180 columns; stacked they fit 80), then a one-line legend."""
     counts = _pair_counts(summary, methods)
     label_w = max([len(display_name(m, kind)) for m in methods] + [len(kind.capitalize()), 8])
     col_w = (18, 18, 13)
-    group_w = sum(col_w) + 4
-    head1 = " " * label_w + "".join(
-        f" | {(SPLIT_TITLES[s] + f' ({counts[s]} pairs)').center(group_w)}" for s in SPLITS)
-    head2 = " " * label_w + "".join(
-        f" | {'mAA@10 R/t/max'.center(col_w[0])}  {'AUC@5/10/20'.center(col_w[1])}  "
-        f"{'median eR/et'.center(col_w[2])}" for _ in SPLITS)
-    rule = "-" * len(head1)
-    lines = [head1, head2, rule, kind.capitalize()]
-    for m in methods:
-        row = display_name(m, kind).ljust(label_w)
-        for s in SPLITS:
+    head = (kind.capitalize().ljust(label_w) + f" | {'mAA@10 R/t/max'.center(col_w[0])}  "
+            f"{'AUC@5/10/20'.center(col_w[1])}  {'median eR/et'.center(col_w[2])}")
+    rule = "-" * len(head)
+    lines = [head]
+    for s in SPLITS:
+        lines += [rule, f"{SPLIT_TITLES[s]} correspondences ({counts[s]} pairs)"]
+        for m in methods:
             maa, auc, med = _cells(summary, methods, m, s, lambda t: t)
-            row += f" | {maa.center(col_w[0])}  {auc.center(col_w[1])}  {med.center(col_w[2])}"
-        lines.append(row)
+            lines.append(f"{display_name(m, kind).ljust(label_w)} | {maa.center(col_w[0])}  "
+                         f"{auc.center(col_w[1])}  {med.center(col_w[2])}")
+    lines += [rule, TERMINAL_LEGEND]
     return "\n".join(lines)
 
 
