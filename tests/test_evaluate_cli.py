@@ -60,7 +60,7 @@ def test_end_to_end_with_the_fixture_checkpoint(dataset, tmp_path, capsys):
     root, records = dataset
     weights = official_fixture() / "fsnet_random_weights.pth"
     out = tmp_path / "out" / "results.json"
-    rc = main(["--pairs", str(root / "pairs_with_gt.txt"), "--images", str(root / "images"),
+    rc = main(["--pairs-file", str(root / "pairs_with_gt.txt"), "--images", str(root / "images"),
                "--matches", str(root / "matches"), "--num", "20", "--weights", str(weights),
                "--cache", str(tmp_path / "cache"), "--out", str(out), "--analysis", "all",
                "--workers", "1", "--seed", "7", "--no-progress"])
@@ -146,7 +146,10 @@ def test_default_benchmark_runs_without_weights(tmp_path, capsys):
 
 def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     assert main(["--pairs", "x.txt", "--train-workdir", str(tmp_path)]) == 2
-    assert "--images" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--pairs is deprecated; use --pairs-file" in err and "x.txt" in err
+    assert main(["--dataset", "scannet", "--train-workdir", str(tmp_path)]) == 2
+    assert "--dataset scannet needs --root" in capsys.readouterr().err
     assert main(["--methods", "fsnet", "--train-workdir", str(tmp_path / "none")]) == 2
     assert "--weights" in capsys.readouterr().err
     assert main(["--pools", str(tmp_path), "--train-workdir", str(tmp_path)]) == 2

@@ -16,6 +16,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from fsnet_jax.commands.datasets import (
+    add_dataset_arguments,
+    check_dataset_arguments,
+    chosen_dataset,
+    dataset_records,
+)
 from fsnet_jax.errors import InputError, run_reporting_errors
 from fsnet_jax.evaluation.analyses import ANALYSIS_NAMES, NEEDS_FSNET
 from fsnet_jax.evaluation.methods import FSNET_METHODS, METHOD_NAMES, POOL_METHOD_NAMES
@@ -43,24 +49,9 @@ def build_parser(prog: str = "evaluate.py") -> argparse.ArgumentParser:
         "argument it runs the embedded synthetic benchmark.",
     )
     src = p.add_argument_group("data (default: the embedded synthetic benchmark)")
-    src.add_argument("--pairs", help="pairs-with-ground-truth file (name0 name1 rot0 rot1 K0 K1 "
-                     "T_0to1 per line)")
-    src.add_argument("--images", help="--pairs: folder the image names are relative to")
-    src.add_argument("--depth", help="--pairs: folder of depth maps named like the images "
-                     "(default: a 'depth' folder beside --images, when it exists); enables the "
-                     "dense criteria of --analysis oracle")
-    src.add_argument("--dataset", choices=("scannet", "megadepth"),
-                     help="a dataset in the LoFTR layout (with --root and --index)")
-    src.add_argument("--root", help="--dataset: the dataset folder")
-    src.add_argument("--index", help="--dataset: ScanNet index .npz / MegaDepth scene-info .npz, "
-                     "or a folder of them (default ROOT/index, ROOT/scene_info)")
-    src.add_argument("--intrinsics", help="--dataset scannet: intrinsics .npz "
-                     "(default ROOT/intrinsics.npz)")
+    add_dataset_arguments(src, required=False)
     src.add_argument("--pools", help="evaluate pools built earlier (a build-pools --out folder "
                      "or one kind's folder with pools.json)")
-    src.add_argument("--matches", help="folder of external matches <pair name>.npz "
-                     "(keypoints0, keypoints1, scores); default SIFT")
-    src.add_argument("--limit", type=int, help="only the first N pairs")
     src.add_argument("--num", type=int, help="hypotheses per pool (default 500; "
                      f"{BENCHMARK_NUM_HYPOTHESES} for the embedded benchmark)")
     src.add_argument("--kind", choices=("fundamental", "essential"), default=None,
@@ -144,28 +135,21 @@ def _weights(args: argparse.Namespace) -> tuple[str | None, str]:
 
 
 def _check_args(args: argparse.Namespace) -> None:
-    chosen = [f for f, v in (("--pairs", args.pairs), ("--dataset", args.dataset),
-                             ("--pools", args.pools)) if v]
-    if len(chosen) > 1:
-        raise InputError(f"{' and '.join(chosen)}: give at most one data source")
-    if args.pairs and not args.images:
-        raise InputError("--pairs needs --images (the folder the image names are relative to)")
-    if args.dataset and not args.root:
-        raise InputError(f"--dataset {args.dataset} needs --root")
+    dataset = chosen_dataset(args)
+    if dataset and args.pools:
+        raise InputError(f"--dataset {dataset} and --pools: give at most one data source")
+    check_dataset_arguments(args)
     for flag, value, low in (("--num", args.num, 1), ("--workers", args.workers, 1),
-                             ("--limit", args.limit, 0), ("--candidate-k", args.candidate_k, 1),
+                             ("--candidate-k", args.candidate_k, 1),
                              ("--chunk-size", args.chunk_size, 1),
                              ("--dense-step", args.dense_step, 1),
                              ("--synthetic-scenes", args.synthetic_scenes, 1),
                              ("--synthetic-pairs-per-scene", args.synthetic_pairs_per_scene, 1)):
         if value is not None and value < low:
             raise InputError(f"{flag}: expected >= {low}, got {value}")
-    if args.matches and not Path(args.matches).is_dir():
-        raise InputError(f"--matches {args.matches}: not a folder")
 
 
 def _source(args: argparse.Namespace, cache: Path):
-    from fsnet_jax.data import readers
     from fsnet_jax.evaluation import sources
 
     progress = not args.no_progress
@@ -178,26 +162,9 @@ def _source(args: argparse.Namespace, cache: Path):
         return src, "pools"
     if args.kind is None:
         args.kind = "fundamental"
-    if args.pairs:
-        images = Path(args.images)
-        depth = Path(args.depth) if args.depth else images.parent / "depth"
-        records = readers.read_pairs_file(args.pairs, images,
-                                          depth if depth.is_dir() else None)
-        tag = "pairs"
-        stat = Path(args.pairs).stat()
-        desc = {"source": "pairs", "pairs": str(Path(args.pairs).resolve()),
-                "images": str(images.resolve()),
-                # An edited pairs file must not reuse the pools of its old contents.
-                "pairs_file_version": [stat.st_size, stat.st_mtime_ns]}
-    elif args.dataset:
-        if args.dataset == "scannet":
-            records = readers.read_scannet(args.root, args.index, args.intrinsics)
-        else:
-            records = readers.read_megadepth(args.root, args.index or Path(args.root) /
-                                             "scene_info")
-        tag = args.dataset
-        desc = {"source": args.dataset, "root": str(Path(args.root).resolve()),
-                "index": args.index}
+    tag = chosen_dataset(args)
+    if tag is not None:
+        records, desc = dataset_records(args)
     else:
         num = args.num or BENCHMARK_NUM_HYPOTHESES
         src = sources.synthetic_benchmark(cache, args.kind, num, args.seed, args.synthetic_scenes,
@@ -205,8 +172,6 @@ def _source(args: argparse.Namespace, cache: Path):
         if args.limit is not None:
             src.pairs = src.pairs[: args.limit]
         return src, "synthetic_benchmark"
-    if args.limit is not None:
-        records = records[: args.limit]
     key = dict(desc, kind=args.kind, num=num, seed=args.seed,
                matches=str(Path(args.matches).resolve()) if args.matches else None,
                limit=args.limit)

@@ -1,0 +1,114 @@
+"""The dataset flags of `build-pools` and `evaluate`: one set of arguments, one reader.
+
+A pairs file (`--dataset pairs --pairs-file F`, or `--root R` holding `pairs_with_gt.txt`,
+`images/` and optionally `depth/`), ScanNet or MegaDepth in the LoFTR layout (`--dataset scannet |
+megadepth --root R [--index ...]`), filtered by overlap and per-scene counts, cut by `--limit`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from fsnet_jax.deprecations import add_renamed_argument
+from fsnet_jax.errors import InputError
+
+DATASETS = ("pairs", "scannet", "megadepth")
+
+
+def add_dataset_arguments(group: argparse._ActionsContainer, required: bool) -> None:
+    """Adds the dataset flags to a parser or argument group (`--dataset` required or not)."""
+    group.add_argument("--dataset", choices=DATASETS, required=required,
+                       help="pairs: a pairs-with-ground-truth file; scannet / megadepth: the "
+                       "LoFTR layout under --root" + ("" if required else
+                                                     " (implied by --pairs-file)"))
+    group.add_argument("--root", help="the dataset folder (scannet / megadepth: what paths are "
+                       "relative to; pairs: holds pairs_with_gt.txt, images/ and optionally "
+                       "depth/)")
+    add_renamed_argument(group, "--pairs-file", "--pairs",
+                         help="pairs: the pairs-with-ground-truth file (name0 name1 rot0 rot1 "
+                         "K0 K1 T_0to1 per line; default ROOT/pairs_with_gt.txt)")
+    group.add_argument("--images", help="pairs: folder the image names are relative to "
+                       "(default: images/ beside the pairs file, or ROOT/images)")
+    group.add_argument("--depth", help="pairs: folder of depth maps named like the images "
+                       "(default: a depth/ folder beside --images, when it exists)")
+    group.add_argument("--depth-suffix", default=".png", help="pairs: depth file suffix (.png "
+                       "uint16 mm, .h5, .npy metres; default .png)")
+    add_renamed_argument(group, "--index", "--scene-info",
+                         help="scannet: index .npz or folder of them (default ROOT/index); "
+                         "megadepth: scene-info .npz or folder (default ROOT/scene_info)")
+    group.add_argument("--intrinsics", help="scannet: intrinsics .npz "
+                       "(default ROOT/intrinsics.npz)")
+    group.add_argument("--overlap", type=float, nargs=2, metavar=("MIN", "MAX"),
+                       help="scannet / megadepth: keep pairs whose index overlap score is in "
+                       "range")
+    group.add_argument("--max-pairs-per-scene", type=int,
+                       help="scannet / megadepth: at most this many pairs per index file")
+    group.add_argument("--matches", help="folder of external matches <pair name>.npz "
+                       "(keypoints0, keypoints1, scores); default SIFT")
+    group.add_argument("--limit", type=int, help="only the first N pairs")
+
+
+def chosen_dataset(args: argparse.Namespace) -> str | None:
+    """The dataset the flags name (`--pairs-file` alone means pairs), or None."""
+    return args.dataset or ("pairs" if args.pairs_file else None)
+
+
+def check_dataset_arguments(args: argparse.Namespace) -> None:
+    """InputError naming the flag for dataset flags that are missing, contradictory or bad."""
+    dataset = chosen_dataset(args)
+    if dataset == "pairs" and args.pairs_file is None and args.root is None:
+        raise InputError("--dataset pairs needs --pairs-file or --root")
+    if dataset in ("scannet", "megadepth") and args.root is None:
+        raise InputError(f"--dataset {dataset} needs --root")
+    if args.pairs_file and dataset != "pairs":
+        raise InputError(f"--pairs-file serves --dataset pairs, not --dataset {dataset}")
+    if args.limit is not None and args.limit < 0:
+        raise InputError(f"--limit: expected >= 0, got {args.limit}")
+    if args.max_pairs_per_scene is not None and args.max_pairs_per_scene < 1:
+        raise InputError(f"--max-pairs-per-scene: expected >= 1, got {args.max_pairs_per_scene}")
+    if args.matches and not Path(args.matches).is_dir():
+        raise InputError(f"--matches {args.matches}: not a folder (expected <pair name>.npz "
+                         "files)")
+
+
+def dataset_records(args: argparse.Namespace) -> tuple[list, dict[str, Any]]:
+    """(PairRecords, description) of the dataset the flags name, after `--limit`.
+
+    The description says where the data came from (what `evaluate` keys its built pools by): for
+    a pairs file its resolved path, images folder and size / mtime (an edited file is another
+    dataset); for ScanNet / MegaDepth the root, the index and any filter.
+    """
+    from fsnet_jax.data import readers
+
+    check_dataset_arguments(args)
+    dataset = chosen_dataset(args)
+    root = Path(args.root) if args.root else None
+    if dataset == "pairs":
+        pairs_file = Path(args.pairs_file) if args.pairs_file else root / "pairs_with_gt.txt"
+        images = Path(args.images) if args.images else (
+            root if root is not None else pairs_file.parent) / "images"
+        depth = Path(args.depth) if args.depth else images.parent / "depth"
+        if not args.depth and not depth.is_dir():
+            depth = None
+        records = readers.read_pairs_file(pairs_file, images, depth, args.depth_suffix)
+        stat = pairs_file.stat()
+        desc = {"source": "pairs", "pairs": str(pairs_file.resolve()),
+                "images": str(images.resolve()),
+                # An edited pairs file must not reuse the pools of its old contents.
+                "pairs_file_version": [stat.st_size, stat.st_mtime_ns]}
+    else:
+        overlap = tuple(args.overlap) if args.overlap else None
+        if dataset == "scannet":
+            records = readers.read_scannet(root, args.index, args.intrinsics, overlap,
+                                           args.max_pairs_per_scene)
+        else:
+            records = readers.read_megadepth(root, args.index or root / "scene_info", overlap,
+                                             args.max_pairs_per_scene)
+        desc = {"source": dataset, "root": str(root.resolve()), "index": args.index}
+        if overlap or args.max_pairs_per_scene:
+            desc.update(overlap=overlap, max_pairs_per_scene=args.max_pairs_per_scene)
+    if args.limit is not None:
+        records = records[: args.limit]
+    return records, desc
