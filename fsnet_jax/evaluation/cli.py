@@ -270,7 +270,8 @@ def run(args: argparse.Namespace) -> int:
         "format_version": 1,
         "metadata": {
             "git": tables.git_commit(),
-            "command": ["evaluate.py"] + list(getattr(args, "argv", sys.argv[1:])),
+            "command": [*getattr(args, "prog", "evaluate.py").split(),
+                        *getattr(args, "argv", sys.argv[1:])],
             "seed": args.seed,
             "kind": args.kind,
             "methods": list(methods),

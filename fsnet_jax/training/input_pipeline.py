@@ -222,6 +222,19 @@ def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, los
 # The grain pipeline.
 
 
+def _unlinked(array: Any) -> np.ndarray:
+    """`array` as a plain ndarray; if it came from a worker in shared memory, its name unlinked
+    now. grain leaves the unlinking to the array's `__del__`, run later on a thread pool: arrays
+    still alive at exit (a batch held by the trainer, buffers dropped by `close`) were never
+    unlinked, and the resource tracker warned of them after every run ("10 leaked shared_memory
+    objects"). Unlinked at once, the mapping stays valid until the array is freed and nothing is
+    left for the tracker (grain 0.2.19: `ipc.shared_memory_array.SharedMemoryArray`)."""
+    if getattr(array, "_unlink_on_del", False) and hasattr(array, "shm"):
+        array._unlink_on_del = False  # __del__ then only closes the mapping
+        array.shm.unlink()
+    return np.asarray(array)
+
+
 def pair_order(num_pairs: int, seed: int) -> grain.MapDataset:
     """Global example index -> pair index: a seeded permutation per epoch (`[k]` is lazy)."""
     if num_pairs < 1:
@@ -389,7 +402,7 @@ class BatchIterator:
         self.skipped += len(messages)
         self.skip_messages.extend(messages)
         self._next += 1
-        return {k: np.asarray(v) for k, v in batch.items()}
+        return {k: _unlinked(v) for k, v in batch.items()}
 
     def close(self) -> None:
         """Stops the workers (grain joins them, and kills any that do not stop)."""
