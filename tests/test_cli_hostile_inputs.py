@@ -20,8 +20,8 @@ import pytest
 
 from fsnet_jax.atomic_io import check_output_dir, check_output_file, write_json, write_npz
 from fsnet_jax.cli import main
+from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.errors import EXIT_BAD_INPUT, EXIT_NO_ANSWER, EXIT_OK, InputError
-from fsnet_jax.estimation.synthetic_matches import synthetic_pair
 
 REPO = Path(__file__).resolve().parents[1]
 W, H = 640, 480
@@ -359,7 +359,7 @@ def test_select_on_an_empty_pool_exits_1(files, tmp_path, capsys):
     assert record["failure_reason"] == "empty pool (too_few_correspondences)"
 
 
-def test_estimate_that_finds_no_model_exits_1_and_reports_the_first_call_apart(
+def test_estimate_that_finds_no_model_exits_1(
         files, tmp_path, capsys):
     m = np.load(files / "m.npz")
     np.savez(tmp_path / "few.npz", keypoints0=m["keypoints0"][:5],
@@ -368,6 +368,7 @@ def test_estimate_that_finds_no_model_exits_1_and_reports_the_first_call_apart(
                     files / "b.png", "--matches", tmp_path / "few.npz", "--out",
                     tmp_path / "e.json")
     assert code == EXIT_NO_ANSWER and "estimation failed" in err
-    assert "first call's numba compilation or cache load" in err
     record = json.loads((tmp_path / "e.json").read_text())
-    assert record["success"] is False and record["first_call_seconds"] >= 0
+    assert record["success"] is False and "total" in record["timings"]
+    # The estimator's first call in this process (whichever test made it) compiles apart.
+    assert ("compile" in record["timings"]) == ("first call's numba compilation" in err)

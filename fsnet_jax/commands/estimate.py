@@ -5,11 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 import warnings
 from pathlib import Path
-
-import numpy as np
 
 from fsnet_jax.deprecations import add_renamed_argument, choice_with_renames
 from fsnet_jax.errors import EXIT_NO_ANSWER, EXIT_OK, InputError, InputWarning
@@ -57,28 +54,6 @@ def register(subparsers) -> None:
     p.add_argument("--strict", action="store_true",
                    help="refuse matches outside the images (default: a warning with the count)")
     p.set_defaults(func=run)
-
-
-def _warm_up(kind: str) -> float:
-    """Seconds of a first estimate on a tiny exact pair: numba compiles the estimator's kernels
-    (or loads them from its cache) on the first call of a process, which would otherwise be
-    counted as the estimation's own time."""
-    from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
-
-    rng = np.random.default_rng(0)
-    K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
-    X = np.c_[rng.uniform(-1, 1, (40, 2)), rng.uniform(3, 6, 40)]
-    c, s = np.cos(0.1), np.sin(0.1)
-    R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-    x0 = X @ K.T
-    x1 = (X @ R.T + [0.5, 0.0, 0.0]) @ K.T
-    x0, x1 = x0[:, :2] / x0[:, 2:], x1[:, :2] / x1[:, 2:]
-    t = time.perf_counter()
-    if kind == "E":
-        estimate_relative_pose(x0, x1, K, K, max_iterations=50)
-    else:
-        estimate_fundamental(x0, x1, max_iterations=50)
-    return time.perf_counter() - t
 
 
 def run(args: argparse.Namespace) -> int:
@@ -145,7 +120,6 @@ def run(args: argparse.Namespace) -> int:
     kwargs = dict(image0=image0, image1=image1, scorer=scorer, method=args.method,
                   match_scores=None if args.no_prosac else scores, threshold_px=args.threshold,
                   ransac=ransac, seed=args.seed, progress=True)
-    warmup_s = _warm_up("E" if K0 is not None else "F")
     try:
         if K0 is not None:
             result = estimate_relative_pose(kpts0, kpts1, K0, K1, **kwargs)
@@ -156,11 +130,12 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"{source}: {err}") from err  # name the file the array came from
         raise
     record = {"image0": str(args.image0), "image1": str(args.image1), "matches": source,
-              "num_matches": int(len(kpts0)), "weights": weights, **result.to_dict(),
-              "first_call_seconds": round(warmup_s, 4)}
+              "num_matches": int(len(kpts0)), "weights": weights, **result.to_dict()}
     write_json(args.out, record)
-    timing = (f"{result.timings['total'] * 1e3:.0f} ms; the first call's numba compilation "
-              f"or cache load, {warmup_s:.1f} s, not included")
+    timing = f"{result.timings['total'] * 1e3:.0f} ms"
+    if result.timings.get("compile"):  # the estimator's first call in this process
+        timing += (f"; the first call's numba compilation or cache load, "
+                   f"{result.timings['compile']:.1f} s, not included")
     if result.success:
         what = "relative pose (E, R, t)" if result.kind == "E" else "fundamental matrix"
         print(f"{what}: {result.num_inliers} of {len(kpts0)} matches are inliers "

@@ -70,8 +70,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "train.py") -> int:
     logging.getLogger("fsnet_jax").setLevel(logging.INFO)
     from fsnet_jax.atomic_io import check_output_dir
     from fsnet_jax.errors import InputError, describe_os_error
-    from fsnet_jax.training.trainer import TrainingDiverged, train
     from fsnet_jax.runtime.worker_pools import Terminated
+    from fsnet_jax.training.trainer import TrainingDiverged, train
 
     try:
         check_output_dir(FLAGS.workdir, "--workdir")
