@@ -91,9 +91,9 @@ def _check_format_version(value: np.ndarray, path: Path) -> None:
         raise InputError(f"{path}: pool format_version must be an integer from 1 to "
                          f"{FORMAT_VERSION}, got {v.tolist()!r} (not a pool fsnet-jax wrote)")
     if int(v) > FORMAT_VERSION:
-        raise InputError(f"{path}: pool format_version {int(v)} is newer than this fsnet-jax "
-                         f"reads ({FORMAT_VERSION}); update fsnet-jax, or rebuild the pools with "
-                         "this version (`fsnet-jax build-pools ... --out NEW_FOLDER`)")
+        raise InputError(f"{path}: pool format_version {int(v)} is newer than supported "
+                         f"({FORMAT_VERSION}); update fsnet-jax, or rebuild the pools with this "
+                         "version (`fsnet-jax build-pools ... --out NEW_FOLDER`)")
 
 
 def read_pool_arrays(path: str | os.PathLike, keys: Sequence[str]) -> dict[str, Any]:
