@@ -8,6 +8,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from fsnet_jax.commands.inputs import add_correspondence_arguments, check_correspondence_arguments
 from fsnet_jax.deprecations import add_renamed_argument, choice_with_renames
 from fsnet_jax.errors import EXIT_NO_ANSWER, EXIT_OK, InputError, InputWarning
 
@@ -24,8 +25,6 @@ def register(subparsers) -> None:
     )
     add_renamed_argument(p, "--image0", "--image-a", required=True, help="image 0")
     add_renamed_argument(p, "--image1", "--image-b", required=True, help="image 1")
-    p.add_argument("--matches", help=".npz with keypoints0, keypoints1 [M, 2] (pixels), scores [M]"
-                   " (default: SIFT matches of the two images)")
     add_renamed_argument(p, "--K0", "--K-a",
                          help="3x3 intrinsics of image 0 (text); with --K1: relative pose")
     add_renamed_argument(p, "--K1", "--K-b", help="3x3 intrinsics of image 1")
@@ -46,25 +45,15 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     p.add_argument("--no-prosac", action="store_true",
                    help="sample uniformly even when the matches have scores")
-    p.add_argument("--max-keypoints", type=int, default=2048, help="SIFT keypoint cap")
-    p.add_argument("--ratio", type=float, default=0.8, help="Lowe's ratio for SIFT")
-    p.add_argument("--no-mutual", action="store_true", help="skip the mutual-NN check for SIFT")
+    add_correspondence_arguments(p)
     p.add_argument("--out", required=True, help="output .json")
     p.add_argument("--plot", help="picture (.jpg / .png): inliers and epipolar lines")
-    p.add_argument("--strict", action="store_true",
-                   help="refuse matches outside the images (default: a warning with the count)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from fsnet_jax.atomic_io import check_output_file, write_image, write_json
-    from fsnet_jax.commands.inputs import read_intrinsics
-    from fsnet_jax.correspondences import (
-        SiftConfig,
-        check_matches_in_images,
-        load_matches,
-        sift_correspondences_rgb,
-    )
+    from fsnet_jax.commands.inputs import read_correspondences, read_intrinsics
     from fsnet_jax.estimation import RansacOptions, estimate_fundamental, estimate_relative_pose
     from fsnet_jax.preprocessing import read_image
 
@@ -82,26 +71,14 @@ def run(args: argparse.Namespace) -> int:
                          f"{args.threshold}")
     if not 0.0 < args.confidence < 1.0:
         raise InputError(f"--confidence: expected a probability in (0, 1), got {args.confidence}")
-    if args.max_keypoints < 1 or not 0.0 < args.ratio <= 1.0:
-        raise InputError(f"--max-keypoints / --ratio: expected >= 1 and a ratio in (0, 1], got "
-                         f"{args.max_keypoints} / {args.ratio}")
+    check_correspondence_arguments(args)
     check_output_file(args.out, "--out")
     if args.plot:
         check_output_file(args.plot, "--plot")
     K0 = read_intrinsics(args.K0, "--K0") if args.K0 else None
     K1 = read_intrinsics(args.K1, "--K1") if args.K1 else None
     image0, image1 = read_image(args.image0), read_image(args.image1)
-    if args.matches:
-        kpts0, kpts1, scores = load_matches(args.matches)
-        source = args.matches
-        check_matches_in_images(kpts0, kpts1, image0.shape, image1.shape, f"--matches {source}",
-                                strict=args.strict)
-    else:
-        config = SiftConfig(max_keypoints=args.max_keypoints, ratio=args.ratio,
-                            mutual=not args.no_mutual)
-        # The one image-to-SIFT path of `hypotheses` and `build-pools`.
-        kpts0, kpts1, scores = sift_correspondences_rgb(image0, image1, config)
-        source = "SIFT"
+    kpts0, kpts1, scores, source = read_correspondences(args, image0, image1)
     scorer, weights = None, args.weights
     if weights and args.method == "magsac":
         # MAGSAC++ alone never calls FSNet: loading (and compiling) the model would be wasted.

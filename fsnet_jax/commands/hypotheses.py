@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fsnet_jax.commands.inputs import add_correspondence_arguments, check_correspondence_arguments
 from fsnet_jax.deprecations import add_renamed_argument
 from fsnet_jax.errors import InputError
 
@@ -53,7 +54,6 @@ def register(subparsers) -> None:
     add_renamed_argument(p, "--K1", "--K-b", help="3x3 intrinsics of image 1")
     add_renamed_argument(p, "--T-0to1", "--T-ab", dest="T_0to1",
                          help="4x4 ground-truth pose T_0to1 (x1 = R x0 + t), text")
-    p.add_argument("--matches", help=".npz with keypoints0, keypoints1 [M, 2] (pixels), scores [M]")
     p.add_argument("--kind", choices=("fundamental", "essential"), default="fundamental")
     p.add_argument("--num", type=int, default=500, help="hypotheses per pair (default 500)")
     p.add_argument("--seed", type=int, default=0, help="base sampling seed (default 0); the "
@@ -68,25 +68,15 @@ def register(subparsers) -> None:
     p.add_argument("--depth-scale", type=float, default=0.001,
                    help="PNG depth units to T's units (default 0.001: millimetres to metres)")
     p.add_argument("--add-gt", action="store_true", help="put the ground-truth model in the pool")
-    p.add_argument("--max-keypoints", type=int, default=2048, help="SIFT keypoint cap")
-    p.add_argument("--ratio", type=float, default=0.8, help="Lowe's ratio for SIFT")
-    p.add_argument("--no-mutual", action="store_true", help="skip the mutual-NN check for SIFT")
     p.add_argument("--index", action="store_true",
                    help="also record the pool in pools.json next to --out")
-    p.add_argument("--strict", action="store_true",
-                   help="refuse matches outside the images (default: a warning with the count)")
+    add_correspondence_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from fsnet_jax.atomic_io import check_output_file
-    from fsnet_jax.commands.inputs import read_intrinsics, read_matrix
-    from fsnet_jax.correspondences import (
-        SiftConfig,
-        check_matches_in_images,
-        load_matches,
-        sift_correspondences_rgb,
-    )
+    from fsnet_jax.commands.inputs import read_correspondences, read_intrinsics, read_matrix
     from fsnet_jax.data.build_pools import pair_seed
     from fsnet_jax.data.pair import load_image
     from fsnet_jax.hypotheses import (
@@ -114,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--add-gt needs --K0, --K1 and --T-0to1")
     if not (args.depth_scale > 0 and np.isfinite(args.depth_scale)):
         raise InputError(f"--depth-scale: expected a positive factor, got {args.depth_scale}")
+    check_correspondence_arguments(args)
     out = check_output_file(args.out, "--out")
     if args.index:
         check_output_file(out.parent / POOL_INDEX_NAME, "--index")
@@ -125,17 +116,7 @@ def run(args: argparse.Namespace) -> int:
 
     image0 = load_image(args.image0)
     image1 = load_image(args.image1)
-    if args.matches:
-        kpts0, kpts1, scores = load_matches(args.matches)
-        source = args.matches
-        check_matches_in_images(kpts0, kpts1, image0.shape, image1.shape,
-                                f"--matches {source}", strict=args.strict)
-    else:
-        config = SiftConfig(
-            max_keypoints=args.max_keypoints, ratio=args.ratio, mutual=not args.no_mutual
-        )
-        kpts0, kpts1, scores = sift_correspondences_rgb(image0, image1, config)
-        source = "SIFT"
+    kpts0, kpts1, scores, source = read_correspondences(args, image0, image1)
 
     pool = generate_pool(
         kpts0, kpts1, kind=args.kind, num=args.num,

@@ -8,6 +8,7 @@ such, not as a shape or a degenerate point set further down.
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import numpy as np
@@ -83,3 +84,45 @@ def check_intrinsics(K: np.ndarray, name: str) -> np.ndarray:
 def read_intrinsics(path: str, flag: str) -> np.ndarray:
     """A 3x3 intrinsics text file that `check_intrinsics` accepts (InputError naming `flag`)."""
     return check_intrinsics(read_matrix(path, (3, 3), "intrinsics", flag), f"{flag} {path}")
+
+
+def add_correspondence_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of a command's correspondences: `--matches`, else SIFT's settings; `--strict`."""
+    parser.add_argument("--matches", help=".npz with keypoints0, keypoints1 [M, 2] (pixels), "
+                        "scores [M] (default: SIFT matches of the two images)")
+    parser.add_argument("--max-keypoints", type=int, default=2048, help="SIFT keypoint cap")
+    parser.add_argument("--ratio", type=float, default=0.8, help="Lowe's ratio for SIFT")
+    parser.add_argument("--no-mutual", action="store_true",
+                        help="skip the mutual-NN check for SIFT")
+    parser.add_argument("--strict", action="store_true", help="refuse matches outside the "
+                        "images (default: a warning with the count)")
+
+
+def check_correspondence_arguments(args: argparse.Namespace) -> None:
+    """InputError naming the flag for SIFT settings no matcher can use."""
+    if args.max_keypoints < 1 or not 0.0 < args.ratio <= 1.0:
+        raise InputError(f"--max-keypoints / --ratio: expected >= 1 and a ratio in (0, 1], got "
+                         f"{args.max_keypoints} / {args.ratio}")
+
+
+def read_correspondences(args: argparse.Namespace, image0: np.ndarray, image1: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, str]:
+    """(kpts0, kpts1, scores or None, source) of a pair: `--matches` (NaN rows dropped and
+    counted, matches outside the images warned about or, with `--strict`, refused), else SIFT
+    by the one image-to-SIFT path of `hypotheses`, `build-pools` and `estimate`."""
+    from fsnet_jax.correspondences import (
+        SiftConfig,
+        check_matches_in_images,
+        load_matches,
+        sift_correspondences_rgb,
+    )
+
+    if args.matches:
+        kpts0, kpts1, scores = load_matches(args.matches)
+        check_matches_in_images(kpts0, kpts1, image0.shape, image1.shape,
+                                f"--matches {args.matches}", strict=args.strict)
+        return kpts0, kpts1, scores, str(args.matches)
+    config = SiftConfig(max_keypoints=args.max_keypoints, ratio=args.ratio,
+                        mutual=not args.no_mutual)
+    kpts0, kpts1, scores = sift_correspondences_rgb(image0, image1, config)
+    return kpts0, kpts1, scores, "SIFT"
