@@ -96,6 +96,8 @@ def _case(args: argparse.Namespace) -> dict:
         else:  # small data set generated inside the temporary workdir
             config.data.synthetic.train_scenes = 6
             config.data.synthetic.val_scenes = 1
+            if "test_scenes" in config.data.synthetic:
+                config.data.synthetic.test_scenes = 0
         config.data.val_pools = ()
         config.eval_every = 10**9
         config.checkpoint_every = 10**9
@@ -122,7 +124,9 @@ def _case(args: argparse.Namespace) -> dict:
     return {
         "case": args.case,
         "repo": args.repo,
-        "model": "official (256 px, D=45)" if args.case == "paper" else "synthetic_cpu (64 px)",
+        "model": ("official (256 px, D=45)" if args.case == "paper" else
+                  f"synthetic_cpu ({int(config.model.image_size)} px, "
+                  f"D={int(config.model.num_samples)})"),
         "batch_size": int(config.batch_size),
         "input_workers": int(config.data.workers),
         "devices": len(jax.devices()),
