@@ -103,9 +103,15 @@ def test_train_step_adds_the_weighted_term():
         return jnp.abs(pred[:, 0] - b["err_t"]) + jnp.abs(pred[:, 1] - b["err_R"])
 
     terms = resolve_loss_terms({"loss_terms": {"dual_softmax_matching": 2.0}})
-    _, metrics = make_train_step(model, tx, pose_loss, terms)(state, batch, jnp.float32(1e-3))
+    # With a matching-only warm-up of 2 steps, step 0 leaves the pose loss out of the objective
+    # and step 2 puts it back (the step counter is in the state: one compiled program).
+    step = jax.jit(make_train_step(model, tx, pose_loss, terms, pose_loss_after=2))
+    state, metrics = step(state, batch, jnp.float32(1e-3))
+    np.testing.assert_allclose(metrics["loss"], 2.0 * metrics["term_dual_softmax_matching"],
+                               rtol=1e-5)
+    state, _ = step(state, batch, jnp.float32(1e-3))
+    state, metrics = step(state, batch, jnp.float32(1e-3))
     expected = metrics["pose_loss"] + 2.0 * metrics["term_dual_softmax_matching"]
     np.testing.assert_allclose(metrics["loss"], expected, rtol=1e-5)
-    # Random features over 256 cells: the matching loss is near log(256^2), far from 0.
-    assert float(metrics["term_dual_softmax_matching"]) > 1.0
+    assert float(metrics["term_dual_softmax_matching"]) > 1.0  # random matches: far from 0
     assert float(metrics["finite"]) == 1.0

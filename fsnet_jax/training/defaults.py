@@ -45,6 +45,9 @@ def base_config() -> ml_collections.ConfigDict:
     # Auxiliary terms added to the loss, name -> weight (fsnet_jax/training/loss_terms.py);
     # none in the paper.
     c.loss_terms = ml_collections.ConfigDict()
+    # Steps at the start that train on the loss terms alone (a matching-only warm-up of the
+    # extractor; needs a term); 0 = none.
+    c.matching_warmup_steps = 0
     c.soft_l1_scale = 25.0  # t_s, degrees
     c.ce_threshold = 10.0  # label: max(e_R, e_t) < this, degrees
     c.ce_weight_power = 2.0  # w in (1 + f)^w

@@ -141,7 +141,8 @@ def _steps_key(config: ml_collections.ConfigDict, loss: Any, model: FSNet, mesh:
     optimizer = _optimizer_settings(config)
     loss_settings = {"loss": loss.name, "loss_params": dict(config.get("loss_params") or {}),
                      **{k: config.get(k) for k in BUILTIN_PARAMS.get(loss.name, ())},
-                     "loss_terms": [(t.name, t.weight) for t in terms]}
+                     "loss_terms": [(t.name, t.weight) for t in terms],
+                     "matching_warmup_steps": int(config.get("matching_warmup_steps", 0))}
     return (model, json.dumps(optimizer, sort_keys=True, default=str),
             json.dumps(loss_settings, sort_keys=True, default=str), mesh,
             json.dumps(_step_compiler_options(config), sort_keys=True))
@@ -201,7 +202,7 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any,
                         make_optimizer, ml_collections.ConfigDict(
                             {k: v for k, v in _optimizer_settings(config).items()
                              if v is not None})),
-                        loss_fn, tuple(terms)),
+                        loss_fn, tuple(terms), int(config.get("matching_warmup_steps", 0))),
                     in_shardings=(replicated, sharded, replicated),
                     out_shardings=(replicated, replicated), donate_argnums=0,
                     compiler_options=options),

@@ -42,7 +42,8 @@ def batch_geometry(batch: Batch) -> Geometry:
 
 def make_train_step(model: FSNet,
                     optimizer: Callable[[jnp.ndarray], optax.GradientTransformation],
-                    loss_fn: LossFn, loss_terms: tuple[LossTerm, ...] = ()
+                    loss_fn: LossFn, loss_terms: tuple[LossTerm, ...] = (),
+                    pose_loss_after: int = 0
                     ) -> Callable[[TrainState, Batch, jnp.ndarray],
                                   tuple[TrainState, dict[str, jnp.ndarray]]]:
     """`train_step(state, batch, learning_rate) -> (state, metrics)`: one Adam step on the
@@ -57,7 +58,9 @@ def make_train_step(model: FSNet,
     hypotheses each (`flatten_hypotheses`); the loss is the mean over all B * k hypotheses.
     BatchNorm statistics are over the whole (global) batch, so the step does not depend on how
     the batch is split over devices. `loss_terms` (`training.loss_terms`) are added to the
-    mean loss with their weights. Metrics: loss (the whole objective), pose_loss (the pose-error
+    mean loss with their weights; before step `pose_loss_after` the pose-error loss is left out
+    of the objective (a matching-only warm-up of the extractor, `config.matching_warmup_steps`;
+    still computed and logged). Metrics: loss (the whole objective), pose_loss (the pose-error
     loss alone), one entry per auxiliary term (`term_<name>`, unweighted), grad_norm (before
     clipping), pred_t / pred_R (batch means, degrees), finite (1.0 when loss and gradients are
     finite).
@@ -75,7 +78,9 @@ def make_train_step(model: FSNet,
             pose_loss = loss_fn(pred, batch).mean()
             extra, values = total_terms(
                 loss_terms, {"pred": pred, "feat_a": pair.feat_a, "feat_b": pair.feat_b}, batch)
-            return pose_loss + extra, (updates["batch_stats"], pred, pose_loss, values)
+            pose_weight = (state.step >= pose_loss_after).astype(jnp.float32)
+            return (pose_weight * pose_loss + extra,
+                    (updates["batch_stats"], pred, pose_loss, values))
 
         (loss, (batch_stats, pred, pose_loss, values)), grads = jax.value_and_grad(
             objective, has_aux=True)(state.params)

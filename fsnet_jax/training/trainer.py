@@ -37,6 +37,7 @@ from tqdm import tqdm
 from fsnet_jax.atomic_io import write_json
 from fsnet_jax.checkpoint.io import save_checkpoint
 from fsnet_jax.config import config_to_dict
+from fsnet_jax.errors import InputError
 from fsnet_jax.scoring import FSNetScorer
 from fsnet_jax.training.data_setup import setup_data
 from fsnet_jax.training.distributed import PreemptionRequest, maybe_initialize_distributed
@@ -162,6 +163,9 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
     # A bad loss or loss term fails here, before any data is made or read.
     loss = resolve_loss(config)
     terms = resolve_loss_terms(config)
+    if int(config.get("matching_warmup_steps", 0)) > 0 and not terms:
+        raise InputError("config.matching_warmup_steps: a warm-up on the loss terms alone "
+                         "needs at least one config.loss_terms entry with a weight above 0")
     data = setup_data(config, workdir)
     coverage = entries_line_coverage(config.model, data.val_entries or data.train_entries)
     if chief and coverage is not None:
