@@ -349,6 +349,17 @@ def test_validation_and_logs(pools, tmp_path):
     assert report["test_pairs"] == 4 and report["val_pairs"] == 4
     assert report["splits"]["all"]["oracle"]["mAA_max"] == pytest.approx(1.0)
     assert set(report["paired"]["all"]["fsnet_minus_magsac"]) >= {"mean", "low", "high"}
+    # The same report offline, from the exported model, with the README's command.
+    from fsnet_jax.training import validation
+
+    out = tmp_path / "offline_report.json"
+    assert validation.main(["--workdir", str(tmp_path / "val"), "--weights",
+                            str(tmp_path / "val" / "model_last"), "--out", str(out)]) == 0
+    offline = json.loads(out.read_text())
+    # (As JSON text: the empty splits' metrics are NaN, which is unequal to itself.)
+    assert json.dumps(offline["splits"], sort_keys=True) == json.dumps(report["splits"],
+                                                                       sort_keys=True)
+    assert offline["line_coverage"] is not None
     val = summary["final_validation"]
     assert val["val_pairs"] == 4 and val["val_skipped"] == 0
     # Hypothesis 0 of every pool is exact, so the oracle picks errors of 0.
