@@ -12,12 +12,18 @@ from scipy.spatial.transform import Rotation
 
 from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.errors import InputError
-from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+from fsnet_jax.estimation import (
+    RansacOptions,
+    RefineOptions,
+    estimate_fundamental,
+    estimate_relative_pose,
+)
 from fsnet_jax.estimation.sampling import prosac_samples, prosac_schedule
 from fsnet_jax.geometry.magsac import BatchScorer, cheiral_scores
 from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
 from fsnet_jax.geometry.refinement import homogeneous, robust_lm
 from fsnet_jax.geometry.two_view import (
+    essential_from_pose,
     normalize_points,
     pose_errors_of_fundamentals,
     rotation_error_deg,
@@ -90,7 +96,7 @@ def test_noise_free_correspondences_give_the_exact_pose():
 def test_outlier_regimes_recover_the_pose(num, outliers, max_error):
     pair = synthetic_pair(np.random.default_rng(12), num, outliers)
     res = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
-                                 max_iterations=3000)
+                                 ransac=RansacOptions(max_iterations=3000))
     assert res.success, res.failure_reason
     assert _pose_error(res, pair) < max_error
     # Most reported inliers are true inliers.
@@ -103,7 +109,7 @@ def test_stopping_on_the_inliers_within_the_threshold():
     # inlier share asks for, and misses the sample the best model needs (11 degrees).
     pair = synthetic_pair(np.random.default_rng([0, 0, 60, 50, 6]), 60, 0.5)
     res = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
-                                 stopping_inliers="threshold")
+                                 ransac=RansacOptions(stopping_inliers="threshold"))
     assert res.success, res.failure_reason
     required = np.log(1 - 0.9999) / np.log1p(-res.inlier_ratio**5)
     assert res.iterations >= min(0.5 * required, 10000), (res.iterations, required)
@@ -144,10 +150,11 @@ def test_small_max_iterations_lowers_the_default_min_iterations():
     pair = synthetic_pair(np.random.default_rng(2), 80, 0.4)
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
     # Below the default floor of 50 samples: the floor follows max_iterations.
-    res = estimate_relative_pose(*args, max_iterations=20, noise_adaptive=False)
+    res = estimate_relative_pose(*args, ransac=RansacOptions(max_iterations=20),
+                                 refine=RefineOptions(noise_adaptive=False))
     assert res.iterations == 20
     with pytest.raises(InputError, match="min_iterations / max_iterations.*30 / 20"):
-        estimate_relative_pose(*args, min_iterations=30, max_iterations=20)
+        estimate_relative_pose(*args, ransac=RansacOptions(min_iterations=30, max_iterations=20))
 
 
 def _without_timings(result) -> dict:
@@ -183,7 +190,7 @@ def test_degenerate_inputs_fail_with_a_reason():
     assert not res.success and "collinear" in res.failure_reason
     # Random matches: no model explains more than its own sample at a tiny threshold.
     res = estimate_relative_pose(rng.uniform(0, 640, (12, 2)), rng.uniform(0, 640, (12, 2)), K, K,
-                                 threshold_px=1e-6, tau_factor=1.0)
+                                 threshold_px=1e-6, ransac=RansacOptions(tau_factor=1.0))
     assert not res.success and "enough inliers" in res.failure_reason
     assert json.loads(res.to_json())["failure_reason"] == res.failure_reason
 
@@ -220,15 +227,15 @@ def test_hostile_input_names_the_argument():
     with pytest.raises(InputError, match="threshold_px"):
         estimate_fundamental(x, x, threshold_px=-1)
     with pytest.raises(InputError, match="stopping_inliers"):
-        estimate_fundamental(x, x, stopping_inliers="all")
+        estimate_fundamental(x, x, ransac=RansacOptions(stopping_inliers="all"))
     with pytest.raises(InputError, match="trials_factor"):
-        estimate_fundamental(x, x, trials_factor=0.0)
+        estimate_fundamental(x, x, ransac=RansacOptions(trials_factor=0.0))
     with pytest.raises(InputError, match="final_starts"):
-        estimate_fundamental(x, x, final_starts=0)
+        estimate_fundamental(x, x, refine=RefineOptions(final_starts=0))
     with pytest.raises(InputError, match="rival_models"):
-        estimate_fundamental(x, x, rival_models=-1)
+        estimate_fundamental(x, x, refine=RefineOptions(rival_models=-1))
     with pytest.raises(InputError, match="final_tau_factor"):
-        estimate_fundamental(x, x, final_tau_factor=0.5)
+        estimate_fundamental(x, x, refine=RefineOptions(final_tau_factor=0.5))
 
 
 def test_estimator_rows_in_evaluation_beside_the_pool_rows():
@@ -302,8 +309,10 @@ def test_bail_out_abandons_only_models_below_the_best_quality():
     assert np.all(np.isfinite(small.score(F, bail_quality=1e9)[0]))
     # The estimator gives the same pose with and without it.
     p = synthetic_pair(np.random.default_rng([0, 0, 500, 50, 0]), 500, 0.5)
-    a = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"], bail_out=True)
-    b = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"], bail_out=False)
+    a = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"],
+                               ransac=RansacOptions(bail_out=True))
+    b = estimate_relative_pose(p["kpts0"], p["kpts1"], p["K0"], p["K1"],
+                               ransac=RansacOptions(bail_out=False))
     assert _pose_error(a, p) < 1.0 and abs(_pose_error(a, p) - _pose_error(b, p)) < 0.1
 
 
@@ -312,8 +321,9 @@ def test_final_refinement_from_earlier_bests_keeps_the_better_optimum():
     # samples earlier (0.2): the final LM from the last three bests keeps the better one.
     pair = synthetic_pair(np.random.default_rng([0, 1, 2000, 20, 3]), 2000, 0.2,
                           calibrated=False)
-    one = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_starts=1, rival_models=0)
-    three = estimate_fundamental(pair["kpts0"], pair["kpts1"], rival_models=0)
+    one = estimate_fundamental(pair["kpts0"], pair["kpts1"],
+                               refine=RefineOptions(final_starts=1, rival_models=0))
+    three = estimate_fundamental(pair["kpts0"], pair["kpts1"], refine=RefineOptions(rival_models=0))
     assert three.model_score >= one.model_score
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
@@ -335,11 +345,13 @@ def test_rival_models_recover_the_basin_the_best_sample_missed():
     # significance test off: the wrong basin's model is not significant, and the loop's best
     # alone is found after sampling would give up on insignificant support (the rivals find it
     # before, tests/test_estimation_significance.py).
-    alone = estimate_relative_pose(*args, rival_models=0, cheirality=False, max_nfa=np.inf)
-    rivals = estimate_relative_pose(*args, cheirality=False, max_nfa=np.inf)
+    alone = estimate_relative_pose(*args, refine=RefineOptions(rival_models=0),
+                                   ransac=RansacOptions(cheirality=False, max_nfa=np.inf))
+    rivals = estimate_relative_pose(*args, ransac=RansacOptions(cheirality=False, max_nfa=np.inf))
     assert rivals.model_score > alone.model_score
     assert _pose_error(rivals, pair) < 3.0 < 10.0 < _pose_error(alone, pair)
-    assert _pose_error(estimate_relative_pose(*args, rival_models=0, max_nfa=np.inf), pair) < 3.0
+    assert _pose_error(estimate_relative_pose(*args, refine=RefineOptions(rival_models=0),
+                                              ransac=RansacOptions(max_nfa=np.inf)), pair) < 3.0
 
     pair = synthetic_pair(np.random.default_rng([0, 1, 200, 50, 2]), 200, 0.5, calibrated=False)
     T = np.eye(4)
@@ -347,7 +359,8 @@ def test_rival_models_recover_the_basin_the_best_sample_missed():
     inl = pair["is_inlier"]
     errors = []
     for rival_models in (0, 6):
-        r = estimate_fundamental(pair["kpts0"], pair["kpts1"], rival_models=rival_models)
+        r = estimate_fundamental(pair["kpts0"], pair["kpts1"],
+                                 refine=RefineOptions(rival_models=rival_models))
         errors.append(max(e[0] for e in pose_errors_of_fundamentals(
             r.F, pair["K0"], pair["K1"], pair["kpts0"][inl], pair["kpts1"][inl], T)))
     assert errors[1] < 4.0 < 6.0 < errors[0]
@@ -362,7 +375,8 @@ def test_final_model_minimises_the_wide_loss_on_its_support():
     pair = synthetic_pair(np.random.default_rng([1, 1, 60, 20, 0]), 60, 0.2, calibrated=False)
     x0h, x1h = homogeneous(pair["kpts0"]), homogeneous(pair["kpts1"])
     wide = estimate_fundamental(pair["kpts0"], pair["kpts1"])
-    loop = estimate_fundamental(pair["kpts0"], pair["kpts1"], final_tau_factor=3.0)
+    loop = estimate_fundamental(pair["kpts0"], pair["kpts1"],
+                                refine=RefineOptions(final_tau_factor=3.0))
     support = np.abs(sampson_signed(wide.F, x0h, x1h, unit_norm=False)) < 3.0
     again, _ = robust_lm(wide.F, x0h[support], x1h[support], "F", 4.5, iterations=90,
                          rel_tol=1e-10)
@@ -410,8 +424,9 @@ def test_cheirality_rejects_the_model_that_puts_inliers_behind_a_camera():
     # a camera; scoring only the correspondences in front of both cameras picks the true pose.
     pair = _real_pair("scene0017/0_5")
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
-    plain = estimate_relative_pose(*args, cheirality=False, noise_adaptive=False)
-    cheiral = estimate_relative_pose(*args, noise_adaptive=False)
+    plain = estimate_relative_pose(*args, ransac=RansacOptions(cheirality=False),
+                                   refine=RefineOptions(noise_adaptive=False))
+    cheiral = estimate_relative_pose(*args, refine=RefineOptions(noise_adaptive=False))
     assert _pose_error(cheiral, pair) < 2.0 < 45.0 < _pose_error(plain, pair)
 
 
@@ -433,6 +448,26 @@ def test_cheiral_scores_drop_only_the_correspondences_behind_a_camera():
     np.testing.assert_array_equal(front[0], np.arange(60) >= 20)
     assert support[0] == support_front[0] == 40
     assert abs(q[0] - q_front[0]) < 1e-9 * q_front[0]
+
+
+def test_cheiral_scores_test_in_front_only_near_the_model_with_the_same_scores():
+    pair = synthetic_pair(np.random.default_rng(8), 300, 0.6)
+    x0, x1, K = pair["kpts0"], pair["kpts1"], pair["K0"]
+    x0n, x1n = normalize_points(x0, K), normalize_points(x1, pair["K1"])
+    rng = np.random.default_rng(0)
+    E = np.stack([essential_from_pose(pair["R"], pair["t"])]
+                 + [essential_from_pose(Rotation.random(random_state=i).as_matrix(),
+                                        rng.normal(size=3)) for i in range(5)])
+    F = np.linalg.inv(pair["K1"]).T @ E @ np.linalg.inv(K)
+    full = cheiral_scores(E, F, x0, x1, x0n, x1n, 3.0, 1.0)
+    for front_px in (0.0, 2.0, 10.0):
+        near = cheiral_scores(E, F, x0, x1, x0n, x1n, 3.0, 1.0, front_px=front_px)
+        np.testing.assert_array_equal(near[0], full[0])  # the same sums, bit for bit
+        np.testing.assert_array_equal(near[1], full[1])
+        radius = max(front_px, 3.0)
+        for h in range(len(E)):
+            r = np.abs(sampson_signed(F[h], homogeneous(x0), homogeneous(x1), unit_norm=False))
+            np.testing.assert_array_equal(near[2][h], full[2][h] & (r < radius))
 
 
 def test_cheirality_kernel_depths_match_count_in_front():
@@ -483,7 +518,7 @@ def test_noise_adaptation_options_and_the_runs_it_needs():
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
     for bad in (0.0, 1.5, float("nan")):
         with pytest.raises(InputError, match="min_loss_scale"):
-            estimate_relative_pose(*args, min_loss_scale=bad)
+            estimate_relative_pose(*args, refine=RefineOptions(min_loss_scale=bad))
     # Above 100 correspondences the correspondence filter never lets FSNet choose (no scorer
     # call; any object will do): one MAGSAC++ estimate, as method="magsac" makes it.
     plain = estimate_relative_pose(*args)
@@ -504,7 +539,7 @@ def test_noise_adaptation_shrinks_the_loss_to_precise_matches():
 
     pair = _real_pair("scene0017/0_1")
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
-    fixed = estimate_relative_pose(*args, noise_adaptive=False)
+    fixed = estimate_relative_pose(*args, refine=RefineOptions(noise_adaptive=False))
     adaptive = estimate_relative_pose(*args)
     assert _pose_error(adaptive, pair) < 5.0 < 20.0 < _pose_error(fixed, pair)
     assert adaptive.threshold_px == 1.0
@@ -515,7 +550,7 @@ def test_noise_adaptation_shrinks_the_loss_to_precise_matches():
     # With 1 px noise the estimate is about 1 px and nothing adapts: the same result.
     pair = synthetic_pair(np.random.default_rng(5), 200, 0.3)
     args = (pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"])
-    fixed = estimate_relative_pose(*args, noise_adaptive=False)
+    fixed = estimate_relative_pose(*args, refine=RefineOptions(noise_adaptive=False))
     sigma, _ = noise_scale_px(pair["kpts0"], pair["kpts1"], fixed.F, 3.0, dof=5)
     assert 0.8 < sigma < 1.25
     np.testing.assert_array_equal(estimate_relative_pose(*args).E, fixed.E)

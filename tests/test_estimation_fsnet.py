@@ -10,7 +10,12 @@ from fsnet_testing import official_fixture, random_images
 
 import fsnet_jax
 from fsnet_jax.data.synthetic_matches import synthetic_pair
-from fsnet_jax.estimation import estimate_fundamental, estimate_relative_pose
+from fsnet_jax.estimation import (
+    FSNetOptions,
+    RansacOptions,
+    estimate_fundamental,
+    estimate_relative_pose,
+)
 
 
 class PreferModel:
@@ -75,8 +80,9 @@ def test_fsnet_scores_the_sampled_hypotheses_capped():
     x0, x1, _, _, minor = _two_motions(60, 35)
     stub = PreferModel(minor["F"])
     # (The significance test off: FSNet's choice among 64 raw samples is no significant model.)
-    res = estimate_fundamental(x0, x1, method="fsnet", scorer=stub, fsnet_max_hypotheses=64,
-                               max_nfa=np.inf, **IMAGES)
+    res = estimate_fundamental(x0, x1, method="fsnet", scorer=stub,
+                               fsnet=FSNetOptions(max_hypotheses=64),
+                               ransac=RansacOptions(max_nfa=np.inf), **IMAGES)
     assert res.success and res.fsnet_used and stub.calls == [64]
     # FSNet's choice among the sampled hypotheses is the start of the final refinement.
     assert res.fsnet_error_t == pytest.approx(stub.predictions[:, 0].min())
@@ -89,7 +95,7 @@ def test_fsnet_candidate_filter_with_the_fixture_checkpoint():
     a, b = random_images(64, seed=1, height=48)
     res = estimate_relative_pose(pair["kpts0"], pair["kpts1"], pair["K0"], pair["K1"],
                                  method="fsnet_candidate_filter", scorer=scorer, image0=a, image1=b,
-                                 num_candidates=2)
+                                 fsnet=FSNetOptions(num_candidates=2))
     assert res.success and res.fsnet_used
     assert np.isfinite(res.fsnet_error_t) and np.isfinite(res.fsnet_error_R)
     assert res.timings["fsnet"] > 0

@@ -182,3 +182,28 @@ def test_progress_bar_and_compile_time_are_reported_apart(monkeypatch, capsys):
     second = estimate_relative_pose(*args)
     assert "compile" not in second.timings and not capsys.readouterr().err
     np.testing.assert_array_equal(first.E, second.E)
+
+
+def test_option_structs_are_frozen_and_checked_when_built():
+    import dataclasses
+
+    from fsnet_jax.estimation import FSNetOptions, RefineOptions
+
+    opts = RansacOptions()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        opts.max_iterations = 3
+    assert opts.sample_floor == 50 and RansacOptions(max_iterations=20).sample_floor == 20
+    for cls, field, bad in ((RansacOptions, "confidence", 1.0), (RansacOptions, "batch_size", 0),
+                            (RansacOptions, "max_iterations", 2.5),
+                            (RansacOptions, "stopping_inliers", "all"),
+                            (RefineOptions, "local_optimization", "gn"),
+                            (RefineOptions, "lo_iterations", -1),
+                            (FSNetOptions, "num_candidates", 0),
+                            (FSNetOptions, "max_hypotheses", True)):
+        with pytest.raises(InputError, match=field):
+            cls(**{field: bad})
+    x0, x1 = _noise(0, 40)
+    with pytest.raises(InputError, match="ransac: expected a RansacOptions"):
+        estimate_fundamental(x0, x1, ransac={"max_iterations": 10})
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        estimate_fundamental(x0, x1, max_iteration=10)
