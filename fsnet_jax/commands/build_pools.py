@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from fsnet_jax.commands.datasets import (
+from fsnet_jax.data.arguments import (
     add_dataset_arguments,
     check_dataset_arguments,
     dataset_records,

@@ -9,6 +9,7 @@ Modules, one concept each:
   estimator's tests and benchmarks).
 - `layouts`: writers of the ScanNet, MegaDepth and pairs layouts for synthetic scenes.
 - `build_pools`: records -> hypothesis pools, parallel and resumable.
+- `arguments`: the dataset flags of `build-pools` and `evaluate.py` and their reader.
 
 Submodules are not imported here so that importing one does not pull in the others' dependencies.
 """

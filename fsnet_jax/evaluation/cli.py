@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fsnet_jax.commands.datasets import (
+from fsnet_jax.data.arguments import (
     add_dataset_arguments,
     check_dataset_arguments,
     chosen_dataset,

@@ -1,5 +1,9 @@
 """The dataset flags of `build-pools` and `evaluate`: one set of arguments, one reader.
 
+In `data` (below `commands` and `evaluation`, which both use it) so that the evaluation's command
+line does not import the `commands` package, whose `train` imports `training`, which imports
+`evaluation`.
+
 A pairs file (`--dataset pairs --pairs-file F`, or `--root R` holding `pairs_with_gt.txt`,
 `images/` and optionally `depth/`), ScanNet or MegaDepth in the LoFTR layout (`--dataset scannet |
 megadepth --root R [--index ...]`), filtered by overlap and per-scene counts, cut by `--limit`.
