@@ -16,8 +16,9 @@ The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"
   from minimal samples of ground-truth inliers (the low-error models a real pool holds);
 - scenes in the paper's regime: 10-60 % overlap, a third with untextured walls. Splits from
   disjoint seeds: 400 training scenes, 40 validation scenes (checkpoints, the correspondence
-  filter's threshold), 150 test scenes (the report: at least 600 pairs, of which at least 150
-  with at most 25 SIFT correspondences).
+  filter's threshold), 160 test scenes (the report: 800 pairs; at 10-60 % overlap about half
+  have at most 25 SIFT correspondences and a sixth fewer than 5, too few for a pool, so about
+  650 test pairs of which about 300 in the 0-25 split).
 The end of training writes WORKDIR/report.json (`fsnet_jax.training.report`): FSNet, the
 correspondence and candidate filters, MAGSAC++, RANSAC, random and oracle per split, with the
 paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir` reuses the data.
@@ -92,7 +93,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     s.seed = 0
     s.train_scenes = 400
     s.val_scenes = 40
-    s.test_scenes = 150
+    s.test_scenes = 160
     s.pairs_per_scene = 5
     s.image_size = (256, 256)  # square: the centre crop keeps the whole render
     s.overlap_range = (0.1, 0.6)
@@ -138,7 +139,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         s.image_size = (512, 512)
         s.train_scenes = 2000
         s.val_scenes = 80
-        s.test_scenes = 150
+        s.test_scenes = 160
         s.workers = 8
     elif arg == "smoke":
         c.total_steps = 30
