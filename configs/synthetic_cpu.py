@@ -43,10 +43,38 @@ Variants (the argument):
 
 import ml_collections
 
-from fsnet_jax.config import official_model_config
+from fsnet_jax.config import official_model_config, small_model_config
 from fsnet_jax.training.defaults import base_config
 
 VARIANTS = (None, "", "ablation", "gpu", "smoke")
+# What each variant changes in the recipe (dotted config keys); `gpu` also takes the official
+# architecture and sampling.
+VARIANT_OVERRIDES = {
+    "ablation": {
+        "total_steps": 1500, "warmup_steps": 100, "checkpoint_every": 500, "eval_every": 500,
+        # RANSAC / MAGSAC++ do not depend on the loss.
+        "evals.validation.final_methods": (),
+        "data.max_val_pairs": 100, "data.val_loss_batches": 1,
+        # Batches built in the trainer's process: with runs side by side (--parallel) an idle
+        # grain worker per run holds ~0.9 GB and imports JAX at start-up for little gain.
+        "data.workers": 0,
+        "data.synthetic.train_scenes": 150, "data.synthetic.val_scenes": 40,
+        "data.synthetic.test_scenes": 0,
+    },
+    "gpu": {
+        "total_steps": 50_000, "batch_size": 32, "learning_rate": 2e-4, "warmup_steps": 1000,
+        "checkpoint_every": 2000, "eval_every": 5000,
+        "data.workers": 8, "data.prefetch": 16, "data.max_val_pairs": 400,
+        "data.synthetic.image_size": (512, 512), "data.synthetic.train_scenes": 2000,
+        "data.synthetic.val_scenes": 80, "data.synthetic.workers": 8,
+    },
+    "smoke": {
+        "total_steps": 30, "warmup_steps": 5, "log_every": 10, "checkpoint_every": 30,
+        "eval_every": 30, "data.max_val_pairs": 20, "data.val_loss_batches": 1,
+        "data.workers": 0, "data.synthetic.train_scenes": 8, "data.synthetic.val_scenes": 4,
+        "data.synthetic.test_scenes": 4,
+    },
+}
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
@@ -68,18 +96,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.keep_checkpoints = 2
     c.loss_terms = ml_collections.ConfigDict({"dual_softmax_matching": 1.0})
 
-    m = c.model
-    m.image_size = 96  # 24 x 24 feature maps
-    m.query_step = 3  # 8 x 8 epipolar queries
-    m.initial_dim = 16
-    m.block_dims = (16, 24, 32, 32)
-    m.d_model = 32
-    m.num_heads = 4
-    m.layer_names = ("self", "cross", "cross-epi")
-    m.num_samples = 24
-    m.sample_spacing = 16.0  # official pixels: 6 network pixels = 1.5 map pixels at 96 px
-    m.regressor_dim = 64
-    m.resize = "area"
+    # 24 x 24 feature maps, 8 x 8 epipolar queries; 24 samples 16 official pixels apart (6
+    # network pixels = 1.5 map pixels at 96 px).
+    c.model = m = small_model_config(image_size=96, query_step=3, num_samples=24,
+                                     sample_spacing=16.0, regressor_dim=64, resize="area")
 
     d = c.data
     d.workers = 1
@@ -107,50 +127,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     s.num_hypotheses = 128
     s.inlier_fraction = 0.25
     s.workers = 2
-    if arg == "ablation":
-        c.total_steps = 1500
-        c.warmup_steps = 100
-        c.checkpoint_every = 500
-        c.eval_every = 500
-        c.evals.validation.final_methods = ()  # RANSAC / MAGSAC++ do not depend on the loss
-        d.max_val_pairs = 100
-        d.val_loss_batches = 1
-        # Batches built in the trainer's process: with runs side by side (--parallel) an idle
-        # grain worker per run holds ~0.9 GB and imports JAX at start-up for little gain.
-        d.workers = 0
-        s.train_scenes = 150
-        s.val_scenes = 40
-        s.test_scenes = 0
-    elif arg == "gpu":
+    if arg == "gpu":
         official = official_model_config()
         for key in ("image_size", "initial_dim", "block_dims", "d_model", "num_heads",
                     "layer_names", "num_samples", "sample_spacing", "query_step",
                     "regressor_dim"):
             m[key] = official[key]
-        c.total_steps = 50_000
-        c.batch_size = 32
-        c.learning_rate = 2e-4
-        c.warmup_steps = 1000
-        c.checkpoint_every = 2000
-        c.eval_every = 5000
-        d.workers = 8
-        d.prefetch = 16
-        d.max_val_pairs = 400
-        s.image_size = (512, 512)
-        s.train_scenes = 2000
-        s.val_scenes = 80
-        s.test_scenes = 160
-        s.workers = 8
-    elif arg == "smoke":
-        c.total_steps = 30
-        c.warmup_steps = 5
-        c.log_every = 10
-        c.checkpoint_every = 30
-        c.eval_every = 30
-        d.max_val_pairs = 20
-        d.val_loss_batches = 1
-        d.workers = 0
-        s.train_scenes = 8
-        s.val_scenes = 4
-        s.test_scenes = 4
+    c.update_from_flattened_dict(VARIANT_OVERRIDES.get(arg or "", {}))
     return c

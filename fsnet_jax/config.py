@@ -46,6 +46,22 @@ def official_model_config() -> ml_collections.ConfigDict:
     return c
 
 
+def small_model_config(**overrides: Any) -> ml_collections.ConfigDict:
+    """A small FSNet for 2 CPU cores and tests: 64 px input, the official layer kinds at an
+    eighth of the widths (d_model 32, 4 heads), one self and one cross layer before the epipolar
+    one; `overrides` set any field (e.g. `image_size=96`)."""
+    c = official_model_config()
+    c.image_size = 64
+    c.initial_dim = 16
+    c.block_dims = (16, 24, 32, 32)
+    c.d_model = 32
+    c.num_heads = 4
+    c.layer_names = ("self", "cross", "cross-epi")
+    c.regressor_dim = 32
+    c.update(overrides)
+    return c
+
+
 def validate_model_config(config: ml_collections.ConfigDict) -> None:
     """Raises `InputError` naming the field when `config` is not a buildable FSNet."""
     names = tuple(config.layer_names)

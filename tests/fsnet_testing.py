@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from fsnet_jax.checkpoint.io import variable_shapes
-from fsnet_jax.config import official_model_config
+from fsnet_jax.config import small_model_config
 
 # The fixture is read in place from the shared folder beside the checkout, never copied.
 FIXTURE_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "official_fsnet"
@@ -29,19 +29,8 @@ def official_fixture() -> Path:
 
 
 def tiny_config(**overrides):
-    """A small FSNet (64x64 input, 16x16 maps, 8x8 queries) for fast tests."""
-    c = official_model_config()
-    c.image_size = 64
-    c.initial_dim = 16
-    c.block_dims = (16, 24, 32, 32)
-    c.d_model = 32
-    c.num_heads = 4
-    c.layer_names = ("self", "cross", "cross-epi")
-    c.num_samples = 9
-    c.regressor_dim = 32
-    for k, v in overrides.items():
-        c[k] = v
-    return c
+    """A small FSNet (64x64 input, 16x16 maps, 8x8 queries, D = 9) for fast tests."""
+    return small_model_config(**{"num_samples": 9, **overrides})
 
 
 def random_variables(config, seed: int = 0, output_scale: float = 50.0) -> dict:

@@ -18,16 +18,17 @@ def _check_matrix(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.nd
     return value
 
 
-def dense_correspondences(
-    depth0: np.ndarray,
-    K0: np.ndarray,
-    K1: np.ndarray,
-    T_0to1: np.ndarray,
-    depth1: np.ndarray | None = None,
-    step: int = 8,
-    rel_depth_tol: float = 0.2,
-    image_shape1: tuple[int, int] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+def _check_depth(name: str, value: np.ndarray) -> np.ndarray:
+    value = np.asarray(value, dtype=np.float64)
+    if value.ndim != 2:
+        raise ValueError(f"{name}: expected a [H, W] depth map, got shape {value.shape}")
+    return value
+
+
+def dense_correspondences(depth0: np.ndarray, K0: np.ndarray, K1: np.ndarray,
+                          T_0to1: np.ndarray, depth1: np.ndarray | None = None, step: int = 8,
+                          rel_depth_tol: float = 0.2, image_shape1: tuple[int, int] | None = None
+                          ) -> tuple[np.ndarray, np.ndarray]:
     """Warps a regular grid of view-0 pixels with depth into view 1.
 
     Each grid pixel with valid depth is back-projected, moved by `T_0to1` (x1 = R x0 + t) and
@@ -47,45 +48,23 @@ def dense_correspondences(
     Returns:
       (kpts0 [M, 2], kpts1 [M, 2]) float64 pixel coordinates (x, y); M may be 0.
     """
-    depth0 = np.asarray(depth0, dtype=np.float64)
-    if depth0.ndim != 2:
-        raise ValueError(f"depth0: expected a [H, W] depth map, got shape {depth0.shape}")
+    depth0 = _check_depth("depth0", depth0)
     if int(step) < 1:
         raise ValueError(f"step: expected a positive integer, got {step}")
-    K0 = _check_matrix("K0", K0, (3, 3))
-    K1 = _check_matrix("K1", K1, (3, 3))
-    T = np.asarray(T_0to1, dtype=np.float64)
-    if T.shape not in ((4, 4), (3, 4)):
-        raise ValueError(f"T_0to1: expected shape (4, 4) or (3, 4), got {T.shape}")
-    if depth1 is not None:
-        depth1 = np.asarray(depth1, dtype=np.float64)
-        if depth1.ndim != 2:
-            raise ValueError(f"depth1: expected a [H, W] depth map, got shape {depth1.shape}")
-    if image_shape1 is None:
-        image_shape1 = depth1.shape if depth1 is not None else depth0.shape
-    h1, w1 = int(image_shape1[0]), int(image_shape1[1])
-
     h0, w0 = depth0.shape
     step = int(step)
     vs, us = np.meshgrid(
         np.arange(step // 2, h0, step), np.arange(step // 2, w0, step), indexing="ij"
     )
     grid = np.stack([us.ravel(), vs.ravel()], axis=1).astype(np.float64)
-    warped = warp_pixels(grid, depth0, K0, K1, T, depth1, rel_depth_tol, (h1, w1))
+    warped = warp_pixels(grid, depth0, K0, K1, T_0to1, depth1, rel_depth_tol, image_shape1)
     keep = np.isfinite(warped[:, 0])
     return grid[keep], warped[keep]
 
 
-def warp_pixels(
-    pixels0: np.ndarray,
-    depth0: np.ndarray,
-    K0: np.ndarray,
-    K1: np.ndarray,
-    T_0to1: np.ndarray,
-    depth1: np.ndarray | None = None,
-    rel_depth_tol: float = 0.2,
-    image_shape1: tuple[int, int] | None = None,
-) -> np.ndarray:
+def warp_pixels(pixels0: np.ndarray, depth0: np.ndarray, K0: np.ndarray, K1: np.ndarray,
+                T_0to1: np.ndarray, depth1: np.ndarray | None = None, rel_depth_tol: float = 0.2,
+                image_shape1: tuple[int, int] | None = None) -> np.ndarray:
     """Where view-0 pixels land in view 1, through view 0's depth at the nearest pixel.
 
     The rules of `dense_correspondences` (in front of camera 1, inside view 1, and with `depth1`
@@ -93,14 +72,22 @@ def warp_pixels(
 
     Args:
       pixels0: [M, 2] (x, y) view-0 pixels; points off view 0 have no depth.
-      depth0, K0, K1, T_0to1, depth1, rel_depth_tol, image_shape1: as `dense_correspondences`
-        (inputs already checked there or by the caller).
+      depth0, K0, K1, T_0to1, depth1, rel_depth_tol, image_shape1: as `dense_correspondences`.
 
     Returns:
       [M, 2] float64 view-1 pixels (x, y), NaN rows for points without a correspondence.
+
+    Raises:
+      ValueError naming the argument whose shape is wrong.
     """
-    depth0 = np.asarray(depth0, dtype=np.float64)
+    depth0 = _check_depth("depth0", depth0)
+    K0 = _check_matrix("K0", K0, (3, 3))
+    K1 = _check_matrix("K1", K1, (3, 3))
     T = np.asarray(T_0to1, dtype=np.float64)
+    if T.shape not in ((4, 4), (3, 4)):
+        raise ValueError(f"T_0to1: expected shape (4, 4) or (3, 4), got {T.shape}")
+    if depth1 is not None:
+        depth1 = _check_depth("depth1", depth1)
     R, t = T[:3, :3], T[:3, 3]
     if image_shape1 is None:
         image_shape1 = depth1.shape if depth1 is not None else depth0.shape
@@ -130,7 +117,6 @@ def warp_pixels(
     inside = in_front & (u1 > -0.5) & (u1 < w1 - 0.5) & (v1 > -0.5) & (v1 < h1 - 0.5)
     keep = inside
     if depth1 is not None:
-        depth1 = np.asarray(depth1, dtype=np.float64)
         ui = np.clip(np.rint(np.where(inside, u1, 0)), 0, w1 - 1).astype(np.int64)
         vi = np.clip(np.rint(np.where(inside, v1, 0)), 0, h1 - 1).astype(np.int64)
         d1 = depth1[vi, ui]
