@@ -1,8 +1,9 @@
 """The `fsnet-jax` command line: one subcommand per module under `fsnet_jax.commands`, plus the
 training and evaluation entry points (`train`, `evaluate`, `sweep`, `validate`).
 
-Each command module exposes `register(subparsers)`, which adds its parser and sets `func`, a
-callable taking the parsed arguments and returning the process exit code. The forwarded commands
+Each command module exposes `add_arguments(parser)` and `run(args)`, which returns the process
+exit code; the second paragraph of its docstring is the command's `--help` description, and its
+one-line help is in `COMMANDS` below. The forwarded commands
 keep their own parsers (absl flags with `--config.KEY=VALUE` overrides for `train`, the sweep's
 grid syntax) and get the rest of the command line; `train.py`, `evaluate.py`,
 `python -m fsnet_jax.training.sweep` and `python -m fsnet_jax.training.validation` call the same
@@ -19,16 +20,23 @@ import sys
 
 from fsnet_jax.errors import run_reporting_errors
 
-# Subcommand modules, in the order `--help` lists them.
-COMMAND_MODULES = (
-    "fsnet_jax.commands.score",
-    "fsnet_jax.commands.convert",
-    "fsnet_jax.commands.hypotheses",
-    "fsnet_jax.commands.select",
-    "fsnet_jax.commands.synth",
-    "fsnet_jax.commands.build_pools",
-    "fsnet_jax.commands.estimate",
-)
+# Commands parsed here, in the order `--help` lists them: name -> (module, help).
+COMMANDS = {
+    "score": ("fsnet_jax.commands.score",
+              "score fundamental/essential hypotheses of an image pair with FSNet"),
+    "convert": ("fsnet_jax.commands.convert",
+                "convert an official FSNet .pth to an orbax checkpoint directory"),
+    "hypotheses": ("fsnet_jax.commands.hypotheses",
+                   "make the hypothesis pool (F or E) of one image pair"),
+    "select": ("fsnet_jax.commands.select",
+               "select the best hypothesis of a pool (RANSAC / MAGSAC++) and refine it"),
+    "synth": ("fsnet_jax.commands.synth",
+              "generate synthetic indoor scenes with exact ground truth"),
+    "build-pools": ("fsnet_jax.commands.build_pools",
+                    "build hypothesis pools for a pairs file, ScanNet or MegaDepth"),
+    "estimate": ("fsnet_jax.commands.estimate",
+                 "estimate E (with --K0/--K1) or F of one image pair from its matches"),
+}
 
 # Commands with parsers of their own: name -> (module, its `main(argv, prog=...)`, help).
 FORWARDED_COMMANDS = {
@@ -52,8 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        # argparse rewraps a description: the docstring's line breaks do not show.
+        p = sub.add_parser(name, help=help_text, description=module.__doc__.split("\n\n")[1])
+        module.add_arguments(p)
+        p.set_defaults(func=module.run)
     for name, (_, help_text) in FORWARDED_COMMANDS.items():
         # Listed here for --help; `main` hands their arguments to their own parsers.
         sub.add_parser(name, help=help_text, add_help=False)

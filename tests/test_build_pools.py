@@ -1,7 +1,6 @@
 """Pool building: pools with ground truth from every layout, skip-and-count of bad pairs,
 resumability, determinism across worker counts, and the CLI."""
 
-import argparse
 import json
 import shutil
 
@@ -9,6 +8,7 @@ import numpy as np
 import pytest
 
 from fsnet_jax.atomic_io import write_npz
+from fsnet_jax.cli import build_parser
 from fsnet_jax.data import layouts, readers
 from fsnet_jax.data.build_pools import (
     BuildConfig,
@@ -179,11 +179,7 @@ def test_histogram_splits_at_100():
 
 
 def _cli(argv):
-    from fsnet_jax.commands import build_pools as command
-
-    parser = argparse.ArgumentParser()
-    command.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     return args.func(args)
 
 
@@ -209,8 +205,6 @@ def test_cli_build_pools(dataset, tmp_path, capsys):
 def test_hypotheses_and_build_pools_make_the_same_pool_for_a_pair_and_seed(dataset, tmp_path):
     """One image-to-SIFT path and one seed rule: `fsnet-jax hypotheses` on a pair gives the pool
     `build-pools` gives it."""
-    from fsnet_jax.commands import hypotheses as hypotheses_cmd
-
     root, records = dataset
     r = records[0]
     assert _cli(["build-pools", "--dataset", "pairs", "--root", str(root), "--out",
@@ -221,9 +215,7 @@ def test_hypotheses_and_build_pools_make_the_same_pool_for_a_pair_and_seed(datas
     for key, m in (("K0", r.K0), ("K1", r.K1), ("T-0to1", r.T_0to1)):
         files[key] = tmp_path / f"{key}.txt"
         np.savetxt(files[key], m, fmt="%.17g")
-    parser = argparse.ArgumentParser()
-    hypotheses_cmd.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args([
+    args = build_parser().parse_args([
         "hypotheses", "--image0", r.image0_path, "--image1", r.image1_path,
         "--K0", str(files["K0"]), "--K1", str(files["K1"]), "--T-0to1", str(files["T-0to1"]),
         "--depth0", r.depth0_path, "--depth1", r.depth1_path,

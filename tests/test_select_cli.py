@@ -1,6 +1,5 @@
 """`select` (shared by every method) and the `hypotheses` / `select` commands."""
 
-import argparse
 import importlib
 import json
 
@@ -9,8 +8,7 @@ import numpy as np
 import pytest
 from geometry_synthetic import make_scene
 
-from fsnet_jax.commands import hypotheses as hypotheses_cmd
-from fsnet_jax.commands import select as select_cmd
+from fsnet_jax.cli import build_parser
 from fsnet_jax.errors import InputError
 from fsnet_jax.hypotheses import generate_pool, load_pool, read_pool_index
 from fsnet_jax.selection import Selection, magsac_scorer, ransac_scorer, select
@@ -81,16 +79,8 @@ def test_select_survives_nan_and_duplicate_correspondences():
             assert np.isfinite(sel.err_R) and np.isfinite(sel.err_t)
 
 
-def _parser():
-    parser = argparse.ArgumentParser(prog="fsnet-jax")
-    sub = parser.add_subparsers(dest="command", required=True)
-    hypotheses_cmd.register(sub)
-    select_cmd.register(sub)
-    return parser
-
-
 def _run(argv):
-    args = _parser().parse_args([str(a) for a in argv])
+    args = build_parser().parse_args([str(a) for a in argv])
     return args.func(args)
 
 

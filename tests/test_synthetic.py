@@ -1,6 +1,5 @@
 """The synthetic generator: exact ground truth through the written files, controls, determinism."""
 
-import argparse
 import json
 
 import numpy as np
@@ -201,11 +200,9 @@ def test_config_validation_names_the_field():
 
 
 def _cli(argv):
-    from fsnet_jax.commands import synth
+    from fsnet_jax.cli import build_parser
 
-    parser = argparse.ArgumentParser()
-    synth.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     return args.func(args)
 
 

@@ -1,4 +1,10 @@
-"""`fsnet-jax build-pools`: hypothesis pools for every pair of a dataset, parallel and resumable."""
+"""`fsnet-jax build-pools`: hypothesis pools for every pair of a dataset, parallel and resumable.
+
+Correspondences (SIFT or --matches) and F and/or E hypothesis pools with ground-truth errors (RE1
+where depth exists) for every pair, written to OUT/<kind>/ with a pools.json index. Pairs whose
+pools exist are skipped, so an interrupted run resumes. Bad pairs (corrupt image, missing depth, NaN
+pose) are skipped and counted.
+"""
 
 from __future__ import annotations
 
@@ -13,15 +19,7 @@ from fsnet_jax.data.arguments import (
 from fsnet_jax.errors import InputError
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "build-pools",
-        help="build hypothesis pools for a pairs file, ScanNet or MegaDepth",
-        description="Correspondences (SIFT or --matches) and F and/or E hypothesis pools with "
-        "ground-truth errors (RE1 where depth exists) for every pair, written to OUT/<kind>/ with "
-        "a pools.json index. Pairs whose pools exist are skipped, so an interrupted run resumes. "
-        "Bad pairs (corrupt image, missing depth, NaN pose) are skipped and counted.",
-    )
+def add_arguments(p: argparse.ArgumentParser) -> None:
     add_dataset_arguments(p, required=True)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--kind", choices=("fundamental", "essential", "both"), default="fundamental",
@@ -38,7 +36,6 @@ def register(subparsers) -> None:
                    help="skip (and count) pairs whose --matches lie outside their images "
                    "(default: a warning with the count)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,4 +1,9 @@
-"""`fsnet-jax convert IN.pth OUT_DIR`: an official checkpoint to orbax + config.json."""
+"""`fsnet-jax convert IN.pth OUT_DIR`: an official checkpoint to orbax + config.json.
+
+Reads an official PyTorch FSNet state dict (without PyTorch and without executing any code from it),
+maps it to Flax variables and writes OUT_DIR/config.json and OUT_DIR/variables (orbax). Every
+command that takes weights accepts either.
+"""
 
 from __future__ import annotations
 
@@ -6,16 +11,10 @@ import argparse
 from pathlib import Path
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "convert", help="convert an official FSNet .pth to an orbax checkpoint directory",
-        description="Reads an official PyTorch FSNet state dict (without PyTorch and without "
-        "executing any code from it), maps it to Flax variables and writes OUT_DIR/config.json "
-        "and OUT_DIR/variables (orbax). Every command that takes weights accepts either.")
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="IN.pth", help="official FSNet checkpoint")
     p.add_argument("output", metavar="OUT_DIR", help="directory to create")
     p.add_argument("--force", action="store_true", help="replace OUT_DIR if it exists")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

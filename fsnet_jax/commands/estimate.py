@@ -1,4 +1,9 @@
-"""`fsnet-jax estimate`: the relative pose (E, R, t) or fundamental matrix of one image pair."""
+"""`fsnet-jax estimate`: the relative pose (E, R, t) or fundamental matrix of one image pair.
+
+Correspondences (SIFT, or --matches), then adaptive MAGSAC++ with local optimisation and a robust
+final refinement; FSNet rescoring with --weights and an fsnet_* method. Writes the estimate as JSON
+(fsnet_jax.TwoViewEstimate.to_json).
+"""
 
 from __future__ import annotations
 
@@ -15,14 +20,7 @@ from fsnet_jax.errors import EXIT_NO_ANSWER, EXIT_OK, InputError, InputWarning
 METHODS = ("magsac", "fsnet_candidate_filter", "fsnet_corresp_filter", "fsnet")
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "estimate",
-        help="estimate E (with --K0/--K1) or F of one image pair from its matches",
-        description="Correspondences (SIFT, or --matches), then adaptive MAGSAC++ with local "
-        "optimisation and a robust final refinement; FSNet rescoring with --weights and an "
-        "fsnet_* method. Writes the estimate as JSON (fsnet_jax.TwoViewEstimate.to_json).",
-    )
+def add_arguments(p: argparse.ArgumentParser) -> None:
     add_renamed_argument(p, "--image0", "--image-a", required=True, help="image 0")
     add_renamed_argument(p, "--image1", "--image-b", required=True, help="image 1")
     add_renamed_argument(p, "--K0", "--K-a",
@@ -48,7 +46,6 @@ def register(subparsers) -> None:
     add_correspondence_arguments(p)
     p.add_argument("--out", required=True, help="output .json")
     p.add_argument("--plot", help="picture (.jpg / .png): inliers and epipolar lines")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,5 +1,8 @@
 """`fsnet-jax hypotheses`: the hypothesis pool of one image pair, written as a pool `.npz`.
 
+Correspondences (SIFT, or --matches), then hypotheses from random minimal samples (7-point F /
+5-point E), with pose errors when --K0/--K1 and --T-0to1 are given.
+
 It reads images, runs SIFT and derives the sampling seed exactly as `build-pools` does
 (`data.pair.load_image`, `correspondences.sift_correspondences_rgb`, `build_pools.pair_seed` of
 the pair's name), so one pair and one `--seed` give the same pool from either command.
@@ -40,13 +43,7 @@ def read_depth(path: str, scale: float) -> np.ndarray:
     return depth
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "hypotheses",
-        help="make the hypothesis pool (F or E) of one image pair",
-        description="Correspondences (SIFT, or --matches), then hypotheses from random minimal "
-        "samples (7-point F / 5-point E), with pose errors when --K0/--K1 and --T-0to1 are given.",
-    )
+def add_arguments(p: argparse.ArgumentParser) -> None:
     add_renamed_argument(p, "--image0", "--image-a", required=True, help="image 0")
     add_renamed_argument(p, "--image1", "--image-b", required=True, help="image 1")
     add_renamed_argument(p, "--K0", "--K-a",
@@ -71,7 +68,6 @@ def register(subparsers) -> None:
     p.add_argument("--index", action="store_true",
                    help="also record the pool in pools.json next to --out")
     add_correspondence_arguments(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,4 +1,9 @@
-"""`fsnet-jax score`: FSNet's predicted errors for every hypothesis of an image pair."""
+"""`fsnet-jax score`: FSNet's predicted errors for every hypothesis of an image pair.
+
+Predicts the translation and rotation error (degrees) of every hypothesis, prints the best one
+(smallest max of the two), and optionally writes all predictions as JSON and a picture of the best
+hypothesis' epipolar lines.
+"""
 
 from __future__ import annotations
 
@@ -14,12 +19,7 @@ from fsnet_jax.deprecations import add_renamed_argument
 from fsnet_jax.errors import InputError, InputWarning
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "score", help="score fundamental/essential hypotheses of an image pair with FSNet",
-        description="Predicts the translation and rotation error (degrees) of every hypothesis, "
-        "prints the best one (smallest max of the two), and optionally writes all predictions "
-        "as JSON and a picture of the best hypothesis' epipolar lines.")
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", required=True,
                    help="official .pth checkpoint or a directory from `fsnet-jax convert`")
     add_renamed_argument(p, "--image0", "--image-a", required=True,
@@ -41,7 +41,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="score a pool on images of another size than it was built on (a "
                    "warning instead of an error)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
 
 
 def _load_matrices(path: str, key: str) -> tuple[np.ndarray, dict]:

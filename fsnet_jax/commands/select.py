@@ -1,4 +1,9 @@
-"""`fsnet-jax select`: pick, refine and measure one model of a pool with RANSAC or MAGSAC++."""
+"""`fsnet-jax select`: pick, refine and measure one model of a pool with RANSAC or MAGSAC++.
+
+Scores every hypothesis of a pool, refines the best on its inliers (least squares +
+Levenberg-Marquardt) and prints R, t and, with ground truth, err_R / err_t. Exit status 1 for an
+empty pool (nothing to select; the JSON says why).
+"""
 
 from __future__ import annotations
 
@@ -8,14 +13,7 @@ import math
 import sys
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "select",
-        help="select the best hypothesis of a pool (RANSAC / MAGSAC++) and refine it",
-        description="Scores every hypothesis of a pool, refines the best on its inliers (least "
-        "squares + Levenberg-Marquardt) and prints R, t and, with ground truth, err_R / err_t. "
-        "Exit status 1 for an empty pool (nothing to select; the JSON says why).",
-    )
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pool", required=True, help="pool .npz (from `fsnet-jax hypotheses`)")
     p.add_argument("--method", required=True, choices=("ransac", "magsac"))
     p.add_argument("--no-refine", action="store_true", help="report the hypothesis as it is")
@@ -26,7 +24,6 @@ def register(subparsers) -> None:
                    help="MAGSAC++ largest threshold tau_max, pixels (default 3.0)")
     p.add_argument("--inlier-threshold", type=float, default=1.0,
                    help="Sampson threshold of the refinement's inliers, pixels (default 1.0)")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,4 +1,9 @@
-"""`fsnet-jax synth`: procedural indoor scenes written in the ScanNet, MegaDepth or pairs layout."""
+"""`fsnet-jax synth`: procedural indoor scenes written in the ScanNet, MegaDepth or pairs layout.
+
+Ray-cast box rooms with textured boxes (some with untextured walls) and write image pairs with
+intrinsics, poses, depth and overlap scores in a standard layout. The same --seed gives the same
+data whatever --workers is.
+"""
 
 from __future__ import annotations
 
@@ -9,14 +14,7 @@ import sys
 from fsnet_jax.errors import InputError
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "synth",
-        help="generate synthetic indoor scenes with exact ground truth",
-        description="Ray-cast box rooms with textured boxes (some with untextured walls) and "
-        "write image pairs with intrinsics, poses, depth and overlap scores in a standard layout. "
-        "The same --seed gives the same data whatever --workers is.",
-    )
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--layout", required=True, choices=("scannet", "megadepth", "pairs"),
                    help="scannet: LoFTR's ScanNet layout; megadepth: scene-info npz + HDF5 depth; "
@@ -46,7 +44,6 @@ def register(subparsers) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="write into a non-empty --out (files of other runs are left in place)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
