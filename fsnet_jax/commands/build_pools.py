@@ -40,6 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fsnet_jax.atomic_io import check_output_dir
+    from fsnet_jax.correspondences import SiftConfig
     from fsnet_jax.data.build_pools import BuildConfig, build_pools
 
     for flag, value, low in (("--num", args.num, 1), ("--workers", args.workers, 1),
@@ -55,8 +56,8 @@ def run(args: argparse.Namespace) -> int:
     kinds = ("fundamental", "essential") if args.kind == "both" else (args.kind,)
     config = BuildConfig(
         kinds=kinds, num=args.num, seed=args.seed, add_ground_truth=args.add_gt,
-        matches_dir=args.matches, max_keypoints=args.max_keypoints, dense_step=args.dense_step,
-        strict_keypoints=args.strict,
+        matches_dir=args.matches, sift=SiftConfig(max_keypoints=args.max_keypoints),
+        dense_step=args.dense_step, strict_keypoints=args.strict,
     )
     summary = build_pools(records, args.out, config, workers=args.workers,
                           progress=not args.no_progress)

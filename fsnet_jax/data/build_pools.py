@@ -28,6 +28,12 @@ from typing import Any
 
 import numpy as np
 
+from fsnet_jax.correspondences import (
+    SiftConfig,
+    check_matches_in_images,
+    load_matches,
+    sift_correspondences_rgb,
+)
 from fsnet_jax.data.pair import PairRecord, load_depth, load_image
 from fsnet_jax.errors import InputError
 from fsnet_jax.hypotheses import FORMAT_VERSION, pool_index_entry, read_pool_arrays
@@ -55,7 +61,7 @@ class BuildConfig:
       add_ground_truth: put the ground-truth model in the pool (training pools, as in the paper).
       matches_dir: folder of external matches `<pair name>.npz` (keypoints0, keypoints1, scores);
         None = SIFT.
-      max_keypoints, ratio, mutual: SIFT settings (`fsnet_jax.correspondences.SiftConfig`).
+      sift: SIFT matching settings (when `matches_dir` is None).
       dense_step, rel_depth_tol: dense ground truth for RE1 (pixels between grid points, relative
         depth tolerance).
       inlier_fraction, inlier_threshold_px: share of each pool drawn from minimal samples of the
@@ -70,9 +76,7 @@ class BuildConfig:
     seed: int = 0
     add_ground_truth: bool = False
     matches_dir: str | None = None
-    max_keypoints: int = 2048
-    ratio: float = 0.8
-    mutual: bool = True
+    sift: SiftConfig = SiftConfig()
     dense_step: int = 8
     rel_depth_tol: float = 0.2
     inlier_fraction: float = 0.0
@@ -124,8 +128,6 @@ def _read_depth(path: str, which: str, image_shape: tuple[int, ...]) -> np.ndarr
 
 def _correspondences(record: PairRecord, image0, image1, config: BuildConfig):
     if config.matches_dir is not None:
-        from fsnet_jax.correspondences import check_matches_in_images, load_matches
-
         path = Path(config.matches_dir) / f"{record.name}.npz"
         if not path.is_file():
             raise SkipPair("missing matches", f"{path} not found")
@@ -136,10 +138,7 @@ def _correspondences(record: PairRecord, image0, image1, config: BuildConfig):
         except InputError as err:
             raise SkipPair("corrupt matches", str(err)) from err
         return kpts0, kpts1, scores
-    from fsnet_jax.correspondences import SiftConfig, sift_correspondences_rgb
-
-    sift = SiftConfig(max_keypoints=config.max_keypoints, ratio=config.ratio, mutual=config.mutual)
-    return sift_correspondences_rgb(image0, image1, sift)
+    return sift_correspondences_rgb(image0, image1, config.sift)
 
 
 def build_pair(record: PairRecord, out: str, config: BuildConfig) -> dict[str, Any]:
