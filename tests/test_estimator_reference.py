@@ -45,3 +45,17 @@ def test_flat_option_keywords_still_work_with_a_deprecation_warning(case, refere
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
         run(kind, args, kwargs)  # the structs: no warning
+
+
+def test_deprecation_warnings_point_at_the_callers_line():
+    from fsnet_jax.estimation import estimate_fundamental
+
+    x = np.random.default_rng(0).uniform(0, 100, (20, 2))
+    with pytest.warns(DeprecationWarning) as record:
+        estimate_fundamental(x, x + 1.0, max_iterations=60)
+    with pytest.warns(DeprecationWarning) as renamed:
+        try:
+            estimate_fundamental(x, x, method="fsnet_candidates")
+        except Exception:  # the old name reaches the new one's check (it needs a scorer)
+            pass
+    assert {w.filename for w in record.list + renamed.list} == {__file__}

@@ -175,7 +175,6 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
                              ("fsnet", fsnet, FSNetOptions)):
         if not isinstance(value, cls):
             raise InputError(f"{name}: expected a {cls.__name__}, got {type(value).__name__}")
-    method = canonical_method(method)
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
     if not (isinstance(threshold_px, (int, float, np.number)) and np.isfinite(threshold_px)
@@ -451,7 +450,7 @@ def estimate_relative_pose(
     K0, K1: [3, 3] intrinsics of the two images (finite, positive focal lengths).
     """
     return _estimate("E", kpts0, kpts1, K0, K1, image0=image0, image1=image1, scorer=scorer,
-                     method=method, ransac=ransac, refine=refine, fsnet=fsnet,
+                     method=canonical_method(method), ransac=ransac, refine=refine, fsnet=fsnet,
                      match_scores=match_scores, threshold_px=threshold_px, seed=seed,
                      progress=progress, flat=flat, caller="estimate_relative_pose")
 
@@ -465,7 +464,7 @@ def estimate_fundamental(
 ) -> TwoViewEstimate:
     """Fundamental matrix of an uncalibrated pair (x1^T F x0 = 0, pixels) from matches."""
     return _estimate("F", kpts0, kpts1, None, None, image0=image0, image1=image1, scorer=scorer,
-                     method=method, ransac=ransac, refine=refine, fsnet=fsnet,
+                     method=canonical_method(method), ransac=ransac, refine=refine, fsnet=fsnet,
                      match_scores=match_scores, threshold_px=threshold_px, seed=seed,
                      progress=progress, flat=flat, caller="estimate_fundamental")
 
