@@ -13,19 +13,19 @@ import sys
 import warnings
 from pathlib import Path
 
-from fsnet_jax.commands.inputs import add_correspondence_arguments, check_correspondence_arguments
-from fsnet_jax.deprecations import add_renamed_argument, choice_with_renames
+from fsnet_jax.commands.inputs import (
+    add_correspondence_arguments,
+    add_two_view_arguments,
+    check_correspondence_arguments,
+)
+from fsnet_jax.deprecations import choice_with_renames
 from fsnet_jax.errors import EXIT_NO_ANSWER, EXIT_OK, InputError, InputWarning
 
 METHODS = ("magsac", "fsnet_candidate_filter", "fsnet_corresp_filter", "fsnet")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_renamed_argument(p, "--image0", "--image-a", required=True, help="image 0")
-    add_renamed_argument(p, "--image1", "--image-b", required=True, help="image 1")
-    add_renamed_argument(p, "--K0", "--K-a",
-                         help="3x3 intrinsics of image 0 (text); with --K1: relative pose")
-    add_renamed_argument(p, "--K1", "--K-b", help="3x3 intrinsics of image 1")
+    add_two_view_arguments(p, "with --K1: the relative pose (E, R, t), else F")
     p.add_argument("--weights", help="FSNet checkpoint (.pth or exported), for the fsnet_* "
                    "methods; with --method magsac it is not read (a warning says so; the JSON's "
                    "weights is null)")

@@ -15,7 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fsnet_jax.commands.inputs import add_correspondence_arguments, check_correspondence_arguments
+from fsnet_jax.commands.inputs import (
+    add_correspondence_arguments,
+    add_two_view_arguments,
+    check_correspondence_arguments,
+)
 from fsnet_jax.deprecations import add_renamed_argument
 from fsnet_jax.errors import InputError
 
@@ -44,11 +48,7 @@ def read_depth(path: str, scale: float) -> np.ndarray:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_renamed_argument(p, "--image0", "--image-a", required=True, help="image 0")
-    add_renamed_argument(p, "--image1", "--image-b", required=True, help="image 1")
-    add_renamed_argument(p, "--K0", "--K-a",
-                         help="3x3 intrinsics of image 0 (text, whitespace-separated)")
-    add_renamed_argument(p, "--K1", "--K-b", help="3x3 intrinsics of image 1")
+    add_two_view_arguments(p, "with --K1: essential pools and, with --T-0to1, pose errors")
     add_renamed_argument(p, "--T-0to1", "--T-ab", dest="T_0to1",
                          help="4x4 ground-truth pose T_0to1 (x1 = R x0 + t), text")
     p.add_argument("--kind", choices=("fundamental", "essential"), default="fundamental")

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fsnet_jax.deprecations import add_renamed_argument
 from fsnet_jax.errors import InputError
 
 # Largest focal length and principal-point coordinate accepted, pixels. A focal length of 1e7 px
@@ -84,6 +85,18 @@ def check_intrinsics(K: np.ndarray, name: str) -> np.ndarray:
 def read_intrinsics(path: str, flag: str) -> np.ndarray:
     """A 3x3 intrinsics text file that `check_intrinsics` accepts (InputError naming `flag`)."""
     return check_intrinsics(read_matrix(path, (3, 3), "intrinsics", flag), f"{flag} {path}")
+
+
+def add_two_view_arguments(parser: argparse.ArgumentParser, intrinsics_use: str) -> None:
+    """The two views of a pair: `--image0`, `--image1` (required) and `--K0`, `--K1` (optional;
+    what the command does with them is `intrinsics_use`), each also under its old `-a` / `-b`
+    spelling."""
+    add_renamed_argument(parser, "--image0", "--image-a", required=True,
+                         help="image 0 (any size; RGB, gray or RGBA)")
+    add_renamed_argument(parser, "--image1", "--image-b", required=True, help="image 1")
+    add_renamed_argument(parser, "--K0", "--K-a",
+                         help=f"3x3 intrinsics of image 0 (text file); {intrinsics_use}")
+    add_renamed_argument(parser, "--K1", "--K-b", help="3x3 intrinsics of image 1 (text file)")
 
 
 def add_correspondence_arguments(parser: argparse.ArgumentParser) -> None:

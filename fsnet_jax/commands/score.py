@@ -15,23 +15,19 @@ from pathlib import Path
 
 import numpy as np
 
-from fsnet_jax.deprecations import add_renamed_argument
+from fsnet_jax.commands.inputs import add_two_view_arguments
 from fsnet_jax.errors import InputError, InputWarning
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", required=True,
                    help="official .pth checkpoint or a directory from `fsnet-jax convert`")
-    add_renamed_argument(p, "--image0", "--image-a", required=True,
-                         help="image 0 (any size; RGB, gray or RGBA)")
-    add_renamed_argument(p, "--image1", "--image-b", required=True, help="image 1")
+    add_two_view_arguments(p, "with --K1, for --essentials (default: a pool's own K0, K1)")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--fundamentals", help="[N, 3, 3] .npy (x1^T F x0 = 0, pixels) or a pool "
                      ".npz from `fsnet-jax hypotheses`")
     src.add_argument("--essentials", help="[N, 3, 3] .npy of essential matrices (needs --K0 and "
                      "--K1) or an essential pool .npz")
-    add_renamed_argument(p, "--K0", "--K-a", help="3x3 intrinsics of image 0 (text file)")
-    add_renamed_argument(p, "--K1", "--K-b", help="3x3 intrinsics of image 1 (text file)")
     p.add_argument("--out", help="write every prediction and the best index as JSON")
     p.add_argument("--plot", help="write the best hypothesis' epipolar lines on both images "
                    "(.jpg/.png)")
