@@ -60,8 +60,8 @@ def _to_gray_uint8(image: np.ndarray, name: str) -> np.ndarray:
 def sift_correspondences_rgb(
     image0: np.ndarray, image1: np.ndarray, config: SiftConfig = SiftConfig()
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """SIFT correspondences between two RGB images as `fsnet_jax.data.pair.load_image` reads
-    them: the one image-to-SIFT path of `build-pools` and `hypotheses`, so that one pair gives
+    """SIFT correspondences between two RGB images as `fsnet_jax.preprocessing.read_image`
+    reads them: the one image-to-SIFT path of `build-pools` and `hypotheses`, so that one pair gives
     the same keypoints whichever command builds its pool (see `sift_correspondences`)."""
     # sift_correspondences takes OpenCV's BGR order.
     return sift_correspondences(np.asarray(image0)[..., ::-1], np.asarray(image1)[..., ::-1],

@@ -98,13 +98,20 @@ def preprocess(image: np.ndarray, size: int = 256, name: str = "image",
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Reads an image file as HxWx3 RGB uint8; a clear error names the file if it cannot."""
+    """Reads an image file (any size; RGB, gray or RGBA) as [H, W, 3] RGB uint8.
+
+    The one image reader of the commands, the datasets and training. Raises InputError naming the
+    file when it is a folder, missing, unreadable or not an image OpenCV can decode.
+    """
     path = os.fspath(path)
     if os.path.isdir(path):
         raise InputError(f"image file {path} is a folder; expected an image file")
     if not os.path.isfile(path):
         raise InputError(f"image file {path} does not exist")
-    data = np.fromfile(path, dtype=np.uint8)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as err:
+        raise InputError(f"image file {path} could not be read ({err.strerror or err})") from err
     bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     if bgr is None:
         raise InputError(f"image file {path} could not be decoded (not an image OpenCV can read)")

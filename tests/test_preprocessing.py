@@ -65,8 +65,10 @@ def test_read_image(tmp_path):
     img[..., 2] = 200  # blue in RGB
     cv2.imwrite(str(tmp_path / "x.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     np.testing.assert_array_equal(read_image(tmp_path / "x.png"), img)
-    (tmp_path / "bad.jpg").write_bytes(b"\x00\x01")
-    with pytest.raises(InputError, match="bad.jpg"):
+    (tmp_path / "bad.jpg").write_bytes(b"\xff\xd8 truncated")
+    with pytest.raises(InputError, match="bad.jpg could not be decoded"):
         read_image(tmp_path / "bad.jpg")
-    with pytest.raises(InputError, match="does not exist"):
+    with pytest.raises(InputError, match="none.png does not exist"):
         read_image(tmp_path / "none.png")
+    with pytest.raises(InputError, match="is a folder; expected an image file"):
+        read_image(tmp_path)

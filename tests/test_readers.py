@@ -7,9 +7,10 @@ import pytest
 from fsnet_jax.atomic_io import write_image, write_npz
 from fsnet_jax.data import layouts, readers
 from fsnet_jax.data.overlap import pair_overlap
-from fsnet_jax.data.pair import PairRecord, load_depth, load_image, relative_pose
+from fsnet_jax.data.pair import PairRecord, load_depth, relative_pose
 from fsnet_jax.data.synthetic import SynthConfig
 from fsnet_jax.errors import InputError
+from fsnet_jax.preprocessing import read_image
 
 K_A = np.array([[500.0, 0.0, 320.0], [0.0, 510.0, 240.0], [0.0, 0.0, 1.0]])
 K_B = np.array([[600.0, 0.0, 300.0], [0.0, 600.0, 200.0], [0.0, 0.0, 1.0]])
@@ -201,18 +202,8 @@ def test_megadepth_malformed(tmp_path):
 # Loaders
 
 
-def test_load_image_and_depth_formats_and_errors(tmp_path):
+def test_load_depth_formats_and_errors(tmp_path):
     import h5py
-
-    rgb = np.zeros((6, 8, 3), np.uint8)
-    rgb[..., 0] = 200  # red
-    write_image(tmp_path / "im.png", rgb[..., ::-1])
-    np.testing.assert_array_equal(load_image(tmp_path / "im.png"), rgb)
-    (tmp_path / "bad.jpg").write_bytes(b"\xff\xd8 truncated")
-    with pytest.raises(InputError, match="bad.jpg: not a decodable image"):
-        load_image(tmp_path / "bad.jpg")
-    with pytest.raises(InputError, match="nope.jpg: cannot read"):
-        load_image(tmp_path / "nope.jpg")
 
     mm = np.array([[0, 1000], [2500, 65535]], np.uint16)
     write_image(tmp_path / "d.png", mm)
@@ -272,7 +263,7 @@ def test_generated_layouts_read_back_consistently(generated):
             np.testing.assert_allclose(r.T_0to1, a.T_0to1, atol=1e-9)
         for r in (a, b, c):
             assert r.problem() is None
-            assert load_image(r.image0_path).shape == (72, 96, 3)
+            assert read_image(r.image0_path).shape == (72, 96, 3)
             assert load_depth(r.depth1_path).shape == (72, 96)
         # The index scores are the overlap recomputed from the stored depth, exactly.
         assert pair_overlap(a, step=1) == pytest.approx(a.overlap, abs=1e-12)

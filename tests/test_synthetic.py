@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from fsnet_jax.data import layouts, readers, synthetic
-from fsnet_jax.data.pair import load_depth, load_image
+from fsnet_jax.data.pair import load_depth
 from fsnet_jax.geometry.dense_correspondences import dense_correspondences
+from fsnet_jax.preprocessing import read_image
 
 SIZE = (160, 120)
 CONFIG = synthetic.SynthConfig(image_size=SIZE)
@@ -102,7 +103,7 @@ def test_controls_are_respected(scannet_root):
         # |t| is the distance between the camera centres.
         assert CONFIG.baseline_range[0] - 1e-9 <= np.linalg.norm(t) <= \
             CONFIG.baseline_range[1] + 1e-9
-        assert load_image(record.image0_path).shape == (SIZE[1], SIZE[0], 3)
+        assert read_image(record.image0_path).shape == (SIZE[1], SIZE[0], 3)
     info = json.loads((scannet_root / "synth_config.json").read_text())
     assert info["seed"] == SEED and info["config"]["image_size"] == list(SIZE)
 

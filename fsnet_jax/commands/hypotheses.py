@@ -4,7 +4,7 @@ Correspondences (SIFT, or --matches), then hypotheses from random minimal sample
 5-point E), with pose errors when --K0/--K1 and --T-0to1 are given.
 
 It reads images, runs SIFT and derives the sampling seed exactly as `build-pools` does
-(`data.pair.load_image`, `correspondences.sift_correspondences_rgb`, `build_pools.pair_seed` of
+(`preprocessing.read_image`, `correspondences.sift_correspondences_rgb`, `build_pools.pair_seed` of
 the pair's name), so one pair and one `--seed` give the same pool from either command.
 """
 
@@ -74,7 +74,6 @@ def run(args: argparse.Namespace) -> int:
     from fsnet_jax.atomic_io import check_output_file
     from fsnet_jax.commands.inputs import read_correspondences, read_intrinsics, read_matrix
     from fsnet_jax.data.build_pools import pair_seed
-    from fsnet_jax.data.pair import load_image
     from fsnet_jax.hypotheses import (
         POOL_INDEX_NAME,
         add_to_pool_index,
@@ -82,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
         pool_index_entry,
         save_pool,
     )
+    from fsnet_jax.preprocessing import read_image
 
     # Arguments first (each error naming its flag), then the outputs, then the inputs.
     if args.num < 1:
@@ -110,8 +110,7 @@ def run(args: argparse.Namespace) -> int:
     depth0 = read_depth(args.depth0, args.depth_scale) if args.depth0 else None
     depth1 = read_depth(args.depth1, args.depth_scale) if args.depth1 else None
 
-    image0 = load_image(args.image0)
-    image1 = load_image(args.image1)
+    image0, image1 = read_image(args.image0), read_image(args.image1)
     kpts0, kpts1, scores, source = read_correspondences(args, image0, image1)
 
     pool = generate_pool(

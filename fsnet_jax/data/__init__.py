@@ -1,7 +1,7 @@
 """Datasets: one pair record for every source, readers, a synthetic generator and pool building.
 
 Modules, one concept each:
-- `pair`: `PairRecord` and the image / depth loaders.
+- `pair`: `PairRecord` and the depth loader.
 - `readers`: pairs-with-ground-truth files, ScanNet and MegaDepth (LoFTR layouts) -> records.
 - `overlap`: visual overlap of a pair from depth, and filtering records by overlap.
 - `synthetic`: procedural indoor scenes rendered by exact ray casting.

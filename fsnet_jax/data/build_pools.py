@@ -34,10 +34,11 @@ from fsnet_jax.correspondences import (
     load_matches,
     sift_correspondences_rgb,
 )
-from fsnet_jax.data.pair import PairRecord, load_depth, load_image
+from fsnet_jax.data.pair import PairRecord, load_depth
 from fsnet_jax.errors import InputError
 from fsnet_jax.hypotheses import FORMAT_VERSION, pool_index_entry, read_pool_arrays
 from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
+from fsnet_jax.preprocessing import read_image
 from fsnet_jax.runtime.worker_pools import PARENT_POLL_S, check_signals, spawn_pool
 
 log = logging.getLogger(__name__)
@@ -108,7 +109,7 @@ def _read_image(path: str, which: str) -> np.ndarray:
     if not Path(path).is_file():
         raise SkipPair("missing image", f"{which}: {path} not found")
     try:
-        return load_image(path)
+        return read_image(path)
     except InputError as err:
         raise SkipPair("corrupt image", str(err)) from err
 

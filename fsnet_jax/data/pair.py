@@ -1,4 +1,5 @@
-"""The one pair record every reader returns, and the image / depth loaders it points at.
+"""The one pair record every reader returns, and the depth loader (images:
+`fsnet_jax.preprocessing.read_image`).
 
 Conventions (those of the pairs-with-ground-truth files, ScanNet and MegaDepth as LoFTR reads them):
 - `K0`, `K1` are 3x3 intrinsics in pixels for the image as stored on disk; integer pixel coordinates
@@ -96,21 +97,6 @@ def relative_pose(T_a: np.ndarray, T_b: np.ndarray, convention: str) -> np.ndarr
     except np.linalg.LinAlgError:
         return np.full((4, 4), np.nan)
     raise ValueError(f"convention: expected 'cam_to_world' or 'world_to_cam', got {convention!r}")
-
-
-def load_image(path: str | os.PathLike) -> np.ndarray:
-    """Reads an image file as uint8 RGB [H, W, 3]; raises InputError naming the file otherwise."""
-    path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder; expected an image file")
-    try:
-        buf = np.fromfile(path, dtype=np.uint8)
-    except OSError as err:
-        raise InputError(f"{path}: cannot read image file ({err.strerror or err})") from err
-    image = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
-    if image is None:
-        raise InputError(f"{path}: not a decodable image (corrupt or unsupported format)")
-    return np.ascontiguousarray(image[:, :, ::-1])
 
 
 def load_depth(path: str | os.PathLike) -> np.ndarray:
