@@ -62,8 +62,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name, (module_name, help_text) in COMMANDS.items():
         module = importlib.import_module(module_name)
-        # argparse rewraps a description: the docstring's line breaks do not show.
-        p = sub.add_parser(name, help=help_text, description=module.__doc__.split("\n\n")[1])
+        # argparse rewraps a description: the docstring's line breaks do not show. (None under
+        # `python -OO`, which strips docstrings.)
+        paragraphs = (module.__doc__ or "").split("\n\n")
+        description = paragraphs[1] if len(paragraphs) > 1 else None
+        p = sub.add_parser(name, help=help_text, description=description)
         module.add_arguments(p)
         p.set_defaults(func=module.run)
     for name, (_, help_text) in FORWARDED_COMMANDS.items():
