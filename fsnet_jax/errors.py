@@ -16,6 +16,7 @@ a traceback and exits with status 2. The exit codes, the same for every command:
 
 from __future__ import annotations
 
+import math
 import sys
 import warnings
 from collections.abc import Callable
@@ -37,6 +38,19 @@ class CheckpointError(InputError):
 class InputWarning(UserWarning):
     """Input that is used, but probably not what the user meant (matches outside the images,
     rows dropped for NaN); commands print it as `prog: warning: ...`."""
+
+
+def check_at_least(flag: str, value: float | None, low: float) -> None:
+    """InputError `FLAG: expected >= LOW, got VALUE` when `value` is below `low` (None passes: a
+    flag that was not given)."""
+    if value is not None and value < low:
+        raise InputError(f"{flag}: expected >= {low}, got {value}")
+
+
+def check_pixels(flag: str, value: float) -> None:
+    """InputError naming `flag` unless `value` is a positive, finite number of pixels."""
+    if not (math.isfinite(value) and value > 0):
+        raise InputError(f"{flag}: expected a positive number of pixels, got {value}")
 
 
 def describe_os_error(err: OSError) -> str:

@@ -16,7 +16,7 @@ from fsnet_jax.data.arguments import (
     check_dataset_arguments,
     dataset_records,
 )
-from fsnet_jax.errors import InputError
+from fsnet_jax.errors import InputError, check_at_least
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,11 +43,10 @@ def run(args: argparse.Namespace) -> int:
     from fsnet_jax.correspondences import SiftConfig
     from fsnet_jax.data.build_pools import BuildConfig, build_pools
 
-    for flag, value, low in (("--num", args.num, 1), ("--workers", args.workers, 1),
-                             ("--dense-step", args.dense_step, 1),
-                             ("--max-keypoints", args.max_keypoints, 0)):
-        if value < low:
-            raise InputError(f"{flag}: expected >= {low}, got {value}")
+    check_at_least("--num", args.num, 1)
+    check_at_least("--workers", args.workers, 1)
+    check_at_least("--dense-step", args.dense_step, 1)
+    check_at_least("--max-keypoints", args.max_keypoints, 0)
     check_dataset_arguments(args)
     check_output_dir(args.out, "--out")
     records, _ = dataset_records(args)

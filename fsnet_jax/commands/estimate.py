@@ -8,7 +8,6 @@ final refinement; FSNet rescoring with --weights and an fsnet_* method. Writes t
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import warnings
 from pathlib import Path
@@ -19,7 +18,14 @@ from fsnet_jax.commands.inputs import (
     check_correspondence_arguments,
 )
 from fsnet_jax.deprecations import choice_with_renames
-from fsnet_jax.errors import EXIT_NO_ANSWER, EXIT_OK, InputError, InputWarning
+from fsnet_jax.errors import (
+    EXIT_NO_ANSWER,
+    EXIT_OK,
+    InputError,
+    InputWarning,
+    check_at_least,
+    check_pixels,
+)
 
 METHODS = ("magsac", "fsnet_candidate_filter", "fsnet_corresp_filter", "fsnet")
 
@@ -61,11 +67,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--method {args.method} needs --weights (an FSNet checkpoint)")
     if args.plot and Path(args.plot).suffix.lower() not in (".jpg", ".jpeg", ".png"):
         raise InputError(f"--plot {args.plot}: expected a .jpg or .png file name")
-    if args.max_iterations is not None and args.max_iterations < 1:
-        raise InputError(f"--max-iterations: expected >= 1, got {args.max_iterations}")
-    if not (math.isfinite(args.threshold) and args.threshold > 0):
-        raise InputError(f"--threshold: expected a positive number of pixels, got "
-                         f"{args.threshold}")
+    check_at_least("--max-iterations", args.max_iterations, 1)
+    check_pixels("--threshold", args.threshold)
     if not 0.0 < args.confidence < 1.0:
         raise InputError(f"--confidence: expected a probability in (0, 1), got {args.confidence}")
     check_correspondence_arguments(args)

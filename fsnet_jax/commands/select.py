@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
 
@@ -28,15 +27,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fsnet_jax.atomic_io import check_output_file, write_json
-    from fsnet_jax.errors import EXIT_NO_ANSWER, EXIT_OK, InputError
+    from fsnet_jax.errors import EXIT_NO_ANSWER, EXIT_OK, check_pixels
     from fsnet_jax.hypotheses import load_pool
     from fsnet_jax.selection import magsac_scorer, ransac_scorer, select
 
-    for name in ("threshold", "tau_max", "inlier_threshold"):
-        value = getattr(args, name)
-        if not (math.isfinite(value) and value > 0):
-            raise InputError(f"--{name.replace('_', '-')}: expected a positive number of pixels, "
-                             f"got {value}")
+    check_pixels("--threshold", args.threshold)
+    check_pixels("--tau-max", args.tau_max)
+    check_pixels("--inlier-threshold", args.inlier_threshold)
     if args.out:
         check_output_file(args.out, "--out")
     pool = load_pool(args.pool)

@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from fsnet_jax.errors import InputError
+from fsnet_jax.errors import InputError, check_at_least
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -51,12 +51,9 @@ def run(args: argparse.Namespace) -> int:
     from fsnet_jax.data.layouts import write_synthetic
     from fsnet_jax.data.synthetic import SynthConfig
 
-    if args.scenes < 1:
-        raise InputError(f"--scenes: expected >= 1, got {args.scenes}")
-    if args.pairs_per_scene < 1:
-        raise InputError(f"--pairs-per-scene: expected >= 1, got {args.pairs_per_scene}")
-    if args.workers < 1:
-        raise InputError(f"--workers: expected >= 1, got {args.workers}")
+    check_at_least("--scenes", args.scenes, 1)
+    check_at_least("--pairs-per-scene", args.pairs_per_scene, 1)
+    check_at_least("--workers", args.workers, 1)
     if args.layout == "scannet" and args.focal_jitter:
         raise InputError("--focal-jitter: the scannet layout holds one K per scene; use 0")
     config = SynthConfig(

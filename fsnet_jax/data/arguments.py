@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from fsnet_jax.deprecations import add_renamed_argument
-from fsnet_jax.errors import InputError
+from fsnet_jax.errors import InputError, check_at_least
 
 DATASETS = ("pairs", "scannet", "megadepth")
 
@@ -68,10 +68,8 @@ def check_dataset_arguments(args: argparse.Namespace) -> None:
         raise InputError(f"--dataset {dataset} needs --root")
     if args.pairs_file and dataset != "pairs":
         raise InputError(f"--pairs-file serves --dataset pairs, not --dataset {dataset}")
-    if args.limit is not None and args.limit < 0:
-        raise InputError(f"--limit: expected >= 0, got {args.limit}")
-    if args.max_pairs_per_scene is not None and args.max_pairs_per_scene < 1:
-        raise InputError(f"--max-pairs-per-scene: expected >= 1, got {args.max_pairs_per_scene}")
+    check_at_least("--limit", args.limit, 0)
+    check_at_least("--max-pairs-per-scene", args.max_pairs_per_scene, 1)
     if args.matches and not Path(args.matches).is_dir():
         raise InputError(f"--matches {args.matches}: not a folder (expected <pair name>.npz "
                          "files)")

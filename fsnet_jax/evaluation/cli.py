@@ -22,7 +22,7 @@ from fsnet_jax.data.arguments import (
     chosen_dataset,
     dataset_records,
 )
-from fsnet_jax.errors import InputError, run_reporting_errors
+from fsnet_jax.errors import InputError, check_at_least, run_reporting_errors
 from fsnet_jax.evaluation.analyses import ANALYSIS_NAMES, NEEDS_FSNET
 from fsnet_jax.evaluation.methods import FSNET_METHODS, METHOD_NAMES, POOL_METHOD_NAMES
 from fsnet_jax.evaluation.sources import (
@@ -145,8 +145,7 @@ def _check_args(args: argparse.Namespace) -> None:
                              ("--dense-step", args.dense_step, 1),
                              ("--synthetic-scenes", args.synthetic_scenes, 1),
                              ("--synthetic-pairs-per-scene", args.synthetic_pairs_per_scene, 1)):
-        if value is not None and value < low:
-            raise InputError(f"{flag}: expected >= {low}, got {value}")
+        check_at_least(flag, value, low)
 
 
 def _source(args: argparse.Namespace, cache: Path):
