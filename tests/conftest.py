@@ -11,7 +11,7 @@ The first compilation of each is cheap too: the suite's programs are compiled wi
 `xla_options.CPU_FAST_COMPILE_OPTIONS` (no LLVM optimisation passes, XLA's older loop emitters),
 put into `XLA_FLAGS` for every worker and subprocess. The tiny model's gradient compiles in 9 CPU
 seconds instead of 48 and runs 3x slower (0.55 against 0.18 s), a good trade for programs that run
-a handful of times (tests/test_model.py alone: 314 -> 137 s). The programs are the same
+a handful of times (tests/models/test_fsnet.py alone: 314 -> 137 s). The programs are the same
 operations, compiled differently; outputs move by float32 ulps. `FSNET_TESTS_XLA_DEFAULTS=1`
 keeps XLA's defaults (e.g. to check the suite against the compilation users get).
 """

@@ -211,7 +211,7 @@ def distinct_candidates(prob: TwoViewProblem, candidates: list, k: int, lo_itera
     out: list[np.ndarray] = []
     # At the user's threshold_px also in a noise-adapted second estimate: at its smaller scale,
     # partial fits of one motion overlap less and filled FSNet's slots (the two-motion pair of
-    # tests/test_estimation_fsnet.py).
+    # tests/estimation/test_estimator_fsnet.py).
     masks: list[np.ndarray] = [prob.inliers(model, prob.distinct_px) for model in exclude]
     for _, model in sorted(candidates, key=lambda c: -c[0]):
         if len(out) >= k:
@@ -221,7 +221,7 @@ def distinct_candidates(prob: TwoViewProblem, candidates: list, k: int, lo_itera
         # would converge to the same local optimum. The overlap is measured on the smaller set:
         # with the longer sampling of the threshold stopping count, 20 partial fits of one
         # motion (Jaccard overlaps < 0.9 with each other) filled the k slots and left the
-        # second motion out (the two-motion pair of tests/test_estimation_fsnet.py).
+        # second motion out (the two-motion pair of tests/estimation/test_estimator_fsnet.py).
         if any(np.sum(mask & m0) >= 0.8 * max(min(np.sum(mask), np.sum(m0)), 1)
                for m0 in masks):
             continue

@@ -109,7 +109,7 @@ def conv_as_patch_matmul(x: jnp.ndarray, kernel: jnp.ndarray, stride: int) -> jn
 # 3-tap filter from 6 products instead of 12. Rows: the 6 transformed inputs (BT), filter taps
 # (G) and the 4 outputs (AT). Exact in real arithmetic; in float32 the transforms' coefficients
 # (up to 8 and 1/24) make the rounding error 3-7x that of the direct sum on random inputs
-# (BENCHMARKS.md, "CPU scoring speed against 3483a9b"; tests/test_winograd.py).
+# (BENCHMARKS.md, "CPU scoring speed against 3483a9b"; tests/models/test_winograd.py).
 _WINOGRAD_F43_BT = np.array([[4, 0, -5, 0, 1, 0],
                              [0, -4, -4, 1, 1, 0],
                              [0, 4, -4, -1, 1, 0],

@@ -7,7 +7,7 @@ This kernel does, for each query: the bilinear taps of its D sampling positions 
 samples, and the softmax- and bilinear-weighted sum of value rows, without materialising any
 [Q, 4D, C] volume, in parallel over (direction, query) with the hypotheses innermost. It
 computes what `epipolar_attention.attend` computes (the pure-JAX path used on accelerators and
-for gradients); `tests/test_model.py` pins the two together.
+for gradients); `tests/models/test_fsnet.py` pins the two together.
 """
 
 from __future__ import annotations
@@ -23,11 +23,11 @@ if numba is not None:
 
 
 # float32 exp(y) for y <= 0 as Cephes' expf (range reduction by ln 2 in two parts, a degree-5
-# polynomial, 2^n from the exponent bits): within 4 ulp of libm's (tests/test_model.py). A loop of
-# these vectorises where a loop of np.exp calls (libm's expf, one call per element) does not: that
-# was a third of the kernel's time. Arguments below -60 give exactly 0: e^-60 is 1e-26 of the
-# softmax's largest term (which is 1), so it cannot change a float32 sum, and the products of such
-# weights with the values would otherwise be denormals, which cost the CPU 100 cycles each.
+# polynomial, 2^n from the exponent bits): within 4 ulp of libm's (tests/models/test_fsnet.py). A
+# loop of these vectorises where a loop of np.exp calls (libm's expf, one call per element) does
+# not: that was a third of the kernel's time. Arguments below -60 give exactly 0: e^-60 is 1e-26 of
+# the softmax's largest term (which is 1), so it cannot change a float32 sum, and the products of
+# such weights with the values would otherwise be denormals, which cost the CPU 100 cycles each.
 _EXP_LO = np.float32(-60.0)
 _LOG2E = np.float32(1.44269504088896341)
 _LN2_HI = np.float32(0.693359375)

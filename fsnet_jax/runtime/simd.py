@@ -19,7 +19,7 @@ except ImportError:  # pragma: no cover - numba is a dependency; keep the module
 # Vector primitives for the kernel's hot loops, as numba intrinsics that emit LLVM vector IR:
 # LLVM leaves loops of 8 or 16 float32 iterations scalar (too short for its vectoriser), and numba
 # has no SIMD types. Each lane computes what the scalar loop computed, one multiply-add per step as
-# its contracted FMAs, so the results are the same bits (tests/test_epipolar_kernel.py pins
+# its contracted FMAs, so the results are the same bits (tests/runtime/test_epipolar_kernel.py pins
 # the 8-head path to the general one). Written for the official 8 heads x 16 channels.
 if numba is not None:  # pragma: no cover - compiled into the kernel
     _V8 = ir.VectorType(ir.FloatType(), 8)

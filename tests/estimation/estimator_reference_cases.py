@@ -1,7 +1,7 @@
 """A fixed set of estimator inputs and the outputs the estimator gave for them, to pin its results
-across refactors (tests/test_estimator_reference.py).
+across refactors (tests/estimation/test_estimator_reference.py).
 
-    PYTHONPATH=. python tests/estimator_reference_cases.py  # rewrites the .npz
+    PYTHONPATH=. python tests/estimation/estimator_reference_cases.py  # rewrites the .npz
 
 Rewrite the reference only for a change meant to alter results, and say so in the commit.
 """
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-REFERENCE = Path(__file__).parent / "data" / "estimator_reference.npz"
+REFERENCE = Path(__file__).parent / "estimator_reference.npz"
 FIELDS = ("success", "E", "F", "R", "t", "inlier_mask", "num_inliers", "iterations",
           "model_score", "refinements")
 

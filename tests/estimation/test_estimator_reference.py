@@ -1,5 +1,5 @@
 """The estimator's results on a fixed set of inputs are those recorded before its refactors
-(tests/estimator_reference_cases.py): same seed, same samples, same models."""
+(tests/estimation/estimator_reference_cases.py): same seed, same samples, same models."""
 
 from __future__ import annotations
 

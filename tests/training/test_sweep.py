@@ -23,7 +23,7 @@ from fsnet_jax.training.sweep import run as sweep_run
 
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
-from test_train import make_pools  # noqa: E402
+from test_trainer import make_pools  # noqa: E402
 
 # Runs train.py (argv[1:]) with `trainer.train` wrapped so that the process SIGKILLs itself right
 # after step 3: an interrupted run at a known step, without a test switch in the config.
@@ -188,7 +188,7 @@ def test_report_over_seeds_pairs_each_seed_with_the_baselines(tmp_path):
 
 
 def test_plan_gives_every_run_its_seed(tmp_path):
-    runs, configs = sweep_plan.plan_sweep(str(TESTS.parent / "configs" / "synthetic_cpu.py"),
+    runs, configs = sweep_plan.plan_sweep(str(TESTS.parents[1] / "configs" / "synthetic_cpu.py"),
                                      tmp_path, ["loss=soft_l1,l1"], [0, 1])
     assert [(r.cell, r.seed) for r in runs] == [("loss=soft_l1", 0), ("loss=soft_l1", 1),
                                                  ("loss=l1", 0), ("loss=l1", 1)]
@@ -207,7 +207,7 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
     config.write_text(textwrap.dedent(f"""
         import sys
         sys.path.insert(0, {str(TESTS)!r})
-        from test_train import train_config
+        from test_trainer import train_config
 
         def get_config():
             return train_config({str(train_pools)!r}, total_steps=4, checkpoint_every=2,
@@ -215,7 +215,7 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
                                 **{{"data.val_pools": ({str(val_pools)!r},)}})
     """))
     root = tmp_path / "sweep"
-    # The override gives the soft_l1 run test_train's default training program (learning rate
+    # The override gives the soft_l1 run test_trainer's default training program (learning rate
     # 1e-3), which the suite's XLA cache then holds once for both files. One seed per cell:
     # the statistics over seeds are pinned above on made-up errors.
     argv = ["--config", str(config), "--workdir", str(root), "--sweep", "loss=soft_l1,l1",

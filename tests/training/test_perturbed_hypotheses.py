@@ -75,7 +75,7 @@ def test_fraction_and_missing_ground_truth():
 
 
 def test_training_batches_with_perturbed_hypotheses(tmp_path):
-    from test_train import make_pools
+    from test_trainer import make_pools
 
     from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
 
@@ -106,7 +106,7 @@ def test_in_process_batches_read_ahead_only_prefetch(tmp_path):
     import time
 
     import grain
-    from test_train import make_pools
+    from test_trainer import make_pools
 
     from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
 

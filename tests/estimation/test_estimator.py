@@ -344,7 +344,7 @@ def test_rival_models_recover_the_basin_the_best_sample_missed():
     # behind a camera, never wins, and the loop's best alone is 0.6 degrees off.) The
     # significance test off: the wrong basin's model is not significant, and the loop's best
     # alone is found after sampling would give up on insignificant support (the rivals find it
-    # before, tests/test_estimation_significance.py).
+    # before, tests/estimation/test_significance.py).
     alone = estimate_relative_pose(*args, refine=RefineOptions(rival_models=0),
                                    ransac=RansacOptions(cheirality=False, max_nfa=np.inf))
     rivals = estimate_relative_pose(*args, ransac=RansacOptions(cheirality=False, max_nfa=np.inf))
@@ -414,7 +414,7 @@ def _real_pair(name):
     """50 SIFT matches of a rendered 320x240 pair (`configs/synthetic_cpu.py`'s held-out scenes,
     as `benchmarks/estimator_fsnet.py` subsamples them; pixels rounded to 0.001), its
     intrinsics and true pose."""
-    path = Path(__file__).with_name("test_estimation_real_pairs.json")
+    path = Path(__file__).with_name("estimator_real_pairs.json")
     return {k: np.asarray(v, np.float64) for k, v in json.loads(path.read_text())[name].items()}
 
 

@@ -110,7 +110,7 @@ def test_user_loss_trains_and_its_selection_is_used(tmp_path):
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from test_train import make_pools, train_config
+    from test_trainer import make_pools, train_config
 
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train

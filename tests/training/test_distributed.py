@@ -29,8 +29,9 @@ import pytest
 from fsnet_jax.hypotheses import pool_index_entry, save_pool, write_pool_index
 from fsnet_jax.runtime.xla_options import CPU_FAST_COMPILE_OPTIONS, with_xla_flags
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TESTS = REPO / "tests"
+HERE = Path(__file__).resolve().parent  # test_distributed, for the children
 sys.path.insert(0, str(TESTS))
 from fsnet_testing import random_fundamentals, random_images, tiny_config  # noqa: E402
 
@@ -107,7 +108,7 @@ _CHILD = textwrap.dedent("""
     from fsnet_jax.training.trainer import train
     maybe_initialize_distributed()  # before anything starts the XLA backend
     import jax
-    from test_preemption_multihost import smallest_config
+    from test_distributed import smallest_config
     assert len(jax.devices()) == {devices} * jax.process_count(), jax.devices()
     pause = json.loads({pause!r})
 
@@ -158,7 +159,7 @@ class Job:
                 port = s.getsockname()[1]
             env.update(JAX_COORDINATOR_ADDRESS=f"localhost:{port}",
                        JAX_NUM_PROCESSES=str(processes))
-        code = _CHILD.format(tests=str(TESTS), devices=devices, pools=str(pools),
+        code = _CHILD.format(tests=str(HERE), devices=devices, pools=str(pools),
                              overrides=json.dumps(overrides), workdir=str(workdir),
                              pause=json.dumps([*pause, str(self.logs)] if pause else None))
         self.procs: list[subprocess.Popen] = []

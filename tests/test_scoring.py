@@ -2,7 +2,7 @@
 (`runtime.host_scoring.HOST_KERNEL_HYPOTHESES`) change no bit of the messages the heads receive.
 
 (The update on tiles of query rows, `FSNet.head`'s `update_rows`, runs in every host-path scorer
-test: tests/test_model.py pins it to the pure-JAX path, tests/test_parity_official.py, with
+test: tests/models/test_fsnet.py pins it to the pure-JAX path, tests/test_parity_official.py, with
 several tiles per hypothesis, to the official outputs.)
 """
 

@@ -23,7 +23,7 @@ from fsnet_jax.cli import main
 from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.errors import EXIT_BAD_INPUT, EXIT_NO_ANSWER, EXIT_OK, InputError
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 W, H = 640, 480
 IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 

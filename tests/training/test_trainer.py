@@ -23,7 +23,8 @@ import pytest
 
 from fsnet_jax.hypotheses import pool_index_entry, save_pool, write_pool_index
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent  # test_trainer, for the subprocess
 sys.path.insert(0, str(REPO / "tests"))
 from fsnet_testing import (  # noqa: E402
     official_fixture,
@@ -142,7 +143,7 @@ _SUBPROCESS = textwrap.dedent("""
     from fsnet_jax.training.distributed import maybe_initialize_distributed
     from fsnet_jax.training.trainer import train
     maybe_initialize_distributed()  # before anything starts the XLA backend
-    from test_train import train_config
+    from test_trainer import train_config
     import jax
     assert len(jax.devices()) == {devices} * jax.process_count(), jax.devices()
     signal_at = json.loads({signal_at!r})  # [step, signal name]: process 0 signals itself
@@ -168,7 +169,7 @@ def _env(devices: int) -> dict[str, str]:
 
 def _code(pools: Path, workdir: Path, devices: int, overrides: dict,
           signal_at: tuple[int, str] | None = None) -> str:
-    return _SUBPROCESS.format(tests=str(REPO / "tests"), devices=devices, pools=str(pools),
+    return _SUBPROCESS.format(tests=str(HERE), devices=devices, pools=str(pools),
                               overrides=json.dumps(overrides), workdir=str(workdir),
                               signal_at=json.dumps(signal_at))
 
