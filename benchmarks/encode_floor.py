@@ -3,7 +3,7 @@
     export PYTHONPATH=$PWD NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \\
         XLA_FLAGS=--xla_cpu_multi_thread_eigen=false
     taskset -c 0 nice -n 5 python benchmarks/encode_floor.py [--baseline 3483a9b] [--repeats 5] \\
-        [--out benchmarks/results/encode_floor.json]
+        [--out benchmarks/results/encode_floor_COMMIT.json]
 
 About 4 minutes on one core (two scorer workers compile first). For the official configuration
 (fixture checkpoint, 256 x 256 inputs, both images in one batch) it lists every convolution of

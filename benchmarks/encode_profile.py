@@ -3,7 +3,7 @@
     export PYTHONPATH=$PWD NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \\
         XLA_FLAGS=--xla_cpu_multi_thread_eigen=false
     taskset -c 0 nice -n 5 python benchmarks/encode_profile.py [--repeats 2] [--top 30] \\
-        [--as-scorer] [--out benchmarks/results/encode_profile.json]
+        [--as-scorer] [--out benchmarks/results/encode_profile_COMMIT.json]
 
 About 1 minute on one core. It compiles the XLA half of `FSNetScorer.encode` (official
 configuration, fixture checkpoint, the host path's program: no score maps) as the scorer does,

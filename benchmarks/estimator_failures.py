@@ -12,7 +12,7 @@ compilation (the first call) runs on warm-up inputs and is reported apart.
 
     pip install poselib==2.0.5   # optional: the timing comparison
     python benchmarks/estimator_failures.py --seeds 100 --poselib-seeds 5 \\
-        --out benchmarks/results/estimator_failures.json
+        --out benchmarks/results/estimator_failures_COMMIT.json
 
 Targets (issue 30): success=False in at least 99 % of the noise inputs, 30 to 10,000 matches, E
 and F; median time at most 2x poselib's.

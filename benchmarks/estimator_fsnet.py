@@ -26,7 +26,7 @@ first pair before timing and is reported apart.
     export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
         XLA_FLAGS=--xla_cpu_multi_thread_eigen=false
     python benchmarks/estimator_fsnet.py --pools runs/synthetic_cpu/data/val_pools/essential \
-        --weights runs/synthetic_cpu/model_last --out benchmarks/results/estimator_fsnet.json
+        --weights runs/synthetic_cpu/model_last --out benchmarks/results/estimator_fsnet_COMMIT.json
 
 (6.3 min on one free core of this machine for the 200 held-out pairs with every FSNet method and
 peer, compilation included; result and reading: BENCHMARKS.md, "FSNet in the estimator's loop".)

@@ -12,7 +12,7 @@ and a paired bootstrap 95% interval of AUC@10 ours minus the best peer's. Our co
 
     pip install -e ".[peers]"
     nice -n 5 python benchmarks/estimator_peers.py --cases 10 --f-cases 5 \
-        --out benchmarks/results/estimator_peers.json
+        --out benchmarks/results/estimator_peers_COMMIT.json
 
 Peers run with their defaults except the inlier threshold (1 px; pymagsac's sigma 1 px) and
 pymagsac's iteration bounds (its default max of 1000 is far below the others'); OpenCV gets

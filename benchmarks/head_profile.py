@@ -3,7 +3,7 @@
     export PYTHONPATH=$PWD NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \\
         XLA_FLAGS=--xla_cpu_multi_thread_eigen=false
     taskset -c 0 nice -n 5 python benchmarks/head_profile.py [--chunk-sizes 16 32] \\
-        [--repeats 7] [--out benchmarks/results/head_profile.json]
+        [--repeats 7] [--out benchmarks/results/head_profile_COMMIT.json]
 
 About 2 minutes on one core. On the fixture pair and checkpoint (official configuration) it
 computes one chunk's real head inputs (the host kernel's messages) and times, jitted, best of
