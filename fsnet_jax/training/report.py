@@ -14,11 +14,14 @@ hypothesis each method picks from the pair's pool (no refinement: selection alon
 Beside them: the ceiling ladder (`ceiling_ladder`: a perfect "< X degrees" classifier picking
 at random among a pool's hypotheses under X, X in `LADDER_DEG`; how good a scorer must be to
 reach a score), the paired bootstrap of FSNet minus MAGSAC++ (and the correspondence filter
-minus MAGSAC++) per split, and the model config's line coverage.
+minus MAGSAC++) per split, the rank correlation of FSNet's selection cost with the true error
+over each pool (mean over the split's pairs: does it rank, or only reject gross errors?), and
+the model config's line coverage.
 
 JSON: {"splits": {split: {method: {"mAA_max", "auc10", "pairs"}}}, "paired": {split:
 {"fsnet_minus_magsac": {"mean", "low", "high", "p_le_0"}, "fsnet_corresp_filter_minus_magsac":
-...}}, "ceiling_ladder": {split: {"<10": {"mAA_max", "auc10"}, ...}}, "corresp_threshold":
+...}}, "ceiling_ladder": {split: {"<10": {"mAA_max", "auc10"}, ...}}, "rank_correlation":
+{split: mean Spearman}, "corresp_threshold":
 {"value", "candidates", "val_mAA_max"}, "line_coverage": share or null, "test_pairs",
 "val_pairs", "skipped"}.
 """
@@ -34,6 +37,7 @@ from fsnet_jax.metrics import (
     FAILURE_ERROR_DEG,
     correspondence_splits,
     paired_difference,
+    spearman,
     split_metric,
 )
 
@@ -50,12 +54,16 @@ POOL_ERRORS_HOOK = "pool_max_errors"
 
 
 def _pool_errors_hook(ctx, selections, ref) -> dict[str, Any] | None:
-    """Analysis hook: the pool's max(e_R, e_t) of every hypothesis, degrees (None without GT)."""
+    """Analysis hook: the pool's max(e_R, e_t) of every hypothesis, degrees, and the Spearman
+    correlation of FSNet's selection cost with it over the pool (None without ground truth)."""
     if "err_R" not in ctx.pool:
         return None
     e = np.maximum(np.asarray(ctx.pool["err_R"], np.float64),
                    np.asarray(ctx.pool["err_t"], np.float64))
-    return {"max_err": np.where(np.isfinite(e), e, FAILURE_ERROR_DEG)}
+    e = np.where(np.isfinite(e), e, FAILURE_ERROR_DEG)
+    corr = (spearman(-ctx.fsnet_scores(), e)
+            if ctx.fsnet is not None and ctx.num_hypotheses >= 2 else float("nan"))
+    return {"max_err": e, "rank_corr": corr}
 
 
 def _max_errors(held_out: dict[str, Any], method: str) -> np.ndarray:
@@ -144,10 +152,11 @@ def build_report(test: dict[str, Any], val: dict[str, Any] | None,
         threshold, val_scores = 100, {}
     errors["fsnet_corresp_filter"] = corresp_filter_errors(ncorr, errors["fsnet"],
                                                            errors["magsac"], threshold)
-    pools = [(a or {}).get(POOL_ERRORS_HOOK, {}).get("max_err", np.zeros(0))
-             for a in test["analyses"]]
+    hooked = [(a or {}).get(POOL_ERRORS_HOOK) or {} for a in test["analyses"]]
+    pools = [h.get("max_err", np.zeros(0)) for h in hooked]
+    corr = np.array([h.get("rank_corr", np.nan) for h in hooked], np.float64)
     masks = correspondence_splits(ncorr)
-    splits, paired, ladder = {}, {}, {}
+    splits, paired, ladder, rank = {}, {}, {}, {}
     for split in REPORT_SPLITS:
         mask = masks[split]
         idx = np.flatnonzero(mask)
@@ -157,12 +166,15 @@ def build_report(test: dict[str, Any], val: dict[str, Any] | None,
         splits[split] = {m: rows[m] for m in REPORT_METHODS}
         ladder[split] = {f"<{x:g}": expected_pick_metrics(split_pools, x, seed=seed)
                          for x in LADDER_DEG}
+        finite = corr[mask][np.isfinite(corr[mask])]
+        rank[split] = float(finite.mean()) if finite.size else float("nan")
         paired[split] = {
             "fsnet_minus_magsac": _paired(errors["fsnet"][mask], errors["magsac"][mask], seed),
             "fsnet_corresp_filter_minus_magsac": _paired(errors["fsnet_corresp_filter"][mask],
                                                          errors["magsac"][mask], seed),
         }
     return {"splits": splits, "paired": paired, "ceiling_ladder": ladder,
+            "rank_correlation": rank,
             "corresp_threshold": {"value": int(threshold), "chosen_on": "val",
                                   "candidates": list(CORRESP_THRESHOLDS),
                                   "val_mAA_max": val_scores},
@@ -214,6 +226,8 @@ def format_report(report: dict[str, Any]) -> str:
             p = report["paired"][s][key]
             cells.append(f"{p['mean']:+.3f} [{p['low']:+.3f}, {p['high']:+.3f}]")
         lines.append(f"| {key} (mAA@10, 95 % CI) | " + " | ".join(cells) + " |")
+    lines.append("| FSNet cost vs true error (Spearman, mean over pairs) | " + " | ".join(
+        f"{report['rank_correlation'][s]:.2f}" for s in REPORT_SPLITS) + " |")
     cov = report.get("line_coverage")
     lines += ["", f"Correspondence filter threshold (chosen on {report['val_pairs']} validation "
                   f"pairs): {report['corresp_threshold']['value']}; line coverage: "

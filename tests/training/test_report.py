@@ -25,7 +25,8 @@ def held_out(ncorr, errors, pools=None):
     return {"pairs": [f"p{i}" for i in range(p)], "num_correspondences": np.asarray(ncorr),
             "errors": {m: {"err_R": np.asarray(e, float), "err_t": np.asarray(e, float)}
                        for m, e in errors.items()},
-            "analyses": [{POOL_ERRORS_HOOK: {"max_err": np.asarray(x, float)}} for x in pools],
+            "analyses": [{POOL_ERRORS_HOOK: {"max_err": np.asarray(x, float), "rank_corr": 0.5}}
+                         for x in pools],
             "skipped": {}}
 
 
@@ -47,6 +48,7 @@ def test_report_keys_and_paired_bootstrap():
             assert set(report["splits"][split][m]) == {"mAA_max", "auc10", "pairs"}
         assert set(report["paired"][split]["fsnet_minus_magsac"]) >= {"mean", "low", "high"}
     assert report["line_coverage"] == 0.97
+    assert report["rank_correlation"]["all"] == pytest.approx(0.5)
     assert report["splits"]["0-25"]["fsnet"]["pairs"] == 40
     assert report["splits"]["all"]["magsac"]["pairs"] == 120
     low = report["paired"]["0-25"]["fsnet_minus_magsac"]
