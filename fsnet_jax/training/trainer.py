@@ -173,6 +173,9 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
                  "have an epipolar sample within %g map pixel)", 100 * coverage["coverage"],
                  coverage["covered"], coverage["matches"], coverage["pairs"], COVERAGE_RADIUS)
         warn_if_low(coverage, "config.model")
+    elif chief:
+        log.info("line coverage not measured: the pools record no depth maps (pools built from "
+                 "pairs with depth record them)")
     if chief:
         write_json(workdir / CONFIG_NAME, _config_json(config))
     # From here on a SIGTERM / SIGINT is recorded, not fatal: one that arrives while the state
