@@ -184,32 +184,3 @@ def test_full_attention_config(images):
     full = FSNetScorer(cfg, VARIABLES).score_images(a, b, fs)
     linear = FSNetScorer(CONFIG, VARIABLES).score_images(a, b, fs)
     assert np.all(np.isfinite(full)) and not np.allclose(full, linear, atol=1e-3)
-
-
-def test_host_kernel_exp_is_accurate_and_flushes_only_negligible_terms():
-    # The kernel's vectorisable exp: within a few ulp of libm's on the softmax's range, and
-    # exactly 0 below -60 (terms under 1e-26 of the largest, which is 1).
-    from fsnet_jax.runtime import epipolar_kernel
-
-    x = np.concatenate([-np.logspace(-8, np.log10(60.0), 4000), [0.0, -59.999, -60.0, -61.0,
-                                                                 -200.0]]).astype(np.float32)
-    got = x.copy()
-    epipolar_kernel._exp_jit(got, np.empty(x.size, np.int32))
-    ref = np.exp(x.astype(np.float64))
-    kept = x > -60.0
-    np.testing.assert_allclose(got[kept], ref[kept], rtol=4 * np.finfo(np.float32).eps, atol=0)
-    assert np.all(got[~kept] == 0.0)
-    assert got[x == 0.0][0] == 1.0
-
-
-def test_host_score_maps_match_the_einsum():
-    from fsnet_jax.models.epipolar_attention import make_context
-    from fsnet_jax.runtime import score_maps
-
-    rng = np.random.default_rng(3)
-    q = rng.normal(size=(12, 4, 8)).astype(np.float32)
-    keys = rng.normal(size=(30, 4, 8)).astype(np.float32)
-    want = make_context(q[:, 0], q, keys, keys[:, 0], q[:, 0], True).scores
-    got = score_maps.score_maps_cpu(q, keys)
-    assert got.shape == (12, 30, 4)
-    np.testing.assert_allclose(got, np.asarray(want), rtol=1e-5, atol=1e-6)

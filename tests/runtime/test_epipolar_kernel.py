@@ -1,4 +1,5 @@
-"""The host epipolar kernel's hypothesis tiles and its 8-head specialisation change no bit.
+"""The host epipolar kernel's hypothesis tiles and its 8-head specialisation change no bit; its
+vectorisable exp is accurate.
 
 `tests/models/test_fsnet.py` pins the kernel to the pure-JAX attention at a float32 tolerance; these
 pin the kernel's own restructurings exactly: the softmax runs over a tile of hypotheses at once, and
@@ -111,3 +112,20 @@ def test_inconsistent_shapes_are_refused():
                 (scores, values[:, :5], pos), (scores, values, pos[:, :, :0])):
         with pytest.raises(ValueError, match="bad kernel inputs"):
             kernel.epipolar_attend_cpu(bad, bad, MAP_HW)
+
+
+def test_host_kernel_exp_is_accurate_and_flushes_only_negligible_terms():
+    # The kernel's vectorisable exp: within a few ulp of libm's on the softmax's range, and
+    # exactly 0 below -60 (terms under 1e-26 of the largest, which is 1).
+    from fsnet_jax.runtime import epipolar_kernel
+
+    x = np.concatenate([-np.logspace(-8, np.log10(60.0), 4000), [0.0, -59.999, -60.0, -61.0,
+                                                                 -200.0]]).astype(np.float32)
+    got = x.copy()
+    epipolar_kernel._exp_jit(got, np.empty(x.size, np.int32))
+    ref = np.exp(x.astype(np.float64))
+    kept = x > -60.0
+    np.testing.assert_allclose(got[kept], ref[kept], rtol=4 * np.finfo(np.float32).eps, atol=0)
+    assert np.all(got[~kept] == 0.0)
+    assert got[x == 0.0][0] == 1.0
+

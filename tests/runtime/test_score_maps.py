@@ -1,4 +1,5 @@
-"""Host score maps (`runtime.score_maps`): the official 8 x 16 kernel against the general one."""
+"""Host score maps (`runtime.score_maps`): the general kernel against the pure-JAX einsum, the
+official 8 x 16 kernel against the general one."""
 
 import numpy as np
 import pytest
@@ -24,3 +25,17 @@ def test_official_score_maps_match_the_general_kernel(queries, positions):
                           np.ascontiguousarray(keys.transpose(1, 2, 0)), want)
     assert got.shape == (queries, positions, 8) and np.isfinite(got).all()
     np.testing.assert_array_equal(got, want)
+
+
+def test_host_score_maps_match_the_einsum():
+    from fsnet_jax.models.epipolar_attention import make_context
+    from fsnet_jax.runtime import score_maps
+
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(12, 4, 8)).astype(np.float32)
+    keys = rng.normal(size=(30, 4, 8)).astype(np.float32)
+    want = make_context(q[:, 0], q, keys, keys[:, 0], q[:, 0], True).scores
+    got = score_maps.score_maps_cpu(q, keys)
+    assert got.shape == (12, 30, 4)
+    np.testing.assert_allclose(got, np.asarray(want), rtol=1e-5, atol=1e-6)
+
