@@ -78,3 +78,28 @@ def pytest_unconfigure(config: pytest.Config) -> None:
     folder = _shared_cache_folder(config)
     if os.environ.get("JAX_COMPILATION_CACHE_DIR") == str(folder):
         shutil.rmtree(folder, ignore_errors=True)
+
+
+# The tiny FSNet's scorer and images, shared by the model's and the scorer's tests. Imported
+# here, not at the top: jax reads JAX_COMPILATION_CACHE_DIR when imported, and pytest_configure
+# sets it.
+@pytest.fixture(scope="module")
+def scorer():
+    """The tiny FSNet's scorer (`fsnet_testing.tiny_config`, random weights of seed 0)."""
+    from fsnet_testing import random_variables, tiny_config
+
+    from fsnet_jax.scoring import FSNetScorer
+
+    config = tiny_config()
+    return FSNetScorer(config, random_variables(config, seed=0), chunk_size=8)
+
+
+@pytest.fixture(scope="module")
+def images():
+    """Two uint8 images, 72 x 96 and 100 x 80 (H x W)."""
+    from fsnet_testing import random_images
+
+    # Different sizes and aspect ratios, so crop offsets and scales differ between A and B.
+    a, _ = random_images(96, seed=1, height=72)
+    _, b = random_images(80, seed=2, height=100)
+    return a, b

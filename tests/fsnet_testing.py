@@ -87,3 +87,14 @@ def random_fundamentals(n: int, seed: int = 0, size: float = 64.0) -> np.ndarray
         F = np.linalg.inv(K).T @ tx @ R @ np.linalg.inv(K)
         out.append(F / np.linalg.norm(F))
     return np.stack(out).astype(np.float32)
+
+
+def special_fundamentals(width: float, height: float) -> np.ndarray:
+    """Horizontal lines, vertical lines, lines that miss image B, and a NaN hypothesis."""
+    horizontal = np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0.0]])  # pure x translation
+    vertical = np.array([[0, 0, 1], [0, 0, 0], [-1, 0, 0.0]])  # pure y translation
+    miss = np.zeros((3, 3))
+    miss[1, 2], miss[2, 2] = 1.0, 10 * height  # y = -10 H for every point: off image B
+    nan = np.full((3, 3), np.nan)
+    return np.stack([horizontal, vertical, miss, nan])
+

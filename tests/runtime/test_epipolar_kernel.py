@@ -1,7 +1,7 @@
 """The host epipolar kernel's hypothesis tiles and its 8-head specialisation change no bit; its
 vectorisable exp is accurate.
 
-`tests/models/test_fsnet.py` pins the kernel to the pure-JAX attention at a float32 tolerance; these
+`tests/test_scoring.py` pins the kernel to the pure-JAX attention at a float32 tolerance; these
 pin the kernel's own restructurings exactly: the softmax runs over a tile of hypotheses at once, and
 the official model's 8 heads x 16 channels have their own compiled path.
 """
