@@ -1,7 +1,7 @@
 """`FSNetScorer` (`fsnet_jax.scoring`): chunking and compilation, the host kernel against the
-pure-JAX path, bad inputs, the best hypothesis, essential matrices; host-kernel calls spanning
-several of the CPU scorer's chunks (`runtime.host_scoring.HOST_KERNEL_HYPOTHESES`) change no bit of
-the messages the heads receive.
+pure-JAX path, bad inputs, the best hypothesis, essential matrices, the Winograd setting and
+filters; host-kernel calls spanning several of the CPU scorer's chunks
+(`runtime.host_scoring.HOST_KERNEL_HYPOTHESES`) change no bit of the messages the heads receive.
 
 (The update on tiles of query rows, `FSNet.head`'s `update_rows`, runs in every host-path scorer
 test: test_host_kernel_matches_pure_jax below pins it to the pure-JAX path,
@@ -10,19 +10,23 @@ tests/test_parity_official.py, with several tiles per hypothesis, to the officia
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 import pytest
 from fsnet_testing import (
     random_fundamentals,
+    random_images,
     random_variables,
     special_fundamentals,
     tiny_config,
 )
 
+from fsnet_jax import scoring
 from fsnet_jax.errors import InputError
 from fsnet_jax.models.epipolar_attention import EpipolarContext
-from fsnet_jax.models.fsnet import PairFeatures
+from fsnet_jax.models.fsnet import FSNet, PairFeatures
 from fsnet_jax.runtime import epipolar_kernel, host_scoring
+from fsnet_jax.runtime.scoring_backend import WINOGRAD_ENV
 from fsnet_jax.scoring import FSNetScorer
 
 CONFIG = tiny_config()
@@ -131,4 +135,43 @@ def test_essential_to_fundamental():
     np.testing.assert_allclose(K_b.T @ F @ K_a, E, atol=1e-9)
     with pytest.raises(InputError, match="K0"):
         FSNetScorer.essential_to_fundamental(E, np.zeros((3, 3)), K_b)
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the choice applies on the CPU only")
+def test_the_scorer_reads_the_setting_and_scores_the_same_up_to_rounding(monkeypatch):
+    config = tiny_config()
+    variables = random_variables(config, seed=3)
+    a, b = random_images(80, seed=4, height=64)
+    fs = random_fundamentals(12, seed=5)
+    scores = {}
+    for setting in ("off", "on"):
+        monkeypatch.setenv(WINOGRAD_ENV, setting)
+        scorer = FSNetScorer(config, variables, chunk_size=8)
+        assert scorer.model.winograd is (setting == "on")
+        # The host path's encode (a model without score maps) gets the same setting.
+        assert scorer._encode is scoring._compiled_functions(FSNet.from_config(
+            config, score_maps=False, winograd=setting == "on"))[0]
+        scores[setting] = scorer.score_images(a, b, fs)
+    assert np.all(np.isfinite(scores["on"]))
+    # Outputs of tens of degrees; float32 rounding through the network moves them by ~1e-5.
+    np.testing.assert_allclose(scores["on"], scores["off"], rtol=0, atol=1e-3)
+    monkeypatch.setenv(WINOGRAD_ENV, "sometimes")
+    with pytest.raises(InputError, match="FSNET_JAX_WINOGRAD"):
+        FSNetScorer(config, variables)
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the choice applies on the CPU only")
+def test_the_scorer_recomputes_the_filters_when_given_new_weights(monkeypatch):
+    """A scorer reused with other weights (training's validation, the sweep report) must not
+    encode with the filters of the old ones."""
+    monkeypatch.setenv(WINOGRAD_ENV, "on")
+    config = tiny_config()
+    a, b = random_images(80, seed=8, height=64)
+    fs = random_fundamentals(8, seed=9)
+    reused = FSNetScorer(config, random_variables(config, seed=10), chunk_size=8)
+    reused.score_images(a, b, fs)
+    new = random_variables(config, seed=11)
+    reused.variables = new
+    np.testing.assert_array_equal(reused.score_images(a, b, fs),
+                                  FSNetScorer(config, new, chunk_size=8).score_images(a, b, fs))
 

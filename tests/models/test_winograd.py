@@ -1,4 +1,4 @@
-"""Winograd 3x3 convolutions (`layers.conv3x3_winograd_rows`) and the scorer's choice of them."""
+"""Winograd 3x3 convolutions (`layers.conv3x3_winograd_rows`) and the model's filters for them."""
 
 from __future__ import annotations
 
@@ -6,10 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from fsnet_testing import random_fundamentals, random_images, random_variables, tiny_config
+from fsnet_testing import random_images, random_variables, tiny_config
 
-from fsnet_jax import scoring
-from fsnet_jax.errors import InputError
 from fsnet_jax.models.fsnet import FSNet, Geometry, with_winograd_filters
 from fsnet_jax.models.layers import (
     WINOGRAD_FILTERS,
@@ -18,9 +16,6 @@ from fsnet_jax.models.layers import (
     winograd_filters,
 )
 from fsnet_jax.preprocessing import preprocess
-from fsnet_jax.runtime.scoring_backend import WINOGRAD_ENV, cpu_winograd
-from fsnet_jax.runtime.xla_options import CPU_WITHOUT_YNNPACK, YNNPACK_OPTION
-from fsnet_jax.scoring import FSNetScorer
 
 
 def direct_conv_float64(x: np.ndarray, kernel: np.ndarray) -> np.ndarray:
@@ -86,41 +81,6 @@ def test_conv2d_uses_winograd_only_for_float32_3x3_stride_1_convs_on_larger_maps
                                   Conv2d(5, 3).apply(params, tiny))
 
 
-def test_the_choice_follows_the_library_dtype_and_setting():
-    assert cpu_winograd(CPU_WITHOUT_YNNPACK, "float32") is True
-    assert cpu_winograd({}, "float32") is False  # with YNNPACK: not measured faster
-    # YNNPACK turned off in XLA_FLAGS (the scorer then adds no option of its own).
-    assert cpu_winograd({}, "float32", xla_flags=f"--{YNNPACK_OPTION}=") is True
-    assert cpu_winograd({}, "float32", "on") is True
-    assert cpu_winograd(CPU_WITHOUT_YNNPACK, "float32", "off") is False
-    assert cpu_winograd(CPU_WITHOUT_YNNPACK, "bfloat16", "on") is False
-    with pytest.raises(InputError, match="FSNET_JAX_WINOGRAD"):
-        cpu_winograd({}, "float32", "yes")
-
-
-@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the choice applies on the CPU only")
-def test_the_scorer_reads_the_setting_and_scores_the_same_up_to_rounding(monkeypatch):
-    config = tiny_config()
-    variables = random_variables(config, seed=3)
-    a, b = random_images(80, seed=4, height=64)
-    fs = random_fundamentals(12, seed=5)
-    scores = {}
-    for setting in ("off", "on"):
-        monkeypatch.setenv(WINOGRAD_ENV, setting)
-        scorer = FSNetScorer(config, variables, chunk_size=8)
-        assert scorer.model.winograd is (setting == "on")
-        # The host path's encode (a model without score maps) gets the same setting.
-        assert scorer._encode is scoring._compiled_functions(FSNet.from_config(
-            config, score_maps=False, winograd=setting == "on"))[0]
-        scores[setting] = scorer.score_images(a, b, fs)
-    assert np.all(np.isfinite(scores["on"]))
-    # Outputs of tens of degrees; float32 rounding through the network moves them by ~1e-5.
-    np.testing.assert_allclose(scores["on"], scores["off"], rtol=0, atol=1e-3)
-    monkeypatch.setenv(WINOGRAD_ENV, "sometimes")
-    with pytest.raises(InputError, match="FSNET_JAX_WINOGRAD"):
-        FSNetScorer(config, variables)
-
-
 def test_the_model_has_the_same_variables_with_winograd():
     """Checkpoints load into either: the flag changes only how the convolutions are computed."""
     config = tiny_config()
@@ -174,19 +134,3 @@ def test_encoding_reads_the_precomputed_filters_and_matches_computing_them_inlin
     zeroed = {**prepared, WINOGRAD_FILTERS: jax.tree.map(jnp.zeros_like,
                                                          prepared[WINOGRAD_FILTERS])}
     assert not np.allclose(encode(zeroed).feat_a, precomputed.feat_a)  # they are what it uses
-
-
-@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the choice applies on the CPU only")
-def test_the_scorer_recomputes_the_filters_when_given_new_weights(monkeypatch):
-    """A scorer reused with other weights (training's validation, the sweep report) must not
-    encode with the filters of the old ones."""
-    monkeypatch.setenv(WINOGRAD_ENV, "on")
-    config = tiny_config()
-    a, b = random_images(80, seed=8, height=64)
-    fs = random_fundamentals(8, seed=9)
-    reused = FSNetScorer(config, random_variables(config, seed=10), chunk_size=8)
-    reused.score_images(a, b, fs)
-    new = random_variables(config, seed=11)
-    reused.variables = new
-    np.testing.assert_array_equal(reused.score_images(a, b, fs),
-                                  FSNetScorer(config, new, chunk_size=8).score_images(a, b, fs))
