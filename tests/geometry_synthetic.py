@@ -84,3 +84,11 @@ def model_distance(A, B) -> float:
     """Distance between two models up to scale and sign."""
     A, B = unit(A), unit(B)
     return float(min(np.linalg.norm(A - B), np.linalg.norm(A + B)))
+
+
+def _same_up_to_sign(A, B) -> float:
+    """Largest entry difference between two models up to scale and sign."""
+    A = A / np.linalg.norm(A)
+    B = B / np.linalg.norm(B)
+    return min(np.abs(A - B).max(), np.abs(A + B).max())
+

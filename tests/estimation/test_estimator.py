@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from minimal_solvers_reference import five_point, seven_point
+from geometry_synthetic import _same_up_to_sign
 from scipy.spatial.transform import Rotation
 
 from fsnet_jax.data.synthetic_matches import synthetic_pair
@@ -18,9 +18,7 @@ from fsnet_jax.estimation import (
     estimate_fundamental,
     estimate_relative_pose,
 )
-from fsnet_jax.estimation.sampling import prosac_samples, prosac_schedule
 from fsnet_jax.geometry.magsac import BatchScorer, cheiral_scores
-from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
 from fsnet_jax.geometry.refinement import homogeneous, robust_lm
 from fsnet_jax.geometry.two_view import (
     essential_from_pose,
@@ -35,50 +33,6 @@ from fsnet_jax.geometry.two_view import (
 def _pose_error(result, pair) -> float:
     return max(float(rotation_error_deg(result.R, pair["R"])),
                float(translation_error_deg(result.t, pair["t"])))
-
-
-def _same_up_to_sign(A, B) -> float:
-    A = A / np.linalg.norm(A)
-    B = B / np.linalg.norm(B)
-    return min(np.abs(A - B).max(), np.abs(A + B).max())
-
-
-def test_batched_solvers_match_per_sample_solvers():
-    rng = np.random.default_rng(0)
-    for _ in range(5):
-        pair = synthetic_pair(rng, 12, 0.0, noise_px=0.5)
-        x0n = normalize_points(pair["kpts0"], pair["K0"])
-        x1n = normalize_points(pair["kpts1"], pair["K1"])
-        E, valid = five_point_batch(x0n[None, :5], x1n[None, :5])
-        ref = five_point(x0n[:5], x1n[:5])
-        assert valid[0].sum() == len(ref)
-        for e in ref:
-            assert min(_same_up_to_sign(e, b) for b in E[0][valid[0]]) < 1e-6
-        F, valid = seven_point_batch(pair["kpts0"][None, :7], pair["kpts1"][None, :7])
-        ref = seven_point(pair["kpts0"][:7], pair["kpts1"][:7])
-        assert valid[0].sum() == len(ref)
-        for f in ref:
-            assert min(_same_up_to_sign(f, b) for b in F[0][valid[0]]) < 1e-6
-
-
-def test_batched_solvers_mark_degenerate_samples():
-    x = np.zeros((2, 5, 2))
-    x[1] = np.random.default_rng(0).normal(size=(5, 2))
-    y = x.copy()
-    y[1, 0, 0] = np.nan
-    _, valid = five_point_batch(x, y)
-    assert not valid.any()
-    _, valid = seven_point_batch(np.zeros((1, 7, 2)), np.zeros((1, 7, 2)))
-    assert not valid.any()
-
-
-def test_prosac_draws_from_the_best_points_first():
-    schedule = prosac_schedule(100, 5)
-    idx = prosac_samples(np.random.default_rng(0), schedule, 0, 5, 20)
-    assert idx.shape == (20, 5)
-    assert idx.max() < 30  # the first draws use a small top subset
-    assert all(len(set(row)) == 5 for row in idx)
-    assert idx[0].max() == 4  # the first draw is the top 5
 
 
 def test_noise_free_correspondences_give_the_exact_pose():

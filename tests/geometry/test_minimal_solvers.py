@@ -3,9 +3,10 @@
 import cv2
 import numpy as np
 import pytest
-from geometry_synthetic import make_scene, model_distance
+from geometry_synthetic import _same_up_to_sign, make_scene, model_distance
 from minimal_solvers_reference import five_point, seven_point
 
+from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
 from fsnet_jax.geometry.polynomial_roots import real_roots
 from fsnet_jax.geometry.two_view import normalize_points
@@ -156,3 +157,33 @@ def testreal_roots_of_polynomials_withoutreal_roots_or_degree():
     assert real_roots(np.array([1.0, 0.0, 1.0]), out) == 0  # 1 + z^2
     assert real_roots(np.array([3.0, 0.0, 0.0]), out) == 0  # a constant
     assert real_roots(np.array([2.0, -1.0, 0.0, 0.0]), out) == 1 and out[0] == pytest.approx(2.0)
+
+
+def test_batched_solvers_match_per_sample_solvers():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        pair = synthetic_pair(rng, 12, 0.0, noise_px=0.5)
+        x0n = normalize_points(pair["kpts0"], pair["K0"])
+        x1n = normalize_points(pair["kpts1"], pair["K1"])
+        E, valid = five_point_batch(x0n[None, :5], x1n[None, :5])
+        ref = five_point(x0n[:5], x1n[:5])
+        assert valid[0].sum() == len(ref)
+        for e in ref:
+            assert min(_same_up_to_sign(e, b) for b in E[0][valid[0]]) < 1e-6
+        F, valid = seven_point_batch(pair["kpts0"][None, :7], pair["kpts1"][None, :7])
+        ref = seven_point(pair["kpts0"][:7], pair["kpts1"][:7])
+        assert valid[0].sum() == len(ref)
+        for f in ref:
+            assert min(_same_up_to_sign(f, b) for b in F[0][valid[0]]) < 1e-6
+
+
+def test_batched_solvers_mark_degenerate_samples():
+    x = np.zeros((2, 5, 2))
+    x[1] = np.random.default_rng(0).normal(size=(5, 2))
+    y = x.copy()
+    y[1, 0, 0] = np.nan
+    _, valid = five_point_batch(x, y)
+    assert not valid.any()
+    _, valid = seven_point_batch(np.zeros((1, 7, 2)), np.zeros((1, 7, 2)))
+    assert not valid.any()
+
