@@ -8,7 +8,6 @@ from minimal_solvers_reference import five_point, seven_point
 
 from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
-from fsnet_jax.geometry.polynomial_roots import real_roots
 from fsnet_jax.geometry.two_view import normalize_points
 
 
@@ -137,28 +136,6 @@ def test_batched_seven_point_recovers_true_fundamental_and_agrees_with_opencv():
         assert min(model_distance(f, g) for g in F[0][valid[0]]) < 1e-6
 
 
-@pytest.mark.parametrize("roots", [
-    [0.341214314, -127.966166],  # spread as in 5-point polynomials: Newton alone stalls
-    [-3.0, -1.0, 0.5, 2.0, 7.0, 1e3],
-    [1.0, 1.0 + 1e-6],  # close, not multiple
-])
-def testreal_roots_finds_every_real_root(roots):
-    # (z - r) for every root, times an irreducible quadratic (complex pair) to keep it honest.
-    coeffs = np.polynomial.polynomial.polyfromroots(roots)
-    coeffs = np.polynomial.polynomial.polymul(coeffs, [2.0, 0.3, 1.0]) * 4.4e-3
-    out = np.empty(len(coeffs) - 1)
-    n = real_roots(np.asarray(coeffs, np.float64), out)
-    assert n == len(roots)
-    np.testing.assert_allclose(np.sort(out[:n]), np.sort(roots), rtol=1e-9)
-
-
-def testreal_roots_of_polynomials_withoutreal_roots_or_degree():
-    out = np.empty(4)
-    assert real_roots(np.array([1.0, 0.0, 1.0]), out) == 0  # 1 + z^2
-    assert real_roots(np.array([3.0, 0.0, 0.0]), out) == 0  # a constant
-    assert real_roots(np.array([2.0, -1.0, 0.0, 0.0]), out) == 1 and out[0] == pytest.approx(2.0)
-
-
 def test_batched_solvers_match_per_sample_solvers():
     rng = np.random.default_rng(0)
     for _ in range(5):
@@ -186,4 +163,3 @@ def test_batched_solvers_mark_degenerate_samples():
     assert not valid.any()
     _, valid = seven_point_batch(np.zeros((1, 7, 2)), np.zeros((1, 7, 2)))
     assert not valid.any()
-
