@@ -5,7 +5,7 @@
 
 The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"):
 - 96 px input (24 x 24 feature maps; epipolar queries every 3 map pixels, 8 x 8 of them, as many
-  as at 64 px: a 96 px step costs about 3x a 64 px one instead of 4.6x with 12 x 12 queries),
+  as at 64 px: a 96 px step costs 1.8x a 64 px one instead of 2.7x with 12 x 12 queries),
   antialiased resize (`model.resize = 'area'`), square 256 x 256 renders (nothing cropped away);
 - 24 epipolar samples 16 official pixels apart: 1.5 map pixels per step over 36 map pixels, so
   every co-visible ground-truth match has a sample within 1 map pixel (line coverage 100 % on
