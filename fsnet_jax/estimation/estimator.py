@@ -76,7 +76,13 @@ from fsnet_jax.estimation.problem import (
 )
 from fsnet_jax.estimation.ransac import distinct_candidates, sample_and_score
 from fsnet_jax.estimation.result import TwoViewEstimate, failure
-from fsnet_jax.estimation.significance import SCALES, chance_shares, log10_nfa, null_pairs
+from fsnet_jax.estimation.significance import (
+    ORIENTED,
+    SAMPLED_TESTED,
+    SCALES,
+    estimate_log10_nfa,
+    null_pairs,
+)
 from fsnet_jax.geometry.refinement import homogeneous
 from fsnet_jax.geometry.two_view import pose_from_essential
 
@@ -110,6 +116,9 @@ class _Call:
     refine: RefineOptions
     fsnet: FSNetOptions
     progress: bool
+    # F's significance test (`significance`): each loop's best sampled models and samples
+    # drawn, [(models [K, 3, 3] in pixels, samples)], filled by `_estimate_at_scale`.
+    sampled: list = dataclasses.field(default_factory=list)
 
 
 def _fsnet_choose(prob: TwoViewProblem, models: list[np.ndarray] | np.ndarray, scorer, image0,
@@ -209,8 +218,9 @@ def _estimate(kind: str, kpts0, kpts1, K0, K1, *, image0, image1, scorer, method
     x0h, x1h = homogeneous(x0), homogeneous(x1)
     radii = np.asarray(SCALES) * thr
     null0, null1 = null_pairs(x0h, x1h)
-    nfa = log10_nfa(kind, sampson_px(res.F, x0h, x1h), chance_shares(res.F, null0, null1, radii),
-                    radii)
+    sampled = [m for models, _ in call.sampled for m in models]
+    samples = sum(n for _, n in call.sampled)
+    nfa = estimate_log10_nfa(kind, res.F, sampled, samples, x0h, x1h, null0, null1, radii)[0]
     timings = dict(res.timings, significance=time.perf_counter() - t0)
     timings["total"] = timings.get("total", 0.0) + timings["significance"]
     if reason is None and nfa >= math.log10(ransac.max_nfa):
@@ -294,6 +304,9 @@ def _estimate_at_scale(call: _Call, extra_starts=(), distinct_px=None) -> TwoVie
         keep_sampled=max_hypotheses if (use_fsnet and method == "fsnet") else 0,
         keep_per_batch=RIVALS_PER_BATCH if refine.rival_models > 0 else 1)
     timings.update(loop.timings)
+    if ORIENTED[kind]:
+        ranked = sorted(loop.candidates, key=lambda c: -c[0])[:SAMPLED_TESTED]
+        call.sampled.append(([prob.pixel(model) for _, model in ranked], loop.iterations))
     if loop.best is None:
         timings["total"] = time.perf_counter() - t_start
         return failure(kind, method, m, "no minimal sample gave a model (degenerate points)",

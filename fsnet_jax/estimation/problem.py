@@ -16,12 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from fsnet_jax.errors import InputError
-from fsnet_jax.estimation.significance import (
-    SCALES,
-    chance_shares,
-    log10_nfa,
-    null_pairs,
-)
+from fsnet_jax.estimation.significance import SCALES, estimate_log10_nfa, null_pairs
 from fsnet_jax.geometry.magsac import BatchScorer, cheiral_scores
 from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
 from fsnet_jax.geometry.refinement import REL_TOL, homogeneous, robust_lm
@@ -119,14 +114,17 @@ class TwoViewProblem:
                 best, best_q = fit, q
         return best
 
-    def significance(self, model: np.ndarray) -> tuple[float, float]:
-        """log10 NFA of one model at threshold_px, and its chance share within threshold_px."""
+    def significance(self, model: np.ndarray, sampled: tuple[np.ndarray, ...] = (),
+                     samples: int = 0) -> tuple[float, float]:
+        """log10 NFA at threshold_px of the estimate `model` (F: with its `sampled` models of
+        the `samples` minimal samples drawn so far), and the model's chance share within
+        threshold_px (`significance.estimate_log10_nfa`)."""
         if self.null0 is None:
             self.null0, self.null1 = null_pairs(self.x0h, self.x1h)
         radii = np.asarray(SCALES) * self.threshold_px
-        alpha = chance_shares(self.pixel(model), self.null0, self.null1, radii)
-        return (log10_nfa(self.kind, self.residuals(model), alpha, radii),
-                float(alpha[SCALES.index(1.0)]))
+        return estimate_log10_nfa(self.kind, self.pixel(model),
+                                  [self.pixel(m) for m in sampled], samples, self.x0h,
+                                  self.x1h, self.null0, self.null1, radii)
 
 
 @dataclasses.dataclass

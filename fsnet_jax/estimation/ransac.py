@@ -157,10 +157,11 @@ def sample_and_score(prob: TwoViewProblem, rng: np.random.Generator, order: np.n
                 # The least support a significant model could have, at the smallest chance
                 # share of the models that were best so far (a model of a higher share needs
                 # more support, and one poor model must not end the search early).
-                nfa, alpha = prob.significance(best)
+                nfa, alpha = prob.significance(best, (models[top[0]],), drawn)
                 significant = nfa < math.log10(prob.max_nfa)
                 least_alpha = min(least_alpha, alpha)
-                k_min = min_significant_support(prob.kind, m, least_alpha, prob.max_nfa)
+                k_min = min_significant_support(prob.kind, m, least_alpha, prob.max_nfa,
+                                                samples=max_iterations)
                 give_up = max(float(min_iterations), required_samples(
                     max(EXIT_INLIER_SHARE, min(k_min / m, 1.0)), s, confidence))
             if order is not None:

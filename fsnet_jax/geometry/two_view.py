@@ -95,6 +95,25 @@ def sampson_signed(F: Array, x0: Array, x1: Array, unit_norm: bool = True) -> Ar
         return xp.where(ok, c / xp.sqrt(xp.where(ok, den, 1.0)), xp.nan)
 
 
+def epipolar_orientation(F: Array, x0: Array, x1: Array) -> Array:
+    """The side of the epipole each correspondence is on: sign((e1 x x1) . (F x0)), e1 the
+    epipole of view 1 (F^T e1 = 0). Correspondences of points in front of both cameras share
+    one sign (the oriented epipolar constraint; Chum, Werner and Matas 2004), which one
+    depending on the arbitrary signs of F and e1; a random correspondence near its epipolar line
+    has either sign where the epipole is in view, mostly the same one where it is far away.
+
+    Args:
+      F: [3, 3] one fundamental matrix; x0, x1: [M, 3] homogeneous rows with positive last
+        coordinate (pixels with a 1 appended).
+
+    Returns:
+      [M] -1.0, 0.0 or +1.0.
+    """
+    xp = _xp(F, x0, x1)
+    e1 = xp.linalg.svd(F)[0][:, 2]
+    return xp.sign(xp.sum(_cross(xp.broadcast_to(e1, x1.shape), x1, xp) * (x0 @ F.T), axis=-1))
+
+
 def essential_from_pose(R: Array, t: Array) -> Array:
     """E = [t]_x R, so that x1n^T E x0n = 0 for normalised points of a pose x1 = R x0 + t.
 

@@ -16,13 +16,16 @@ from fsnet_jax.estimation import (
     estimate_relative_pose,
 )
 from fsnet_jax.estimation.significance import (
+    SCALES,
     chance_shares,
+    estimate_log10_nfa,
     log10_nfa,
     min_significant_support,
+    model_log10_nfa,
     null_pairs,
 )
 from fsnet_jax.geometry.refinement import homogeneous
-from fsnet_jax.geometry.two_view import rotation_error_deg
+from fsnet_jax.geometry.two_view import pose_errors_of_fundamentals, rotation_error_deg
 
 K = np.array([[576.0, 0.0, 320.0], [0.0, 576.0, 240.0], [0.0, 0.0, 1.0]])
 SIZE = np.array([640.0, 480.0])
@@ -83,6 +86,54 @@ def test_real_motions_are_significant(kind):
         assert res.success, (num, outliers, res.failure_reason, res.log10_nfa)
         assert res.log10_nfa < 0.0
         assert np.mean(pair["is_inlier"][res.inlier_mask]) > 0.8
+
+
+@pytest.mark.parametrize("num,outliers,case", [(60, 0.75, 0), (60, 0.75, 17), (25, 0.5, 6),
+                                               (25, 0.5, 9)])
+def test_few_true_inliers_give_a_significant_f(num, outliers, case):
+    # Pairs of the peers benchmark (its seeds: 15 true inliers among 60 matches, 12 among 25)
+    # that the estimator gets within 10 degrees. F's test counting every 7-point sample as
+    # N_tests and both sides of the epipole rejected them (log10 NFA 0.4, 1.4, 1.9, 1.9;
+    # BENCHMARKS.md). Case 1 of 60 / 75 % (1.0 degrees) is still rejected, at 0.24.
+    pair = synthetic_pair(np.random.default_rng([0, 1, num, round(outliers * 100), case]), num,
+                          outliers, calibrated=False)
+    res = estimate_fundamental(pair["kpts0"], pair["kpts1"])
+    assert res.success, (res.failure_reason, res.log10_nfa)
+    assert res.log10_nfa < 0.0
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = pair["R"], pair["t"]
+    inl = pair["is_inlier"]
+    e_R, e_t = pose_errors_of_fundamentals(res.F, pair["K0"], pair["K1"], pair["kpts0"][inl],
+                                           pair["kpts1"][inl], T)
+    assert max(float(e_R[0]), float(e_t[0])) < 10.0
+
+
+def test_f_nfa_counts_the_samples_drawn_and_one_side_of_the_epipole():
+    pair = synthetic_pair(np.random.default_rng(5), 80, 0.5, calibrated=False)
+    x0h, x1h = homogeneous(pair["kpts0"]), homogeneous(pair["kpts1"])
+    null0, null1 = null_pairs(x0h, x1h)
+    radii = np.asarray(SCALES)
+    nfa = {s: model_log10_nfa("F", pair["F"], x0h, x1h, null0, null1, radii, s)[0]
+           for s in (1000, 2000, None)}
+    assert nfa[2000] - nfa[1000] == pytest.approx(math.log10(2.0))
+    # None: every 7-point sample, C(80, 7) = 3.2e9 of them.
+    assert nfa[None] - nfa[1000] == pytest.approx(math.log10(3176716400 / 1000), rel=1e-6)
+    assert nfa[1000] < -10
+    # The same support split between the two sides of the epipole is far less significant:
+    # mirror x1 of every other inlier through the epipole along its epipolar line.
+    u, _, _ = np.linalg.svd(pair["F"])
+    e1 = u[:, 2] / u[2, 2]
+    moved = x1h.copy()
+    flip = np.flatnonzero(pair["is_inlier"])[::2]
+    moved[flip, :2] = 2 * e1[:2] - x1h[flip, :2]
+    mixed = model_log10_nfa("F", pair["F"], x0h, moved, null0, null1, radii, 1000)[0]
+    assert mixed > nfa[1000] + 3
+    # An estimate's F test: both tests run, the final model's with every sample as N_tests.
+    union, _ = estimate_log10_nfa("F", pair["F"], [pair["F"]], 1000, x0h, x1h, null0, null1,
+                                  radii)
+    assert union == pytest.approx(nfa[1000] + math.log10(2.0))
+    alone, _ = estimate_log10_nfa("F", pair["F"], [], 1000, x0h, x1h, null0, null1, radii)
+    assert alone == pytest.approx(nfa[None] + math.log10(2.0))
 
 
 def _line(rng, n):

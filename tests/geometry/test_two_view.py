@@ -7,6 +7,7 @@ import pytest
 from geometry_synthetic import make_scene, model_distance, rotation, skew
 
 from fsnet_jax.geometry.two_view import (
+    epipolar_orientation,
     essential_from_fundamental,
     essential_from_pose,
     fundamental_from_essential,
@@ -128,3 +129,25 @@ def test_pose_errors_ignore_nan_correspondences():
     k0[:5] = np.nan
     err_R, err_t = pose_errors_of_fundamentals(s.F[None], s.K0, s.K1, k0, k1, s.T)
     assert err_R[0] < 1e-6 and err_t[0] < 1e-6
+
+
+def test_epipolar_orientation_puts_real_points_on_one_side():
+    # Forward motion: both epipoles in view, so random pairs fall on either side.
+    rng = np.random.default_rng(0)
+    R = rotation(np.array([0.02, -0.05, 0.01]))
+    t = np.array([0.1, 0.05, 0.8])
+    X = rng.uniform([-2.5, -2, 4], [2.5, 2, 9], (200, 3))
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    p0, p1 = X @ K.T, (X @ R.T + t) @ K.T
+    x0h, x1h = p0 / p0[:, 2:], p1 / p1[:, 2:]
+    F = fundamental_from_essential(essential_from_pose(R, t), K, K)
+    side = epipolar_orientation(F, x0h, x1h)
+    assert abs(side.sum()) == len(side)  # every point on one side
+    np.testing.assert_array_equal(epipolar_orientation(-F, x0h, x1h), -side)
+    # Random pairs (x1 uniform in the image): both sides.
+    x1r = np.c_[rng.uniform([0, 0], [640, 480], (200, 2)), np.ones(200)]
+    share = np.mean(epipolar_orientation(F, x0h, x1r) == side[0])
+    assert 0.2 < share < 0.8
+    np.testing.assert_array_equal(
+        np.asarray(epipolar_orientation(jnp.asarray(F), jnp.asarray(x0h), jnp.asarray(x1h))),
+        side)
