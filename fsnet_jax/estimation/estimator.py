@@ -37,8 +37,9 @@ the k best distinct models after MAGSAC++ and local optimisation with FSNet;
 most `FSNetOptions.max_hypotheses`). The pair is encoded once per call.
 
 6. Significance (`RansacOptions.max_nfa`): the winner is tested a contrario against random
-   matches (`estimation.significance`), and its inliers for degeneracy (a line, F's plane:
-   `estimation.degeneracy`); either failing is success=False with the reason.
+   matches (`estimation.significance`; F: its support on one side of the epipole, and each
+   loop's best sampled models are tested too), and its inliers for degeneracy (a line, F's
+   plane: `estimation.degeneracy`); either failing is success=False with the reason.
 
 Modules: options (`RansacOptions`, `RefineOptions`, `FSNetOptions`), the problems E and F
 (`problem`), the loop (`ransac`), sampling, significance, degeneracy, noise adaptation (`noise`),
