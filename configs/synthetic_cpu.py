@@ -94,7 +94,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.checkpoint_every = 500
     c.eval_every = 1000
     c.keep_checkpoints = 2
-    c.loss_terms = ml_collections.ConfigDict({"dual_softmax_matching": 1.0})
+    c.loss_terms = ml_collections.ConfigDict({"dual_softmax_matching": 1.0, "pair_ranking": 0.0,
+                                           "epipolar_attention_matching": 0.0})
 
     # 24 x 24 feature maps, 8 x 8 epipolar queries; 24 samples 16 official pixels apart (6
     # network pixels = 1.5 map pixels at 96 px).

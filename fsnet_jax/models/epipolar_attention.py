@@ -51,6 +51,30 @@ def make_context(queries: jnp.ndarray, q: jnp.ndarray, keys: jnp.ndarray, values
     return EpipolarContext(queries, q, keys, values, scores, query_mlp)
 
 
+def attention_logits(ctx: EpipolarContext, idx: jnp.ndarray, w: jnp.ndarray) -> jnp.ndarray:
+    """The query-key logits of every query's D line samples, for one hypothesis.
+
+    Args:
+      ctx: the pair's context for this direction.
+      idx, w: [Q, D, 4] bilinear taps of the sampling positions in Y's feature map
+        (`epipolar_sampling.bilinear_taps`): flat indices and weights (zero off the map).
+    Returns:
+      [Q, D, H] q . k / sqrt(head_dim) at the samples (0 for samples off the map).
+    """
+    num_q, num_d, _ = idx.shape
+    num_heads, head_dim = ctx.q.shape[1], ctx.q.shape[2]
+    w = w.astype(ctx.values.dtype)
+    # Flat 1-D gather indices lower to a much faster XLA gather than batched ones.
+    flat_idx = idx.reshape(num_q, num_d * 4)
+    if ctx.scores is not None:
+        taps = jnp.take_along_axis(ctx.scores, flat_idx[:, :, None], axis=1)  # [Q, 4D, H]
+        return jnp.einsum("qdt,qdth->qdh", w, taps.reshape(num_q, num_d, 4, num_heads))
+    k = ctx.keys[flat_idx.reshape(-1)].reshape(num_q, num_d, 4, num_heads, head_dim)
+    k = jnp.einsum("qdt,qdthc->qdhc", w, k)
+    return jnp.einsum("qhc,qdhc->qdh", ctx.q, k) / jnp.sqrt(
+        jnp.asarray(head_dim, jnp.float32)).astype(k.dtype)
+
+
 def attend(ctx: EpipolarContext, idx: jnp.ndarray, w: jnp.ndarray) -> jnp.ndarray:
     """Softmax attention of every query over its D line samples, for one hypothesis.
 
@@ -63,19 +87,9 @@ def attend(ctx: EpipolarContext, idx: jnp.ndarray, w: jnp.ndarray) -> jnp.ndarra
     """
     num_q, num_d, _ = idx.shape
     num_heads, head_dim = ctx.q.shape[1], ctx.q.shape[2]
+    logits = attention_logits(ctx, idx, w)
     w = w.astype(ctx.values.dtype)
-    # Flat 1-D gather indices lower to a much faster XLA gather than batched ones.
     flat_idx = idx.reshape(num_q, num_d * 4)
-
-    if ctx.scores is not None:
-        taps = jnp.take_along_axis(ctx.scores, flat_idx[:, :, None], axis=1)  # [Q, 4D, H]
-        logits = jnp.einsum("qdt,qdth->qdh", w, taps.reshape(num_q, num_d, 4, num_heads))
-    else:
-        k = ctx.keys[flat_idx.reshape(-1)].reshape(num_q, num_d, 4, num_heads, head_dim)
-        k = jnp.einsum("qdt,qdthc->qdhc", w, k)
-        logits = jnp.einsum("qhc,qdhc->qdh", ctx.q, k) / jnp.sqrt(
-            jnp.asarray(head_dim, jnp.float32)).astype(k.dtype)
-
     # Points off the map have zero keys and values: they still take part in the softmax with a
     # zero logit, exactly as the official zero-padded sampling does.
     att = jax.nn.softmax(logits, axis=1)  # [Q, D, H]

@@ -19,7 +19,12 @@ import ml_collections
 
 from fsnet_jax.config import DOWN_FACTOR, validate_model_config
 from fsnet_jax.models.backbone import ResNetFPN
-from fsnet_jax.models.epipolar_attention import EpipolarContext, attend, make_context
+from fsnet_jax.models.epipolar_attention import (
+    EpipolarContext,
+    attend,
+    attention_logits,
+    make_context,
+)
 from fsnet_jax.models.epipolar_sampling import (
     bilinear_taps,
     epipolar_line_samples,
@@ -230,6 +235,33 @@ class FSNet(nn.Module):
 
         return jax.vmap(one, in_axes=(pair_axis, 0, 0, 0, 0))(
             pair, taps.idx_ab, taps.w_ab, taps.idx_ba, taps.w_ba)
+
+    def epipolar_attention(self, pair: PairFeatures, fundamentals: jnp.ndarray,
+                           geometry: Geometry, pair_axis: int | None = None
+                           ) -> dict[str, jnp.ndarray]:
+        """The epipolar layer's logits and where its samples lie, for auxiliary losses.
+
+        Args:
+          pair, fundamentals, geometry, pair_axis: as in `score`.
+        Returns:
+          {"logits_ab", "logits_ba": [N, Q, D, H] query-key logits of A's queries over their
+          samples in B and of B's in A; "samples_in_b", "samples_in_a": [N, Q, D, 2] the
+          samples' (x, y) feature-map pixels; "query_cells": [Q] int32 flat index y * W + x of
+          each query in its own map}.
+        """
+        in_b, in_a, _ = self.hypothesis_samples(fundamentals, geometry, pair_axis)
+        hw = (self.map_size, self.map_size)
+        (idx_ab, w_ab), (idx_ba, w_ba) = bilinear_taps(in_b, hw), bilinear_taps(in_a, hw)
+
+        def one(p: PairFeatures, i_ab, wt_ab, i_ba, wt_ba):
+            return attention_logits(p.ctx_ab, i_ab, wt_ab), attention_logits(p.ctx_ba, i_ba, wt_ba)
+
+        logits_ab, logits_ba = jax.vmap(one, in_axes=(pair_axis, 0, 0, 0, 0))(
+            pair, idx_ab, w_ab, idx_ba, w_ba)
+        grid = query_grid(self.map_size, self.query_step)
+        cells = (grid[:, 1] * self.map_size + grid[:, 0]).astype("int32")
+        return {"logits_ab": logits_ab, "logits_ba": logits_ba, "samples_in_b": in_b,
+                "samples_in_a": in_a, "query_cells": jnp.asarray(cells)}
 
     def epipolar_outputs(self, pair: PairFeatures, msg_a: jnp.ndarray, msg_b: jnp.ndarray,
                          pair_axis: int | None = None, update_rows: int | None = None

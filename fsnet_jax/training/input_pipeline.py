@@ -36,6 +36,7 @@ import grain
 import numpy as np
 
 from fsnet_jax.errors import InputError
+from fsnet_jax.geometry.two_view import essential_from_pose, fundamental_from_essential
 from fsnet_jax.hypotheses import read_pool_arrays
 from fsnet_jax.runtime.worker_pools import initialize_worker
 from fsnet_jax.training.bin_sampler import draw_hypotheses, example_rng
@@ -45,9 +46,10 @@ from fsnet_jax.training.perturbed_hypotheses import POOL_KEYS, replace_with_pert
 _MAX_FALLBACKS = 16
 EXAMPLE_KEYS = ("image_a", "image_b", "fundamental", "disp_a", "scale_a", "disp_b", "scale_b",
                 "err_t", "err_R", "re1")
-# With `matches`: per feature-map cell, the flat index of its depth-derived match in the other
-# map (-1: none), for auxiliary terms (`training.loss_terms.MATCH_KEYS`).
-MATCH_KEYS = ("match_ab", "match_ba")
+# With `matches`, for auxiliary terms (`training.loss_terms`): per feature-map cell, the flat index
+# of its depth-derived match in the other map (-1: none) and the match itself (x, y map pixels,
+# NaN: none); the ground-truth fundamental matrix (original pixels, x_B^T F x_A = 0).
+MATCH_KEYS = ("match_ab", "match_ba", "match_xy_ab", "match_xy_ba", "fundamental_gt")
 
 
 @dataclass(frozen=True)
@@ -138,7 +140,9 @@ def example_matches(entry: PoolEntry, pool: dict[str, Any], shape_a: tuple[int, 
                     shape_b: tuple[int, int], geometry: Sequence[np.ndarray],
                     image_size: int) -> dict[str, np.ndarray]:
     """`match_ab`, `match_ba` ([h * w] int32 each, -1 = none) of a pair: every feature-map cell's
-    depth-derived match in the other map (`line_coverage.feature_map_matches`).
+    depth-derived match in the other map (`line_coverage.feature_map_matches`);
+    `match_xy_ab`, `match_xy_ba` ([h * w, 2] float32 (x, y) map pixels, NaN = none): the matches
+    themselves; `fundamental_gt` ([3, 3] float32, original pixels): the pair's ground truth.
 
     Raises:
       InputError naming the pool when it has no depth paths or ground-truth pose.
@@ -163,7 +167,12 @@ def example_matches(entry: PoolEntry, pool: dict[str, Any], shape_a: tuple[int, 
                              depth_b, shape_b)
     ba = feature_map_matches(cells, depth_b, pool["K1"], pool["K0"], T_inv, db, sb, da, sa, side,
                              depth_a, shape_a)
-    return {"match_ab": flat_match_indices(ab, side), "match_ba": flat_match_indices(ba, side)}
+    F_gt = fundamental_from_essential(essential_from_pose(T[:3, :3], T[:3, 3]),
+                                      np.asarray(pool["K0"], np.float64),
+                                      np.asarray(pool["K1"], np.float64))
+    return {"match_ab": flat_match_indices(ab, side), "match_ba": flat_match_indices(ba, side),
+            "match_xy_ab": ab.astype(np.float32), "match_xy_ba": ba.astype(np.float32),
+            "fundamental_gt": (F_gt / np.linalg.norm(F_gt)).astype(np.float32)}
 
 
 def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, loss: str,

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import optax
 
 from fsnet_jax.models.fsnet import FSNet, Geometry
-from fsnet_jax.training.loss_terms import LossTerm, total_terms
+from fsnet_jax.training.loss_terms import LossTerm, needs_attention, total_terms
 from fsnet_jax.training.train_state import TrainState
 
 Batch = Mapping[str, jnp.ndarray]
@@ -65,8 +65,12 @@ def make_train_step(model: FSNet,
     clipping), pred_t / pred_R (batch means, degrees), finite (1.0 when loss and gradients are
     finite).
     """
+    attention = needs_attention(loss_terms)
+
     def train_step(state: TrainState, batch: Batch, learning_rate: jnp.ndarray):
         tx = optimizer(learning_rate)
+        pair_geometry = Geometry(batch["disp_a"], batch["scale_a"], batch["disp_b"],
+                                 batch["scale_b"])
         batch = flatten_hypotheses(batch)
 
         def objective(params):
@@ -76,8 +80,13 @@ def make_train_step(model: FSNet,
                 train=True, return_pair=True, mutable=["batch_stats"])
             pred = pred.astype(jnp.float32)
             pose_loss = loss_fn(pred, batch).mean()
-            extra, values = total_terms(
-                loss_terms, {"pred": pred, "feat_a": pair.feat_a, "feat_b": pair.feat_b}, batch)
+            outputs = {"pred": pred, "feat_a": pair.feat_a, "feat_b": pair.feat_b}
+            if attention:  # the layer on each pair's ground truth, on the same encoding
+                outputs.update(model.apply(
+                    {"params": params, "batch_stats": state.batch_stats}, pair,
+                    batch["fundamental_gt"], pair_geometry, 0,
+                    method=FSNet.epipolar_attention))
+            extra, values = total_terms(loss_terms, outputs, batch)
             pose_weight = (state.step >= pose_loss_after).astype(jnp.float32)
             return (pose_weight * pose_loss + extra,
                     (updates["batch_stats"], pred, pose_loss, values))

@@ -12,6 +12,8 @@ from fsnet_testing import random_fundamentals, tiny_config
 from fsnet_jax.errors import InputError
 from fsnet_jax.models.fsnet import FSNet
 from fsnet_jax.training.loss_terms import (
+    epipolar_attention_matching,
+    pair_ranking,
     dual_softmax_log_probabilities,
     dual_softmax_matching,
     needs_matches,
@@ -115,3 +117,85 @@ def test_train_step_adds_the_weighted_term():
     np.testing.assert_allclose(metrics["loss"], expected, rtol=1e-5)
     assert float(metrics["term_dual_softmax_matching"]) > 1.0  # random matches: far from 0
     assert float(metrics["finite"]) == 1.0
+
+
+def test_pair_ranking_by_hand():
+    # One pair, four hypotheses: RE1 1, 10, 3 px and one unknown (0: left out). Couples whose
+    # RE1 differ by more than 2x: (1 < 10), (1 < 3), (3 < 10).
+    pred = jnp.array([[1.0, 2.0], [10.0, 3.0], [5.0, 5.0], [0.0, 1.0]])
+    batch = {"image_a": jnp.zeros((1, 4, 4, 3)), "re1": jnp.array([1.0, 10.0, 3.0, 0.0])}
+    cost = np.array([2.0, 10.0, 5.0])
+    expected = np.mean([np.log1p(np.exp((cost[i] - cost[j]) / 5.0))
+                        for i, j in ((0, 1), (0, 2), (2, 1))])
+    np.testing.assert_allclose(pair_ranking({"pred": pred}, batch), expected, rtol=1e-6)
+    # Two pairs of two: only the first pair's couple counts (the second's RE1 are too close).
+    batch2 = {"image_a": jnp.zeros((2, 4, 4, 3)), "re1": jnp.array([1.0, 4.0, 2.0, 3.0])}
+    pred2 = jnp.array([[3.0, 0.0], [1.0, 0.0], [0.0, 9.0], [0.0, 1.0]])
+    np.testing.assert_allclose(pair_ranking({"pred": pred2}, batch2),
+                               np.log1p(np.exp((3.0 - 1.0) / 5.0)), rtol=1e-6)
+
+
+def test_epipolar_attention_matching_by_hand():
+    # One pair, one query per direction, three samples at x = 0, 1, 2 on y = 0; the match of
+    # A's query is at x = 1 (on the middle sample), B's query has no match.
+    samples = jnp.array([[[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]]])  # [B=1, Q=1, D=3, 2]
+    logits = jnp.array([[[[0.0, 2.0], [1.0, 3.0], [0.5, 0.5]]]])  # [1, 1, 3, H=2]
+    outputs = {"logits_ab": logits, "logits_ba": logits, "samples_in_b": samples,
+               "samples_in_a": samples, "query_cells": jnp.array([0])}
+    nan = np.nan
+    batch = {"match_xy_ab": jnp.array([[[1.0, 0.0]]]), "match_xy_ba": jnp.array([[[nan, nan]]])}
+    sigma = 0.5
+    d2 = np.array([1.0, 0.0, 1.0])
+    target = np.exp(-d2 / (2 * sigma ** 2))
+    target /= target.sum()
+    mean_logits = np.array([1.0, 2.0, 0.5])
+    logp = mean_logits - np.log(np.exp(mean_logits).sum())
+    expected = -(target * logp).sum()
+    got = epipolar_attention_matching(outputs, batch, sigma)
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+    # A match more than 1 map pixel from every sample is not covered: no query counts.
+    far = {**batch, "match_xy_ab": jnp.array([[[1.0, 3.0]]])}
+    assert float(epipolar_attention_matching(outputs, far, sigma)) == 0.0
+
+
+def test_train_step_with_the_attention_term_on_the_ground_truth():
+    config = tiny_config()
+    model = FSNet.from_config(config)
+    s = config.image_size
+    rng = np.random.default_rng(1)
+    side = s // 4
+    xy = rng.uniform(0, side - 1, (2, side * side, 2))
+    xy[:, ::3] = np.nan
+    batch = {
+        "image_a": jnp.asarray(rng.normal(size=(2, s, s, 3)), jnp.float32),
+        "image_b": jnp.asarray(rng.normal(size=(2, s, s, 3)), jnp.float32),
+        "fundamental": jnp.asarray(random_fundamentals(4).reshape(2, 2, 3, 3)),
+        "fundamental_gt": jnp.asarray(random_fundamentals(2, seed=3)),
+        "disp_a": jnp.zeros((2, 2)), "scale_a": jnp.ones((2, 2)),
+        "disp_b": jnp.zeros((2, 2)), "scale_b": jnp.ones((2, 2)),
+        "err_t": jnp.asarray([[3.0, 40.0], [5.0, 9.0]]),
+        "err_R": jnp.asarray([[2.0, 20.0], [1.0, 30.0]]),
+        "re1": jnp.asarray([[0.5, 20.0], [1.0, 1.5]]),
+        "match_xy_ab": jnp.asarray(xy, jnp.float32), "match_xy_ba": jnp.asarray(xy, jnp.float32),
+    }
+    tx = optax.adam
+    state = create_train_state(model, tx(1e-3), seed=0)
+
+    def pose_loss(pred, b):
+        return jnp.abs(pred[:, 0] - b["err_t"]) + jnp.abs(pred[:, 1] - b["err_R"])
+
+    terms = resolve_loss_terms({"loss_terms": {"epipolar_attention_matching": 0.5,
+                                               "pair_ranking": 1.0}})
+    assert [t.needs_attention for t in terms] == [True, False]
+    step = jax.jit(make_train_step(model, tx, pose_loss, terms))
+    new_state, metrics = step(state, batch, jnp.float32(1e-3))
+    expected = (metrics["pose_loss"] + 0.5 * metrics["term_epipolar_attention_matching"]
+                + metrics["term_pair_ranking"])
+    np.testing.assert_allclose(metrics["loss"], expected, rtol=1e-5)
+    # Random features: the attention is near uniform over the samples, far from the target.
+    assert float(metrics["term_epipolar_attention_matching"]) > 0.5
+    assert float(metrics["finite"]) == 1.0
+    # The term reaches the epipolar layer's query projection.
+    before = state.params["layers_" + str(len(config.layer_names) - 1)]["q_proj"]["kernel"]
+    after = new_state.params["layers_" + str(len(config.layer_names) - 1)]["q_proj"]["kernel"]
+    assert float(jnp.abs(after - before).max()) > 0
