@@ -12,11 +12,11 @@ from fsnet_testing import random_fundamentals, tiny_config
 from fsnet_jax.errors import InputError
 from fsnet_jax.models.fsnet import FSNet
 from fsnet_jax.training.loss_terms import (
-    epipolar_attention_matching,
-    pair_ranking,
     dual_softmax_log_probabilities,
     dual_softmax_matching,
+    epipolar_attention_matching,
     needs_matches,
+    pair_ranking,
     resolve_loss_terms,
 )
 from fsnet_jax.training.steps import make_train_step
