@@ -129,13 +129,15 @@ class TwoViewProblem:
 
 @dataclasses.dataclass
 class FundamentalProblem(TwoViewProblem):
-    """F from 7-point samples in pixels."""
+    """F from 7-point samples in pixels, the models whose sample is not on one side of their
+    epipole dropped (the oriented epipolar constraint: about 95 % of the models of random
+    samples, none of an all-inlier one but for noise at the epipole)."""
 
     kind: ClassVar[str] = "F"
     sample_size: ClassVar[int] = 7
 
     def generate(self, idx: np.ndarray) -> np.ndarray:
-        models, valid = seven_point_batch(self.x0[idx], self.x1[idx])
+        models, valid = seven_point_batch(self.x0[idx], self.x1[idx], oriented=True)
         return models[valid]
 
 

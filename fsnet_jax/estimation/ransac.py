@@ -43,6 +43,17 @@ def required_samples(inlier_ratio: float, s: int, confidence: float) -> float:
     return math.log(1.0 - confidence) / math.log1p(-p)
 
 
+def samples_for_subset(k: int, m: int, s: int, confidence: float) -> float:
+    """Uniform samples of s of m points that draw one all from a given k of them with
+    probability `confidence` (C(k, s) / C(m, s) per sample; inf for k < s)."""
+    k = min(int(k), m)
+    if k < s:
+        return math.inf
+    if k == m:
+        return 0.0
+    p = math.exp(math.lgamma(k + 1) - math.lgamma(k - s + 1) - math.lgamma(m + 1)
+                 + math.lgamma(m - s + 1))
+    return math.log(1.0 - confidence) / math.log1p(-p)
 
 
 @dataclasses.dataclass
@@ -162,8 +173,16 @@ def sample_and_score(prob: TwoViewProblem, rng: np.random.Generator, order: np.n
                 least_alpha = min(least_alpha, alpha)
                 k_min = min_significant_support(prob.kind, m, least_alpha, prob.max_nfa,
                                                 samples=max_iterations)
-                give_up = max(float(min_iterations), required_samples(
-                    max(EXIT_INLIER_SHARE, min(k_min / m, 1.0)), s, confidence))
+                share = max(EXIT_INLIER_SHARE, min(k_min / m, 1.0))
+                if prob.kind == "F":
+                    # F: the chance of an all-inlier sample without replacement: (k / M)^7
+                    # overstates it where k is small (3.6x for 12 of 25), and F's exit came
+                    # before the model of 12 true inliers among 25 was found. E keeps the
+                    # power (its results are pinned; its exit was measured so).
+                    give_up = max(float(min_iterations), samples_for_subset(
+                        math.ceil(share * m), m, s, confidence))
+                else:
+                    give_up = max(float(min_iterations), required_samples(share, s, confidence))
             if order is not None:
                 # PROSAC draws from the top of the score order: an all-inlier sample is as
                 # likely as the best model's inlier share there (over at least 20 s points, so

@@ -462,22 +462,78 @@ def _seven_point_kernel(x0, x1, vander_inv, F, valid):  # pragma: no cover - com
         _seven_point_one(x0[b], x1[b], vander_inv, F[b], valid[b])
 
 
+@numba.njit(**_NJIT)
+def _one_side(x0, x1, F):  # pragma: no cover - compiled
+    """Whether the [n, 2] pixel correspondences x0, x1 lie on one side of the epipole of the
+    rank-2 F [3, 3] (`two_view.epipolar_orientation`; zeros, points on the epipole, count for
+    either side). The epipole e1 (F^T e1 = 0) is the cross product of two columns of F, the
+    pair with the longest one."""
+    e = np.zeros(3)
+    best = -1.0
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        c0 = F[1, j] * F[2, k] - F[2, j] * F[1, k]
+        c1 = F[2, j] * F[0, k] - F[0, j] * F[2, k]
+        c2 = F[0, j] * F[1, k] - F[1, j] * F[0, k]
+        n = c0 * c0 + c1 * c1 + c2 * c2
+        if n > best:
+            best = n
+            e[0], e[1], e[2] = c0, c1, c2
+    pos = False
+    neg = False
+    for i in range(x0.shape[0]):
+        u, v = x1[i, 0], x1[i, 1]
+        # e1 x (u, v, 1)
+        a0 = e[1] - e[2] * v
+        a1 = e[2] * u - e[0]
+        a2 = e[0] * v - e[1] * u
+        side = 0.0
+        for r in range(3):
+            side += (a0, a1, a2)[r] * (F[r, 0] * x0[i, 0] + F[r, 1] * x0[i, 1] + F[r, 2])
+        pos |= side > 0.0
+        neg |= side < 0.0
+    return not (pos and neg)
+
+
+@numba.njit(**_NJIT)
+def _orient_kernel(x0, x1, F, valid):  # pragma: no cover - compiled
+    """Drops the roots whose own sample is not on one side of their epipole, the kept roots
+    first."""
+    for b in range(x0.shape[0]):
+        out = 0
+        for k in range(3):
+            if valid[b, k] and _one_side(x0[b], x1[b], F[b, k]):
+                if out != k:
+                    F[b, out] = F[b, k]
+                valid[b, out] = True
+                out += 1
+        for k in range(out, 3):
+            valid[b, k] = False
+            F[b, k] = 0.0
+
+
 # Cubic coefficients (highest degree first) from its values at -1, 0, 1, 2.
 _VANDER_INV = np.linalg.inv(np.vander(np.array([-1.0, 0.0, 1.0, 2.0]), 4))
 
 
-def seven_point_batch(x0: np.ndarray, x1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def seven_point_batch(x0: np.ndarray, x1: np.ndarray, oriented: bool = False
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """Fundamental matrices through batches of seven correspondences.
 
     Args:
       x0, x1: [B, 7, 2] pixel coordinates in views 0 and 1.
+      oriented: keep only the roots whose seven correspondences lie on one side of the epipole
+        (the oriented epipolar constraint, `two_view.epipolar_orientation`, which the
+        projections of points in front of both cameras satisfy; Chum, Werner and Matas 2004).
 
     Returns:
-      F [B, 3, 3, 3] (unit Frobenius norm) and valid [B, 3] bool: the real roots of each sample
-      first (valid), zeros after.
+      F [B, 3, 3, 3] (unit Frobenius norm) and valid [B, 3] bool: the real (and, with
+      `oriented`, oriented) roots of each sample first (valid), zeros after.
     """
     x0, x1 = _sample_arrays(x0, x1, 7, "seven_point_batch")
     F = np.zeros((len(x0), 3, 3, 3))
     valid = np.zeros((len(x0), 3), np.bool_)
     _seven_point_kernel(x0, x1, _VANDER_INV, F, valid)
+    if oriented:
+        _orient_kernel(x0, x1, F, valid)
     return F, valid

@@ -88,13 +88,15 @@ def test_real_motions_are_significant(kind):
         assert np.mean(pair["is_inlier"][res.inlier_mask]) > 0.8
 
 
-@pytest.mark.parametrize("num,outliers,case", [(60, 0.75, 0), (60, 0.75, 17), (25, 0.5, 6),
+@pytest.mark.parametrize("num,outliers,case", [(60, 0.75, 0), (60, 0.75, 17), (25, 0.5, 7),
                                                (25, 0.5, 9)])
 def test_few_true_inliers_give_a_significant_f(num, outliers, case):
     # Pairs of the peers benchmark (its seeds: 15 true inliers among 60 matches, 12 among 25)
     # that the estimator gets within 10 degrees. F's test counting every 7-point sample as
-    # N_tests and both sides of the epipole rejected them (log10 NFA 0.4, 1.4, 1.9, 1.9;
-    # BENCHMARKS.md). Case 1 of 60 / 75 % (1.0 degrees) is still rejected, at 0.24.
+    # N_tests and both sides of the epipole rejected them (log10 NFA 0.4, 1.4, 0.01, 1.9;
+    # BENCHMARKS.md); 25 / 50 % case 7 also needs F's sampling exit at the hypergeometric
+    # chance of an all-inlier sample (at (k / M)^7 it stopped after 1,600 samples, rejected at
+    # 0.8). Case 1 of 60 / 75 % (1.0 degrees) is still rejected, at 0.24.
     pair = synthetic_pair(np.random.default_rng([0, 1, num, round(outliers * 100), case]), num,
                           outliers, calibrated=False)
     res = estimate_fundamental(pair["kpts0"], pair["kpts1"])

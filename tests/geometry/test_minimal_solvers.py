@@ -8,7 +8,7 @@ from minimal_solvers_reference import five_point, seven_point
 
 from fsnet_jax.data.synthetic_matches import synthetic_pair
 from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
-from fsnet_jax.geometry.two_view import normalize_points
+from fsnet_jax.geometry.two_view import epipolar_orientation, normalize_points
 
 
 @pytest.mark.parametrize("seed", range(8))
@@ -134,6 +134,31 @@ def test_batched_seven_point_recovers_true_fundamental_and_agrees_with_opencv():
     assert valid[0].sum() == len(theirs)
     for f in theirs:
         assert min(model_distance(f, g) for g in F[0][valid[0]]) < 1e-6
+
+
+def test_oriented_seven_point_keeps_the_true_root_and_drops_random_ones():
+    # Samples of points in front of both cameras keep the true root, first.
+    scenes = [make_scene(seed, n=7) for seed in range(8)]
+    x0, x1 = np.stack([s.kpts0 for s in scenes]), np.stack([s.kpts1 for s in scenes])
+    F, valid = seven_point_batch(x0, x1)
+    Fo, valid_o = seven_point_batch(x0, x1, oriented=True)
+    for b, s in enumerate(scenes):
+        assert min(model_distance(f, s.F) for f in Fo[b][valid_o[b]]) < 1e-8
+    # The kept roots are the oriented ones among all, in order, with zeros after.
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(0, [640, 480], (400, 7, 2))
+    x1 = rng.uniform(0, [640, 480], (400, 7, 2))
+    F, valid = seven_point_batch(x0, x1)
+    Fo, valid_o = seven_point_batch(x0, x1, oriented=True)
+    ones = np.ones((7, 1))
+    for b in range(len(x0)):
+        kept = [f for f in F[b][valid[b]]
+                if abs(epipolar_orientation(f, np.c_[x0[b], ones], np.c_[x1[b], ones]).sum()) == 7]
+        assert valid_o[b].sum() == len(kept) and not valid_o[b][len(kept):].any()
+        np.testing.assert_array_equal(Fo[b][: len(kept)], np.array(kept).reshape(-1, 3, 3))
+        assert not Fo[b][len(kept):].any()
+    # Most models of random samples put their own sample on both sides of the epipole.
+    assert valid_o.sum() < 0.2 * valid.sum()
 
 
 def test_batched_solvers_match_per_sample_solvers():
