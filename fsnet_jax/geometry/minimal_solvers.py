@@ -18,7 +18,8 @@ each sample's real solutions first.
   of degree 10. Its real roots are bracketed by a Sturm sequence and polished by safeguarded
   Newton steps; (x, y) come from the null vector of B(z).
 - `seven_point_batch`: the Hartley-normalised 7-point algorithm; the real roots of the cubic
-  det(l F1 + (1 - l) F2) by the same Sturm bracketing.
+  det(l F1 + (1 - l) F2) by the same Sturm bracketing; with `oriented`, only the roots whose
+  sample lies on one side of their epipole (the estimator's loop; pools keep every root).
 
 Convention as everywhere: x1^T F x0 = 0 (x1n^T E x0n = 0 for normalised coordinates).
 """
