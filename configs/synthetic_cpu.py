@@ -10,8 +10,11 @@ The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"
 - 24 epipolar samples 16 official pixels apart: 1.5 map pixels per step over 36 map pixels, so
   every co-visible ground-truth match has a sample within 1 map pixel (line coverage 100 % on
   the held-out pairs; 15 samples at spacing 8 reached about 55 %);
-- the paper's soft-L1 plus a dual-softmax matching term on the features after the shared
-  layers (`loss_terms.dual_softmax_matching`: dense supervision from depth), 4 hypotheses per
+- the paper's soft-L1 plus three registered terms of dense supervision from depth
+  (`fsnet_jax.training.loss_terms`): a dual-softmax matching term on the features after the
+  shared layers (weight 0.25), a ranking of each pair's hypotheses by their dense epipolar error
+  (`pair_ranking`, 1.0) and a cross-entropy of the epipolar attention on the ground truth toward
+  the depth-derived matches (`epipolar_attention_matching`, 1.0); 4 hypotheses per
   pair and step from distinct error bins, training pools with a quarter of their hypotheses
   from minimal samples of ground-truth inliers (the low-error models a real pool holds);
 - scenes in the paper's regime: 10-60 % overlap, a third with untextured walls. Splits from
@@ -94,8 +97,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c.checkpoint_every = 500
     c.eval_every = 1000
     c.keep_checkpoints = 2
-    c.loss_terms = ml_collections.ConfigDict({"dual_softmax_matching": 1.0, "pair_ranking": 0.0,
-                                           "epipolar_attention_matching": 0.0})
+    # Measured on the reduced run (BENCHMARKS.md): each term raised the held-out rank
+    # correlation of the selection cost with RE1, 0.16 (matching 1.0 alone) -> 0.30 (+ ranking,
+    # matching 0.25) -> 0.38 (+ attention).
+    c.loss_terms = ml_collections.ConfigDict({"dual_softmax_matching": 0.25, "pair_ranking": 1.0,
+                                           "epipolar_attention_matching": 1.0})
 
     # 24 x 24 feature maps, 8 x 8 epipolar queries; 24 samples 16 official pixels apart (6
     # network pixels = 1.5 map pixels at 96 px).
