@@ -30,8 +30,8 @@ Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
   (measured durations: BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the same recipe, shorter (1500 steps, 150 training
-  scenes) so that a sweep of several cells x 2 seeds fits a CPU day; its report scores the
-  validation pairs:
+  scenes) so that a sweep of several cells x 2 seeds fits a CPU day, without `pair_ranking`
+  (it ranks by RE1 whatever the pose loss); its report scores the validation pairs:
 
       python -m fsnet_jax.training.sweep --config configs/synthetic_cpu.py:ablation \
           --workdir runs/loss_ablation --seeds 0,1 \
@@ -55,6 +55,9 @@ VARIANTS = (None, "", "ablation", "gpu", "smoke")
 VARIANT_OVERRIDES = {
     "ablation": {
         "total_steps": 1500, "warmup_steps": 100, "checkpoint_every": 500, "eval_every": 500,
+        # The ranking term supervises the selection cost itself: off, so that the cells differ
+        # only by the pose loss and a label-blind loss is blind (the feature terms stay).
+        "loss_terms.pair_ranking": 0.0,
         # RANSAC / MAGSAC++ do not depend on the loss.
         "evals.validation.final_methods": (),
         "data.max_val_pairs": 100, "data.val_loss_batches": 1,

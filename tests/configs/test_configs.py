@@ -45,7 +45,9 @@ def test_synthetic_cpu_variants_are_valid_models_that_cover_their_lines():
         c = module.get_config(variant)
         validate_model_config(c.model)
         assert c.data.synthetic.enabled and c.model.resize == "area"
-        assert dict(c.loss_terms) == {"dual_softmax_matching": 0.25, "pair_ranking": 1.0,
+        # The ablation's cells differ by the pose loss alone: no term that ranks the outputs.
+        assert dict(c.loss_terms) == {"dual_softmax_matching": 0.25,
+                                      "pair_ranking": 0.0 if variant == "ablation" else 1.0,
                                       "epipolar_attention_matching": 1.0}
         # Samples at most 2 map pixels apart, so every point they span is within 1 map pixel
         # of one, spanning at least the official 1.375 map sides (88 of 64 map pixels): the
