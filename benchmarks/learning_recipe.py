@@ -101,9 +101,10 @@ def main(argv: list[str] | None = None) -> int:
             minutes = json.loads((workdir / "wall_minutes.json").read_text())["minutes"]
         report = json.loads((workdir / "report.json").read_text())
         runs[seed] = {"command": " ".join(cmd), "minutes": minutes,
-                      "report": {k: report[k] for k in ("splits", "paired", "ceiling_ladder",
-                                                        "corresp_threshold", "line_coverage",
-                                                        "test_pairs", "val_pairs")},
+                      "report": {k: report[k] for k in (
+                          "splits", "paired", "ceiling_ladder", "corresp_threshold",
+                          "line_coverage", "test_pairs", "val_pairs", "rank_correlation",
+                          "rank_correlation_re1", "re1_oracle") if k in report},
                       "targets": targets(report, minutes if minutes is not None else 0.0)}
     result = {"benchmark": "learning_recipe", "commit": _commit(),
               "date": time.strftime("%Y-%m-%d", time.gmtime()),

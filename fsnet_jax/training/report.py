@@ -15,13 +15,17 @@ Beside them: the ceiling ladder (`ceiling_ladder`: a perfect "< X degrees" class
 at random among a pool's hypotheses under X, X in `LADDER_DEG`; how good a scorer must be to
 reach a score), the paired bootstrap of FSNet minus MAGSAC++ (and the correspondence filter
 minus MAGSAC++) per split, the rank correlation of FSNet's selection cost with the true error
-over each pool (mean over the split's pairs: does it rank, or only reject gross errors?), and
-the model config's line coverage.
+over each pool (mean over the split's pairs: does it rank, or only reject gross errors?) and
+with RE1 (the mean Sampson error of the dense depth-derived matches, what the epipolar
+attention can observe), the pick of smallest RE1 (`re1_oracle`: how far a scorer reading
+lines perfectly would get; null where a pool has no RE1), and the model config's line
+coverage.
 
 JSON: {"splits": {split: {method: {"mAA_max", "auc10", "pairs"}}}, "paired": {split:
 {"fsnet_minus_magsac": {"mean", "low", "high", "p_le_0"}, "fsnet_corresp_filter_minus_magsac":
 ...}}, "ceiling_ladder": {split: {"<10": {"mAA_max", "auc10"}, ...}}, "rank_correlation":
-{split: mean Spearman}, "corresp_threshold":
+{split: mean Spearman}, "rank_correlation_re1": {split: mean Spearman of the cost with RE1},
+"re1_oracle": {split: {"mAA_max", "auc10", "pairs"} or null}, "corresp_threshold":
 {"value", "candidates", "val_mAA_max"}, "line_coverage": share or null, "test_pairs",
 "val_pairs", "skipped"}.
 """
@@ -55,15 +59,25 @@ POOL_ERRORS_HOOK = "pool_max_errors"
 
 def _pool_errors_hook(ctx, selections, ref) -> dict[str, Any] | None:
     """Analysis hook: the pool's max(e_R, e_t) of every hypothesis, degrees, and the Spearman
-    correlation of FSNet's selection cost with it over the pool (None without ground truth)."""
+    correlation of FSNet's selection cost with it over the pool (None without ground truth);
+    where the pool has RE1 (pixels), the error of its smallest-RE1 hypothesis (`re1_pick`) and
+    the correlation of the cost with RE1 (`rank_corr_re1`)."""
     if "err_R" not in ctx.pool:
         return None
     e = np.maximum(np.asarray(ctx.pool["err_R"], np.float64),
                    np.asarray(ctx.pool["err_t"], np.float64))
     e = np.where(np.isfinite(e), e, FAILURE_ERROR_DEG)
-    corr = (spearman(-ctx.fsnet_scores(), e)
-            if ctx.fsnet is not None and ctx.num_hypotheses >= 2 else float("nan"))
-    return {"max_err": e, "rank_corr": corr}
+    ranked = ctx.fsnet is not None and ctx.num_hypotheses >= 2
+    cost = -ctx.fsnet_scores() if ranked else None
+    out = {"max_err": e, "rank_corr": spearman(cost, e) if ranked else float("nan")}
+    re1 = np.asarray(ctx.pool.get("re1", np.zeros(0)), np.float64)
+    if re1.size == e.size and np.isfinite(re1).any():
+        # Unknown RE1 ranks last; a huge finite stand-in keeps the ranks defined.
+        re1 = np.where(np.isfinite(re1), re1, 1e12)
+        out["re1_pick"] = float(e[np.argmin(re1)])
+        out["rank_corr_re1"] = (spearman(np.nan_to_num(cost, nan=1e12), re1) if ranked
+                                else float("nan"))
+    return out
 
 
 def _max_errors(held_out: dict[str, Any], method: str) -> np.ndarray:
@@ -121,6 +135,11 @@ def expected_pick_metrics(pool_errors: Sequence[np.ndarray], below_deg: float | 
     return {"mAA_max": maa, "auc10": auc}
 
 
+def _finite_mean(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(finite.mean()) if finite.size else float("nan")
+
+
 def _method_row(max_err: np.ndarray) -> dict[str, Any]:
     return {"mAA_max": split_metric("maa@10", max_err), "auc10": split_metric("auc@10", max_err),
             "pairs": int(max_err.size)}
@@ -155,8 +174,10 @@ def build_report(test: dict[str, Any], val: dict[str, Any] | None,
     hooked = [(a or {}).get(POOL_ERRORS_HOOK) or {} for a in test["analyses"]]
     pools = [h.get("max_err", np.zeros(0)) for h in hooked]
     corr = np.array([h.get("rank_corr", np.nan) for h in hooked], np.float64)
+    corr_re1 = np.array([h.get("rank_corr_re1", np.nan) for h in hooked], np.float64)
+    re1_pick = np.array([h.get("re1_pick", np.nan) for h in hooked], np.float64)
     masks = correspondence_splits(ncorr)
-    splits, paired, ladder, rank = {}, {}, {}, {}
+    splits, paired, ladder, rank, rank_re1, re1_oracle = {}, {}, {}, {}, {}, {}
     for split in REPORT_SPLITS:
         mask = masks[split]
         idx = np.flatnonzero(mask)
@@ -166,15 +187,18 @@ def build_report(test: dict[str, Any], val: dict[str, Any] | None,
         splits[split] = {m: rows[m] for m in REPORT_METHODS}
         ladder[split] = {f"<{x:g}": expected_pick_metrics(split_pools, x, seed=seed)
                          for x in LADDER_DEG}
-        finite = corr[mask][np.isfinite(corr[mask])]
-        rank[split] = float(finite.mean()) if finite.size else float("nan")
+        rank[split], rank_re1[split] = (_finite_mean(c[mask]) for c in (corr, corr_re1))
+        picks = re1_pick[mask]
+        re1_oracle[split] = (_method_row(picks) if picks.size and np.isfinite(picks).all()
+                             else None)
         paired[split] = {
             "fsnet_minus_magsac": _paired(errors["fsnet"][mask], errors["magsac"][mask], seed),
             "fsnet_corresp_filter_minus_magsac": _paired(errors["fsnet_corresp_filter"][mask],
                                                          errors["magsac"][mask], seed),
         }
     return {"splits": splits, "paired": paired, "ceiling_ladder": ladder,
-            "rank_correlation": rank,
+            "rank_correlation": rank, "rank_correlation_re1": rank_re1,
+            "re1_oracle": re1_oracle,
             "corresp_threshold": {"value": int(threshold), "chosen_on": "val",
                                   "candidates": list(CORRESP_THRESHOLDS),
                                   "val_mAA_max": val_scores},
@@ -226,8 +250,16 @@ def format_report(report: dict[str, Any]) -> str:
             p = report["paired"][s][key]
             cells.append(f"{p['mean']:+.3f} [{p['low']:+.3f}, {p['high']:+.3f}]")
         lines.append(f"| {key} (mAA@10, 95 % CI) | " + " | ".join(cells) + " |")
+    oracle = report.get("re1_oracle") or {}
+    if all(oracle.get(s) for s in REPORT_SPLITS):
+        lines.append("| smallest RE1 (dense ground truth) | " + " | ".join(
+            f"{oracle[s]['mAA_max']:.3f} / {oracle[s]['auc10']:.3f}" for s in REPORT_SPLITS)
+            + " |")
     lines.append("| FSNet cost vs true error (Spearman, mean over pairs) | " + " | ".join(
         f"{report['rank_correlation'][s]:.2f}" for s in REPORT_SPLITS) + " |")
+    if "rank_correlation_re1" in report:
+        lines.append("| FSNet cost vs RE1 (Spearman, mean over pairs) | " + " | ".join(
+            f"{report['rank_correlation_re1'][s]:.2f}" for s in REPORT_SPLITS) + " |")
     cov = report.get("line_coverage")
     lines += ["", f"Correspondence filter threshold (chosen on {report['val_pairs']} validation "
                   f"pairs): {report['corresp_threshold']['value']}; line coverage: "

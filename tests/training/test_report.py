@@ -11,6 +11,7 @@ from fsnet_jax.training.report import (
     POOL_ERRORS_HOOK,
     REPORT_METHODS,
     REPORT_SPLITS,
+    _pool_errors_hook,
     build_report,
     choose_corresp_threshold,
     expected_pick_metrics,
@@ -90,3 +91,46 @@ def test_expected_random_pick_and_ladder():
     # then stays: (0.5 * 0.5 / 2 + 9.5 * 0.5) / 10.
     assert lt10["auc10"] == pytest.approx(0.4875, abs=1e-9)
     assert 0.2 < rand["auc10"] < 0.28
+
+
+class _Ctx:
+    """The parts of an analysis context the pool-errors hook reads."""
+
+    def __init__(self, pool, scores):
+        self.pool, self._scores = pool, np.asarray(scores, float)
+        self.fsnet, self.num_hypotheses = object(), len(self._scores)
+
+    def fsnet_scores(self):
+        return self._scores
+
+
+def test_pool_hook_picks_the_smallest_re1_and_ranks_against_it():
+    pool = {"err_R": np.array([30.0, 2.0, 8.0]), "err_t": np.array([40.0, 3.0, 1.0]),
+            "re1": np.array([25.0, 0.8, np.nan])}
+    # Scores (higher better) in the order of RE1: the cost correlates perfectly with RE1.
+    out = _pool_errors_hook(_Ctx(pool, [-5.0, 1.0, -9.0]), None, None)
+    assert out["re1_pick"] == 3.0  # the 0.8 px hypothesis; unknown RE1 ranks last
+    assert out["rank_corr_re1"] == pytest.approx(1.0)
+    np.testing.assert_array_equal(out["max_err"], [40.0, 3.0, 8.0])
+    no_re1 = _pool_errors_hook(_Ctx({k: pool[k] for k in ("err_R", "err_t")}, [1, 2, 3]),
+                               None, None)
+    assert "re1_pick" not in no_re1 and "rank_corr_re1" not in no_re1
+
+
+def test_report_re1_oracle_per_split():
+    ncorr = np.array([5, 5, 60, 60])
+    errors = {m: np.full(4, 45.0) for m in EVALUATED_METHODS}
+    data = held_out(ncorr, errors)
+    for a, pick in zip(data["analyses"], [0.5, 45.0, 3.0, 3.0], strict=True):
+        a[POOL_ERRORS_HOOK].update(re1_pick=pick, rank_corr_re1=0.25)
+    report = build_report(data, None)
+    assert report["re1_oracle"]["0-25"]["mAA_max"] == pytest.approx(0.5)
+    assert report["re1_oracle"]["26-100"]["mAA_max"] == pytest.approx(0.7)
+    assert report["re1_oracle"]["100-inf"] is None  # no pair in the split
+    assert report["rank_correlation_re1"]["all"] == pytest.approx(0.25)
+    json.dumps(report)
+    assert "FSNet cost vs RE1" in format_report(report)
+    # Without RE1 in the pools: no oracle row, and the report still formats.
+    plain = build_report(held_out(ncorr, errors), None)
+    assert plain["re1_oracle"]["all"] is None
+    assert "smallest RE1" not in format_report(plain)
