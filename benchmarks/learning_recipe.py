@@ -34,11 +34,10 @@ MAX_MINUTES = 90.0
 
 
 def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, text=True,
-                              capture_output=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+    """HEAD's short hash (results are named by it), "unknown" outside a git checkout."""
+    from fsnet_jax.evaluation.tables import git_commit
+
+    return (git_commit(REPO)["commit"] or "unknown")[:7]
 
 
 def targets(report: dict, minutes: float) -> dict[str, dict]:

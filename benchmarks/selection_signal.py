@@ -25,7 +25,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -36,21 +35,22 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, text=True,
-                              capture_output=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+    """HEAD's short hash (results are named by it), "unknown" outside a git checkout."""
+    from fsnet_jax.evaluation.tables import git_commit
+
+    return (git_commit(REPO)["commit"] or "unknown")[:7]
 
 
 def pool_rows(entries, scorer=None, progress: bool = True) -> tuple[list[dict], int]:
-    """Per pool: correspondences, the picks' errors (degrees) and the rank correlations."""
+    """Per pool: correspondences, the picks' errors (degrees) and the rank correlations
+    (`training.report.pool_ranking`)."""
     from tqdm import tqdm
 
     from fsnet_jax.hypotheses import load_pool
-    from fsnet_jax.metrics import FAILURE_ERROR_DEG, spearman
+    from fsnet_jax.metrics import spearman
     from fsnet_jax.preprocessing import read_image
     from fsnet_jax.ranking import max_error_cost
+    from fsnet_jax.training.report import pool_ranking
 
     rows, skipped = [], 0
     for entry in tqdm(entries, disable=not progress, desc="pools"):
@@ -59,21 +59,19 @@ def pool_rows(entries, scorer=None, progress: bool = True) -> tuple[list[dict], 
         if len(re1) < 2 or not np.isfinite(re1).any():
             skipped += 1
             continue
-        err = np.maximum(np.asarray(pool["err_R"], np.float64),
-                         np.asarray(pool["err_t"], np.float64))
-        err = np.where(np.isfinite(err), err, FAILURE_ERROR_DEG)
-        re1 = np.where(np.isfinite(re1), re1, np.inf)
-        row = {"correspondences": int(entry.num_correspondences), "oracle": float(err.min()),
-               "re1_oracle": float(err[np.argmin(re1)]),
-               "rho_re1_err": spearman(np.minimum(re1, 1e9), err)}
+        cost = None
         if scorer is not None:
             pred = scorer.score_images(read_image(entry.image0), read_image(entry.image1),
                                        pool["fundamentals"])
             cost = np.asarray(max_error_cost(pred), np.float64)
-            cost = np.where(np.isfinite(cost), cost, np.inf)
-            row.update(fsnet=float(err[np.argmin(cost)]),
-                       rho_cost_re1=spearman(np.minimum(cost, 1e9), np.minimum(re1, 1e9)),
-                       rho_cost_err=spearman(np.minimum(cost, 1e9), err))
+        ranking = pool_ranking(pool["err_R"], pool["err_t"], re1, cost)
+        err = ranking["max_err"]
+        row = {"correspondences": int(entry.num_correspondences), "oracle": float(err.min()),
+               "re1_oracle": ranking["re1_pick"],
+               "rho_re1_err": spearman(np.where(np.isfinite(re1), re1, 1e12), err)}
+        if cost is not None:
+            row.update(fsnet=float(err[np.argmin(np.where(np.isfinite(cost), cost, np.inf))]),
+                       rho_cost_re1=ranking["rank_corr_re1"], rho_cost_err=ranking["rank_corr"])
         rows.append(row)
     return rows, skipped
 

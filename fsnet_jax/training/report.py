@@ -57,27 +57,42 @@ RANDOM_DRAWS = 256
 POOL_ERRORS_HOOK = "pool_max_errors"
 
 
-def _pool_errors_hook(ctx, selections, ref) -> dict[str, Any] | None:
-    """Analysis hook: the pool's max(e_R, e_t) of every hypothesis, degrees, and the Spearman
-    correlation of FSNet's selection cost with it over the pool (None without ground truth);
-    where the pool has RE1 (pixels), the error of its smallest-RE1 hypothesis (`re1_pick`) and
-    the correlation of the cost with RE1 (`rank_corr_re1`)."""
-    if "err_R" not in ctx.pool:
-        return None
-    e = np.maximum(np.asarray(ctx.pool["err_R"], np.float64),
-                   np.asarray(ctx.pool["err_t"], np.float64))
+def pool_ranking(err_R: np.ndarray, err_t: np.ndarray, re1: np.ndarray | None = None,
+                 cost: np.ndarray | None = None) -> dict[str, Any]:
+    """How a scorer's cost ranks one pool, and what RE1 would pick there.
+
+    Args:
+      err_R, err_t: [H] the hypotheses' true errors, degrees (NaN: failed).
+      re1: [H] their RE1 (mean Sampson error of the dense depth-derived matches, pixels; NaN:
+        unknown, ranked last), or None.
+      cost: [H] the scorer's selection cost (lower preferred; NaN ranked last), or None.
+    Returns:
+      {"max_err": [H] max(e_R, e_t) (FAILURE_ERROR_DEG where not finite), "rank_corr":
+      Spearman of the cost with it (NaN without a cost or with fewer than 2 hypotheses)}; where
+      RE1 is known for some hypothesis also "re1_pick" (the error of the smallest-RE1 one,
+      degrees) and "rank_corr_re1" (Spearman of the cost with RE1).
+    """
+    e = np.maximum(np.asarray(err_R, np.float64), np.asarray(err_t, np.float64))
     e = np.where(np.isfinite(e), e, FAILURE_ERROR_DEG)
-    ranked = ctx.fsnet is not None and ctx.num_hypotheses >= 2
-    cost = -ctx.fsnet_scores() if ranked else None
+    ranked = cost is not None and e.size >= 2
+    # Huge finite stand-ins keep the ranks defined with NaN ranked last.
+    cost = np.nan_to_num(np.asarray(cost, np.float64), nan=1e12, posinf=1e12) if ranked else None
     out = {"max_err": e, "rank_corr": spearman(cost, e) if ranked else float("nan")}
-    re1 = np.asarray(ctx.pool.get("re1", np.zeros(0)), np.float64)
+    re1 = np.zeros(0) if re1 is None else np.asarray(re1, np.float64)
     if re1.size == e.size and np.isfinite(re1).any():
-        # Unknown RE1 ranks last; a huge finite stand-in keeps the ranks defined.
         re1 = np.where(np.isfinite(re1), re1, 1e12)
         out["re1_pick"] = float(e[np.argmin(re1)])
-        out["rank_corr_re1"] = (spearman(np.nan_to_num(cost, nan=1e12), re1) if ranked
-                                else float("nan"))
+        out["rank_corr_re1"] = spearman(cost, re1) if ranked else float("nan")
     return out
+
+
+def _pool_errors_hook(ctx, selections, ref) -> dict[str, Any] | None:
+    """Analysis hook: `pool_ranking` of the pool by FSNet's selection cost (None without
+    ground truth)."""
+    if "err_R" not in ctx.pool:
+        return None
+    cost = -ctx.fsnet_scores() if ctx.fsnet is not None and ctx.num_hypotheses >= 2 else None
+    return pool_ranking(ctx.pool["err_R"], ctx.pool["err_t"], ctx.pool.get("re1"), cost)
 
 
 def _max_errors(held_out: dict[str, Any], method: str) -> np.ndarray:

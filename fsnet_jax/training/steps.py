@@ -69,8 +69,7 @@ def make_train_step(model: FSNet,
 
     def train_step(state: TrainState, batch: Batch, learning_rate: jnp.ndarray):
         tx = optimizer(learning_rate)
-        pair_geometry = Geometry(batch["disp_a"], batch["scale_a"], batch["disp_b"],
-                                 batch["scale_b"])
+        pair_geometry = batch_geometry(batch)  # [B, 2] entries, before the hypotheses repeat them
         batch = flatten_hypotheses(batch)
 
         def objective(params):

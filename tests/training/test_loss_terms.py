@@ -81,6 +81,18 @@ def test_registry_weights_and_errors():
         resolve_loss_terms({"loss_terms": {"mine": {"fn": "no_such_module:fn"}}})
 
 
+def _pair_batch(rng, size: int, pairs: int = 2) -> dict:
+    """Random images and the identity crop geometry of `pairs` pairs at `size` px."""
+    return {"image_a": jnp.asarray(rng.normal(size=(pairs, size, size, 3)), jnp.float32),
+            "image_b": jnp.asarray(rng.normal(size=(pairs, size, size, 3)), jnp.float32),
+            "disp_a": jnp.zeros((pairs, 2)), "scale_a": jnp.ones((pairs, 2)),
+            "disp_b": jnp.zeros((pairs, 2)), "scale_b": jnp.ones((pairs, 2))}
+
+
+def _abs_pose_loss(pred, b):
+    return jnp.abs(pred[:, 0] - b["err_t"]) + jnp.abs(pred[:, 1] - b["err_R"])
+
+
 def test_train_step_adds_the_weighted_term():
     config = tiny_config()
     model = FSNet.from_config(config)
@@ -88,11 +100,8 @@ def test_train_step_adds_the_weighted_term():
     rng = np.random.default_rng(0)
     side = s // 4
     batch = {
-        "image_a": jnp.asarray(rng.normal(size=(2, s, s, 3)), jnp.float32),
-        "image_b": jnp.asarray(rng.normal(size=(2, s, s, 3)), jnp.float32),
+        **_pair_batch(rng, s),
         "fundamental": jnp.asarray(random_fundamentals(2)),
-        "disp_a": jnp.zeros((2, 2)), "scale_a": jnp.ones((2, 2)),
-        "disp_b": jnp.zeros((2, 2)), "scale_b": jnp.ones((2, 2)),
         "err_t": jnp.asarray([3.0, 40.0]), "err_R": jnp.asarray([2.0, 20.0]),
         "re1": jnp.zeros(2),
         "match_ab": jnp.asarray(rng.integers(-1, side * side, (2, side * side)), jnp.int32),
@@ -101,13 +110,10 @@ def test_train_step_adds_the_weighted_term():
     tx = optax.adam
     state = create_train_state(model, tx(1e-3), seed=0)
 
-    def pose_loss(pred, b):
-        return jnp.abs(pred[:, 0] - b["err_t"]) + jnp.abs(pred[:, 1] - b["err_R"])
-
     terms = resolve_loss_terms({"loss_terms": {"dual_softmax_matching": 2.0}})
     # With a matching-only warm-up of 2 steps, step 0 leaves the pose loss out of the objective
     # and step 2 puts it back (the step counter is in the state: one compiled program).
-    step = jax.jit(make_train_step(model, tx, pose_loss, terms, pose_loss_after=2))
+    step = jax.jit(make_train_step(model, tx, _abs_pose_loss, terms, pose_loss_after=2))
     state, metrics = step(state, batch, jnp.float32(1e-3))
     np.testing.assert_allclose(metrics["loss"], 2.0 * metrics["term_dual_softmax_matching"],
                                rtol=1e-5)
@@ -167,12 +173,9 @@ def test_train_step_with_the_attention_term_on_the_ground_truth():
     xy = rng.uniform(0, side - 1, (2, side * side, 2))
     xy[:, ::3] = np.nan
     batch = {
-        "image_a": jnp.asarray(rng.normal(size=(2, s, s, 3)), jnp.float32),
-        "image_b": jnp.asarray(rng.normal(size=(2, s, s, 3)), jnp.float32),
+        **_pair_batch(rng, s),
         "fundamental": jnp.asarray(random_fundamentals(4).reshape(2, 2, 3, 3)),
         "fundamental_gt": jnp.asarray(random_fundamentals(2, seed=3)),
-        "disp_a": jnp.zeros((2, 2)), "scale_a": jnp.ones((2, 2)),
-        "disp_b": jnp.zeros((2, 2)), "scale_b": jnp.ones((2, 2)),
         "err_t": jnp.asarray([[3.0, 40.0], [5.0, 9.0]]),
         "err_R": jnp.asarray([[2.0, 20.0], [1.0, 30.0]]),
         "re1": jnp.asarray([[0.5, 20.0], [1.0, 1.5]]),
@@ -181,13 +184,10 @@ def test_train_step_with_the_attention_term_on_the_ground_truth():
     tx = optax.adam
     state = create_train_state(model, tx(1e-3), seed=0)
 
-    def pose_loss(pred, b):
-        return jnp.abs(pred[:, 0] - b["err_t"]) + jnp.abs(pred[:, 1] - b["err_R"])
-
     terms = resolve_loss_terms({"loss_terms": {"epipolar_attention_matching": 0.5,
                                                "pair_ranking": 1.0}})
     assert [t.needs_attention for t in terms] == [True, False]
-    step = jax.jit(make_train_step(model, tx, pose_loss, terms))
+    step = jax.jit(make_train_step(model, tx, _abs_pose_loss, terms))
     new_state, metrics = step(state, batch, jnp.float32(1e-3))
     expected = (metrics["pose_loss"] + 0.5 * metrics["term_epipolar_attention_matching"]
                 + metrics["term_pair_ranking"])
