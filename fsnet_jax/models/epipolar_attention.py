@@ -78,12 +78,8 @@ def attention_logits(ctx: EpipolarContext, idx: jnp.ndarray, w: jnp.ndarray) -> 
 def attend(ctx: EpipolarContext, idx: jnp.ndarray, w: jnp.ndarray) -> jnp.ndarray:
     """Softmax attention of every query over its D line samples, for one hypothesis.
 
-    Args:
-      ctx: the pair's context for this direction.
-      idx, w: [Q, D, 4] bilinear taps of the sampling positions in Y's feature map
-        (`epipolar_sampling.bilinear_taps`): flat indices and weights (zero off the map).
-    Returns:
-      [Q, C] the attention message (heads concatenated, before the layer's `merge`).
+    `ctx`, `idx`, `w` as in `attention_logits`. Returns [Q, C]: the attention message (heads
+    concatenated, before the layer's `merge`).
     """
     num_q, num_d, _ = idx.shape
     num_heads, head_dim = ctx.q.shape[1], ctx.q.shape[2]
