@@ -24,7 +24,8 @@ The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"
   650 test pairs of which about 300 in the 0-25 split).
 The end of training writes WORKDIR/report.json (`fsnet_jax.training.report`): FSNet, the
 correspondence and candidate filters, MAGSAC++, RANSAC, random and oracle per split, with the
-paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir` reuses the data.
+paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir` reuses the data
+(a variant with other data settings is refused there: give it its own `data_dir`).
 
 Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
+import shlex
 from pathlib import Path
 from typing import Any
 
@@ -20,15 +22,115 @@ from fsnet_jax.errors import InputError
 from fsnet_jax.training.distributed import wait_for_every_process
 from fsnet_jax.training.input_pipeline import list_pools
 
+log = logging.getLogger(__name__)
+
 # Split -> (seed offset, training pools?): the scenes of each split come from their own seeds.
 SYNTHETIC_SPLITS = {"train": (0, True), "val": (10_000, False), "test": (20_000, False)}
 
 
 def synthetic_data_root(config: ml_collections.ConfigDict, workdir: Path) -> Path:
     """Where a run's synthetic data lives: `config.data.synthetic.data_dir`, or WORKDIR/data.
-    Runs that share a data_dir (two seeds of one recipe) generate it once."""
+    Runs that share a data_dir (two seeds of one recipe) generate it once; they must ask for the
+    same data (`check_reused_settings`)."""
     data_dir = config.data.synthetic.get("data_dir", "")
     return Path(data_dir) if data_dir else workdir / "data"
+
+
+def synthetic_split_settings(config: ml_collections.ConfigDict, split: str) -> dict[str, Any]:
+    """The settings that determine one split's synthetic data, JSON-ready, keyed by their names
+    in `config.data.synthetic` (`add_ground_truth` follows from the split).
+
+    READY.json records them per split; generation reads them back (scenes and pairs per scene for
+    `write_synthetic`, the `SynthConfig` fields, the pools' `BuildConfig` fields), so what is
+    recorded is what was generated.
+    """
+    s = config.data.synthetic
+    training = SYNTHETIC_SPLITS[split][1]
+    return {
+        f"{split}_scenes": int(s.get(f"{split}_scenes", 0)),
+        "pairs_per_scene": int(s.pairs_per_scene),
+        "seed": int(s.seed),
+        "image_size": [int(v) for v in s.image_size],
+        "overlap_range": [float(v) for v in s.overlap_range],
+        "rotation_range": [float(v) for v in s.rotation_range],
+        "baseline_range": [float(v) for v in s.get("baseline_range",
+                                                   SynthConfig().baseline_range)],
+        "untextured_prob": float(s.untextured_prob),
+        "noise": float(s.noise),
+        "kinds": [str(k) for k in s.kinds],
+        "num_hypotheses": int(s.num_hypotheses),
+        "add_ground_truth": training,
+        # Only training pools draw from ground-truth inliers.
+        "inlier_fraction": float(s.get("inlier_fraction", 0.0)) if training else 0.0,
+    }
+
+
+def _config_text(value: Any) -> str:
+    """A recorded setting as written in a config override: lists as tuples, strings quoted."""
+    if isinstance(value, list):
+        items = [_config_text(v) for v in value]
+        return f"({', '.join(items)}{',' if len(items) == 1 else ''})"
+    return json.dumps(value) if isinstance(value, str) else str(value)
+
+
+def _flag(key: str, value: Any) -> str:
+    """The command-line override that sets `config.data.synthetic.<key>` to `value`."""
+    return f"--config.data.synthetic.{key}={shlex.quote(_config_text(value))}"
+
+
+def check_reused_settings(root: Path, done: dict[str, Any], wanted: dict[str, dict[str, Any]],
+                          ) -> None:
+    """Raises InputError when a finished split in `root` (READY.json's `done`) was generated with
+    settings other than `wanted` (split -> `synthetic_split_settings`), naming each differing
+    key with the folder's value and the config's. Splits recorded before settings were (no
+    `settings`) are reused with one logged warning."""
+    differences: dict[str, tuple[Any, Any]] = {}
+    unchecked = []
+    for split, want in wanted.items():
+        if split not in done:
+            continue
+        recorded = done[split].get("settings")
+        if recorded is None:
+            unchecked.append(split)
+            continue
+        for key in dict.fromkeys([*recorded, *want]):
+            if recorded.get(key) != want.get(key):
+                differences.setdefault(key, (recorded.get(key), want.get(key)))
+    if unchecked:
+        log.warning("%s: READY.json records no generation settings for %s (written by an "
+                    "earlier version): reused as it is, its settings cannot be checked against "
+                    "the config", root, ", ".join(unchecked))
+    if differences:
+        # add_ground_truth follows from the split: not a config key.
+        listed = "; ".join(f"{key if key == 'add_ground_truth' else 'config.data.synthetic.' + key}"
+                           f": folder {_config_text(folder)}, config {_config_text(ours)}"
+                           for key, (folder, ours) in differences.items())
+        flags = " ".join(_flag(key, folder) for key, (folder, _) in differences.items()
+                         if folder is not None and key != "add_ground_truth")
+        ways = "choose a new data_dir (--config.data.synthetic.data_dir=NEW)"
+        if flags:
+            ways += f" or pass the folder's settings: {flags}"
+        raise InputError(f"config.data.synthetic.data_dir: {root} holds synthetic data generated "
+                         f"with other settings ({listed}); {ways}")
+
+
+def _check_interrupted_scenes(raw: Path, pools: Path, num_scenes: int, pairs_per_scene: int,
+                              synth: SynthConfig, seed: int) -> None:
+    """Raises InputError when the scenes of an interrupted generation in `raw` (its
+    synth_config.json) were rendered with other settings than the ones wanted: resuming would
+    build pools on them."""
+    recorded = json.loads((raw / "synth_config.json").read_text())
+    wanted = json.loads(json.dumps({"seed": seed, "num_scenes": num_scenes,
+                                    "pairs_per_scene": pairs_per_scene,
+                                    "config": dataclasses.asdict(synth)}))
+    differing = [key for key in ("seed", "num_scenes", "pairs_per_scene")
+                 if recorded.get(key) != wanted[key]]
+    differing += [key for key, value in wanted["config"].items()
+                  if recorded.get("config", {}).get(key) != value]
+    if differing:
+        raise InputError(f"{raw}: scenes of an interrupted generation with other settings "
+                         f"({', '.join(differing)} differ from the config's); delete {raw} and "
+                         f"{pools}, or choose a new config.data.synthetic.data_dir")
 
 
 def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> None:
@@ -40,7 +142,9 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
     `config.data.train_pools` / `val_pools` / `test_pools` with the generated folders. Each
     split's scenes come from their own seeds, so no scene is in two splits. Interrupted
     generation resumes (pool building skips finished pairs; scene rendering is redone); a split
-    added to a finished folder is generated on its own.
+    added to a finished folder is generated on its own. READY.json records each finished split's
+    statistics and its settings (`synthetic_split_settings`); a finished split is reused only
+    with the config's settings (`check_reused_settings`).
     """
 
     s = config.data.synthetic
@@ -49,31 +153,37 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
     kinds = tuple(s.kinds)
     counts = {"train": int(s.train_scenes), "val": int(s.val_scenes),
               "test": int(s.get("test_scenes", 0))}
-    wanted = [split for split, n in counts.items() if n > 0]
+    wanted = {split: synthetic_split_settings(config, split)
+              for split, n in counts.items() if n > 0}
     done = json.loads(ready.read_text()) if ready.is_file() else {}
+    check_reused_settings(root, done, wanted)
     missing = [split for split in wanted if split not in done]
     if missing and jax.process_index() == 0:
-        defaults = SynthConfig()
-        synth = SynthConfig(image_size=tuple(s.image_size), overlap_range=tuple(s.overlap_range),
-                            rotation_range=tuple(s.rotation_range),
-                            baseline_range=tuple(s.get("baseline_range",
-                                                       defaults.baseline_range)),
-                            untextured_prob=float(s.untextured_prob), noise=float(s.noise))
         for split in missing:
-            offset, training = SYNTHETIC_SPLITS[split]
-            seed = int(s.seed) + offset
-            raw = (root / f"{split}_raw").absolute()
-            if not (raw / "synth_config.json").is_file():
-                write_synthetic(raw, "pairs", counts[split], int(s.pairs_per_scene), synth,
-                                seed=seed, workers=int(s.workers), overwrite=True,
+            settings = wanted[split]
+            synth = SynthConfig(image_size=tuple(settings["image_size"]),
+                                overlap_range=tuple(settings["overlap_range"]),
+                                rotation_range=tuple(settings["rotation_range"]),
+                                baseline_range=tuple(settings["baseline_range"]),
+                                untextured_prob=settings["untextured_prob"],
+                                noise=settings["noise"])
+            seed = settings["seed"] + SYNTHETIC_SPLITS[split][0]
+            raw, pools = (root / f"{split}_raw").absolute(), root / f"{split}_pools"
+            if (raw / "synth_config.json").is_file():
+                _check_interrupted_scenes(raw, pools, settings[f"{split}_scenes"],
+                                          settings["pairs_per_scene"], synth, seed)
+            else:
+                write_synthetic(raw, "pairs", settings[f"{split}_scenes"],
+                                settings["pairs_per_scene"], synth, seed=seed,
+                                workers=int(s.workers), overwrite=True,
                                 progress=bool(config.progress))
             records = read_pairs_file(raw / "pairs_with_gt.txt", raw / "images", raw / "depth")
-            build = BuildConfig(kinds=kinds, num=int(s.num_hypotheses), seed=seed,
-                                add_ground_truth=training,
-                                inlier_fraction=float(s.get("inlier_fraction", 0.0))
-                                if training else 0.0)
-            done[split] = build_pools(records, root / f"{split}_pools", build,
-                                      workers=int(s.workers), progress=bool(config.progress))
+            build = BuildConfig(kinds=tuple(settings["kinds"]), num=settings["num_hypotheses"],
+                                seed=seed, add_ground_truth=settings["add_ground_truth"],
+                                inlier_fraction=settings["inlier_fraction"])
+            summary = build_pools(records, pools, build,
+                                  workers=int(s.workers), progress=bool(config.progress))
+            done[split] = {**summary, "settings": settings}
             write_json(ready, done)
     wait_for_every_process("synthetic data ready")
     for split in ("train", "val", "test"):

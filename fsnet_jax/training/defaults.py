@@ -93,7 +93,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.val_chunk_size = 50  # hypotheses per scoring call in validation
     c.data.synthetic = ml_collections.ConfigDict()
     c.data.synthetic.enabled = False  # generate and cache data in WORKDIR/data if absent
-    c.data.synthetic.data_dir = ""  # '' = WORKDIR/data; runs sharing one generate it once
+    c.data.synthetic.data_dir = ""  # '' = WORKDIR/data; shared: generated once, same settings
     c.data.synthetic.test_scenes = 0  # scenes of the test split (0 = none)
     c.data.synthetic.inlier_fraction = 0.0  # training pools: share from ground-truth inliers
 
