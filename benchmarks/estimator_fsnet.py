@@ -2,7 +2,7 @@
 FSNet's view of the images make `fsnet_jax.estimate_relative_pose` more accurate?
 
 The pairs are the HELD-OUT rendered scenes of a `configs/synthetic_cpu.py` run (its
-`WORKDIR/data/val_pools/essential`: scenes from another seed than the training scenes, so the
+`WORKDIR/data/test_pools/essential`: scenes from other seeds than the training scenes, so the
 model never saw them), each with its own SIFT matches (the correspondences the pools were built
 from, outliers included; the pools' hypotheses are not used), its intrinsics, its two rendered
 images and its true pose. Each pair's matches are subsampled, with a fixed seed per pair and
@@ -25,15 +25,17 @@ first pair before timing and is reported apart.
 
     export NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
         XLA_FLAGS=--xla_cpu_multi_thread_eigen=false
-    python benchmarks/estimator_fsnet.py --pools runs/synthetic_cpu/data/val_pools/essential \
+    python benchmarks/estimator_fsnet.py --pools runs/synthetic_cpu/data/test_pools/essential \
         --weights runs/synthetic_cpu/model_last --out benchmarks/results/estimator_fsnet_COMMIT.json
 
-(6.3 min on one free core of this machine for the 200 held-out pairs with every FSNet method and
-peer, compilation included; result and reading: BENCHMARKS.md, "FSNet in the estimator's loop".)
+(3.6 min on one core of this machine for the recipe's 795 test pairs with the three default
+methods at sizes 25,50,all, compilation excluded; result and reading: BENCHMARKS.md, "FSNet in
+the estimator's loop".)
 
-Use the run's final model (`model_last`), not `model_best`: the best checkpoint is chosen on
-these very validation pairs. `--report-from FILE` rebuilds the tables from an earlier --out
-(or its `.partial.json`, written every 10 pairs) without running anything.
+Use the run's final model (`model_last`): `model_best` is chosen on the validation pairs, so
+with `val_pools` (runs without a test split) it would be scored on the pairs that chose it.
+`--report-from FILE` rebuilds the tables from an earlier --out (or its `.partial.json`, written
+every 10 pairs) without running anything.
 """
 
 from __future__ import annotations
@@ -162,7 +164,7 @@ def markdown(rep: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--pools", help="a folder of essential pools with pools.json (held-out "
-                   "scenes: WORKDIR/data/val_pools/essential)")
+                   "scenes: WORKDIR/data/test_pools/essential)")
     p.add_argument("--weights", help="FSNet weights: a checkpoint folder (WORKDIR/model_last) or "
                    "an official .pth")
     p.add_argument("--sizes", default="25,50,100,all", help="comma list of regime sizes "

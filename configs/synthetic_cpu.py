@@ -19,9 +19,8 @@ The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"
   from minimal samples of ground-truth inliers (the low-error models a real pool holds);
 - scenes in the paper's regime: 10-60 % overlap, a third with untextured walls. Splits from
   disjoint seeds: 400 training scenes, 40 validation scenes (checkpoints, the correspondence
-  filter's threshold), 160 test scenes (the report: 800 pairs; at 10-60 % overlap about half
-  have at most 25 SIFT correspondences and a sixth fewer than 5, too few for a pool, so about
-  650 test pairs of which about 300 in the 0-25 split).
+  filter's threshold), 160 test scenes (the report: 800 pairs, of which 622 with a pool, 237 of
+  them in the 0-25 split; the others have too few SIFT correspondences for a pool).
 The end of training writes WORKDIR/report.json (`fsnet_jax.training.report`): FSNet, the
 correspondence and candidate filters, MAGSAC++, RANSAC, random and oracle per split, with the
 paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir` reuses the data
@@ -29,7 +28,7 @@ paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir`
 
 Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
-  (measured durations: BENCHMARKS.md).
+  (measured: 60 minutes with the data, 52 with it cached; BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the same recipe, shorter (1500 steps, 150 training
   scenes) so that a sweep of several cells x 2 seeds fits a CPU day, without `pair_ranking`
   (it ranks by RE1 whatever the pose loss); its report scores the validation pairs:
