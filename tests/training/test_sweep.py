@@ -198,6 +198,31 @@ def test_plan_gives_every_run_its_seed(tmp_path):
         assert cmd[-2:] == [f"--config.seed={run.seed}", f"--config.data.seed={run.seed}"]
 
 
+def test_sweep_uses_the_data_dir_it_is_given(tmp_path, monkeypatch):
+    # The sweep used to generate its own copy under DIR/data/<key> and ignore the folder given.
+    from fsnet_jax.training import data_setup
+
+    roots = []
+    monkeypatch.setattr(data_setup, "ensure_synthetic_data", lambda config, workdir: roots.append(
+        data_setup.synthetic_data_root(config, workdir)))
+    config = str(TESTS.parents[1] / "configs" / "synthetic_cpu.py")
+    data_dir = tmp_path / "shared_data"
+    flag = f"--config.data.synthetic.data_dir={data_dir}"
+    runs, configs = sweep_plan.plan_sweep(config, tmp_path / "sweep", ["loss=soft_l1,l1"], [0, 1],
+                                          [flag])
+    sweep_run.prepare_data(tmp_path / "sweep", runs, configs)
+    assert roots == [data_dir]
+    for run in runs:
+        assert (run.workdir / "data").resolve() == data_dir.resolve()
+
+    roots.clear()
+    runs, configs = sweep_plan.plan_sweep(config, tmp_path / "sweep2",
+                                          ["data.synthetic.noise=1.0,2.0"], [0], [flag])
+    with pytest.raises(InputError, match="data_dir=.*2 different synthetic data sets"):
+        sweep_run.prepare_data(tmp_path / "sweep2", runs, configs)
+    assert roots == []
+
+
 @pytest.mark.starts_first
 def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
     train_pools = make_pools(tmp_path / "train", num_pairs=4, hypotheses=6, seed=0)

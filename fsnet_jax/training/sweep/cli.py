@@ -10,8 +10,9 @@ seed (`config.seed` and `config.data.seed` both set to it). The first cell is th
 Each run is an ordinary `train.py` workdir, `DIR/runs/<cell>__seed<k>/`, trained by `train.py` in
 a subprocess with the same flags a user would type (`DIR/runs/*/command.txt`); rerunning the
 command resumes unfinished runs from their checkpoints and skips finished ones. Synthetic data
-(`config.data.synthetic.enabled`) is generated once, in `DIR/data/<key>/data`, and linked into
-every run (a sweep over `data.synthetic.*` keys gets one data set per distinct setting).
+(`config.data.synthetic.enabled`) is generated once, in `DIR/data/<key>/data` (or in the
+`--config.data.synthetic.data_dir` given, then shared by every run), and linked into every run
+(a sweep over `data.synthetic.*` keys gets one data set per distinct setting).
 
 Runs go one at a time on one CPU host. With several GPUs (`--parallel`, default the number of
 GPUs that `CUDA_VISIBLE_DEVICES` / `nvidia-smi -L` shows) each run gets one GPU; with several

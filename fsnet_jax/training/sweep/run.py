@@ -14,6 +14,7 @@ from typing import Any
 
 import ml_collections
 
+from fsnet_jax.errors import InputError
 from fsnet_jax.training.sweep.plan import Run
 
 log = logging.getLogger(__name__)
@@ -22,30 +23,44 @@ log = logging.getLogger(__name__)
 def prepare_data(root: Path, runs: Sequence[Run], configs: dict[str, ml_collections.ConfigDict],
                  ) -> None:
     """Generates each distinct synthetic data set once under DIR/data/<key>/data (a file lock
-    keeps concurrent shards from generating it twice) and links it into every run's workdir."""
+    keeps concurrent shards from generating it twice) and links it into every run's workdir.
+
+    A `data.synthetic.data_dir` given on the command line is honoured, as `train.py` honours it:
+    that folder is the data set (generated there when absent, refused by its settings check when
+    it holds other data), and the runs' `data` links point to it. A sweep whose cells need
+    several data sets (an axis over `data.synthetic.*`) cannot share one such folder: refused
+    before anything is generated.
+    """
     import fcntl
 
     from fsnet_jax.training.data_setup import ensure_synthetic_data
 
+    keyed = [run for run in runs if run.data_key]
+    given = sorted({str(configs[run.name].data.synthetic.get("data_dir", "")) for run in keyed}
+                   - {""})
+    keys = {run.data_key for run in keyed}
+    if given and len(keys) > 1:
+        raise InputError(f"--config.data.synthetic.data_dir={given[0]}: the sweep's cells need "
+                         f"{len(keys)} different synthetic data sets (an axis over "
+                         "data.synthetic.* keys), which one folder cannot hold; leave data_dir "
+                         "unset and the sweep keeps each under DIR/data/<key>")
     done: set[str] = set()
-    for run in runs:
-        if not run.data_key:
-            continue
+    for run in keyed:
         shared = root / "data" / run.data_key
+        config = ml_collections.ConfigDict(configs[run.name].to_dict())
+        data_dir = str(config.data.synthetic.get("data_dir", ""))
         if run.data_key not in done:
             shared.mkdir(parents=True, exist_ok=True)
             with open(shared / ".lock", "w") as lock:
                 fcntl.flock(lock, fcntl.LOCK_EX)
-                config = ml_collections.ConfigDict(configs[run.name].to_dict())
-                # The sweep keeps its data under DIR/data/<key> whatever the config's data_dir.
-                config.data.synthetic.data_dir = ""
+                # Without a data_dir of the user's, the sweep keeps its data under DIR/data/<key>.
                 ensure_synthetic_data(config, shared)
             done.add(run.data_key)
+        target = Path(data_dir).absolute() if data_dir else shared / "data"
         run.workdir.mkdir(parents=True, exist_ok=True)
         link = run.workdir / "data"
         if not link.exists():
-            link.symlink_to(os.path.relpath(shared / "data", run.workdir),
-                            target_is_directory=True)
+            link.symlink_to(os.path.relpath(target, run.workdir), target_is_directory=True)
 
 
 def visible_gpus() -> list[str]:
