@@ -33,7 +33,7 @@ def prepare_data(root: Path, runs: Sequence[Run], configs: dict[str, ml_collecti
     """
     import fcntl
 
-    from fsnet_jax.training.data_setup import ensure_synthetic_data
+    from fsnet_jax.training.data_setup import ensure_synthetic_data, synthetic_data_root
 
     keyed = [run for run in runs if run.data_key]
     given = sorted({str(configs[run.name].data.synthetic.get("data_dir", "")) for run in keyed}
@@ -47,16 +47,16 @@ def prepare_data(root: Path, runs: Sequence[Run], configs: dict[str, ml_collecti
     done: set[str] = set()
     for run in keyed:
         shared = root / "data" / run.data_key
-        config = ml_collections.ConfigDict(configs[run.name].to_dict())
-        data_dir = str(config.data.synthetic.get("data_dir", ""))
         if run.data_key not in done:
             shared.mkdir(parents=True, exist_ok=True)
             with open(shared / ".lock", "w") as lock:
                 fcntl.flock(lock, fcntl.LOCK_EX)
-                # Without a data_dir of the user's, the sweep keeps its data under DIR/data/<key>.
-                ensure_synthetic_data(config, shared)
+                # A copy: generation fills the config's pool folders.
+                ensure_synthetic_data(ml_collections.ConfigDict(configs[run.name].to_dict()),
+                                      shared)
             done.add(run.data_key)
-        target = Path(data_dir).absolute() if data_dir else shared / "data"
+        # The user's data_dir, else the sweep's DIR/data/<key>/data.
+        target = synthetic_data_root(configs[run.name], shared).absolute()
         run.workdir.mkdir(parents=True, exist_ok=True)
         link = run.workdir / "data"
         if not link.exists():
