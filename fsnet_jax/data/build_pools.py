@@ -6,6 +6,12 @@ record's K and T_0to1 and, when the record has depth, RE1 over the dense ground 
 `save_pool` as `<out>/<kind>/<pair name>.npz`. Each kind folder gets a `pools.json` index, and
 `<out>/build_summary.json` and `<out>/skipped.json` say what happened.
 
+Training pools can give a pair with too few correspondences (`BuildConfig.depth_matches_below`)
+matches drawn from its depth maps instead (`depth_matches`: ground-truth matches with pixel noise
+and uniform outliers), so that the hard pairs (low overlap, weak texture) are not left out of
+training for an empty pool. The pool is then built from them exactly as from SIFT matches; its
+`matches_source` says which matches it holds ("sift", "external" or "depth").
+
 A pair whose pool files all exist is already done and is skipped without being read (pool files are
 written atomically, so an existing file is a complete one). A pair that cannot be used (corrupt or
 missing image, missing or unreadable depth, non-finite pose or intrinsics, missing matches file) is
@@ -36,6 +42,7 @@ from fsnet_jax.correspondences import (
 )
 from fsnet_jax.data.pair import PairRecord, load_depth
 from fsnet_jax.errors import InputError
+from fsnet_jax.geometry.dense_correspondences import dense_correspondences
 from fsnet_jax.hypotheses import FORMAT_VERSION, pool_index_entry, read_pool_arrays
 from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
 from fsnet_jax.preprocessing import read_image
@@ -70,6 +77,11 @@ class BuildConfig:
         `hypotheses.generation`); 0 = uniform samples only.
       strict_keypoints: skip a pair whose external matches lie outside its images (default: a
         warning with the count, and the pool is built).
+      depth_matches_below: pairs with depth and fewer correspondences than this build their pool
+        from `depth_matches` instead, when those are more (training pools; 0 = off).
+      depth_matches_num, depth_matches_noise_px, depth_matches_outlier_share: those matches:
+        how many, the standard deviation of their Gaussian pixel noise (both images) and the
+        share of them that are outliers (see `depth_matches`).
     """
 
     kinds: tuple[str, ...] = ("fundamental",)
@@ -83,6 +95,10 @@ class BuildConfig:
     inlier_fraction: float = 0.0
     inlier_threshold_px: float = 2.0
     strict_keypoints: bool = False
+    depth_matches_below: int = 0
+    depth_matches_num: int = 30
+    depth_matches_noise_px: float = 1.0
+    depth_matches_outlier_share: float = 0.3
 
 
 def pair_seed(seed: int, name: str) -> int:
@@ -142,6 +158,47 @@ def _correspondences(record: PairRecord, image0, image1, config: BuildConfig):
     return sift_correspondences_rgb(image0, image1, config.sift)
 
 
+def depth_matches(depth0: np.ndarray, K0: np.ndarray, K1: np.ndarray, T_0to1: np.ndarray,
+                  depth1: np.ndarray | None, image_shape0: tuple[int, int],
+                  image_shape1: tuple[int, int], seed: int, num: int = 30,
+                  noise_px: float = 1.0, outlier_share: float = 0.3, step: int = 8,
+                  rel_depth_tol: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Matches that look like a matcher's, drawn from a pair's dense ground truth.
+
+    Inliers are distinct points of `dense_correspondences` (view-0 grid pixels with depth, and
+    where they land in view 1), each moved by Gaussian pixel noise in both images; outliers pair
+    a point uniform in image 0 with one uniform in image 1. All points are clipped to their image
+    (pixel centres 0 .. W-1, 0 .. H-1), and inliers and outliers are shuffled together. A pair
+    with fewer dense points than the inliers wanted gets them all and outliers in proportion, so
+    that `outlier_share` holds; one without any gets no matches.
+
+    Args:
+      depth0, K0, K1, T_0to1, depth1, step, rel_depth_tol: as `dense_correspondences`.
+      image_shape0, image_shape1: (H, W) of the images, pixels.
+      seed: the pair's seed (`pair_seed`); the draws use `default_rng([seed, 2])`, a stream of
+        their own next to the pool's samples (`generate_pool` uses `seed` and `[seed, 1]`).
+      num: matches wanted; noise_px: noise standard deviation, pixels; outlier_share: in [0, 1).
+
+    Returns:
+      (kpts0 [M, 2], kpts1 [M, 2]) float64 pixels (x, y), M <= num.
+    """
+    dense0, dense1 = dense_correspondences(depth0, K0, K1, T_0to1, depth1=depth1, step=step,
+                                           rel_depth_tol=rel_depth_tol,
+                                           image_shape1=tuple(image_shape1[:2]))
+    rng = np.random.default_rng([int(seed), 2])
+    num_in = min(int(num) - int(round(int(num) * float(outlier_share))), len(dense0))
+    num_out = int(round(num_in * float(outlier_share) / (1.0 - float(outlier_share))))
+    pick = rng.choice(len(dense0), size=num_in, replace=False)
+    noise = rng.normal(0.0, float(noise_px), (2, num_in, 2))
+    points = []
+    for view, (dense, shape) in enumerate(((dense0, image_shape0), (dense1, image_shape1))):
+        extent = np.array([shape[1] - 1, shape[0] - 1], dtype=np.float64)
+        outliers = rng.uniform(0.0, 1.0, (num_out, 2)) * extent
+        points.append(np.clip(np.concatenate([dense[pick] + noise[view], outliers]), 0, extent))
+    order = rng.permutation(num_in + num_out)
+    return points[0][order], points[1][order]
+
+
 def build_pair(record: PairRecord, out: str, config: BuildConfig) -> dict[str, Any]:
     """Builds and saves the pools of one pair.
 
@@ -166,7 +223,18 @@ def build_pair(record: PairRecord, out: str, config: BuildConfig) -> dict[str, A
         if record.depth1_path is not None:
             depth1 = _read_depth(record.depth1_path, "depth1", image1.shape)
         kpts0, kpts1, scores = _correspondences(record, image0, image1, config)
+        source = "sift" if config.matches_dir is None else "external"
         seed = pair_seed(config.seed, record.name)
+        if depth0 is not None and len(kpts0) < config.depth_matches_below:
+            d0, d1 = depth_matches(
+                depth0, record.K0, record.K1, record.T_0to1, depth1, image0.shape[:2],
+                image1.shape[:2], seed, num=config.depth_matches_num,
+                noise_px=config.depth_matches_noise_px,
+                outlier_share=config.depth_matches_outlier_share, step=config.dense_step,
+                rel_depth_tol=config.rel_depth_tol)
+            # Never fewer matches than the matcher found (a pair without co-visible depth).
+            if len(d0) > len(kpts0):
+                kpts0, kpts1, scores, source = d0, d1, None, "depth"
         entries = {}
         for kind in config.kinds:
             pool = generate_pool(
@@ -182,6 +250,7 @@ def build_pair(record: PairRecord, out: str, config: BuildConfig) -> dict[str, A
                 pool["depth0"], pool["depth1"] = record.depth0_path, record.depth1_path
             pool["image_shape0"] = np.array(image0.shape[:2], dtype=np.int64)
             pool["image_shape1"] = np.array(image1.shape[:2], dtype=np.int64)
+            pool["matches_source"] = source
             path = pool_path(out, kind, record.name)
             save_pool(path, pool)
             entries[kind] = pool_index_entry(pool, f"{record.name}.npz")
@@ -208,7 +277,7 @@ def _existing_entries(out: str, kinds: Sequence[str], name: str) -> dict[str, An
         try:
             pool = read_pool_arrays(path, ("image0", "image1", "kind", "fundamentals",
                                            "keypoints0", "empty_reason", "format_version",
-                                           "depth0", "depth1"))
+                                           "depth0", "depth1", "matches_source"))
         except (OSError, ValueError, KeyError, zipfile.BadZipFile):
             return None
         if pool["kind"] is None or pool["fundamentals"] is None or pool["keypoints0"] is None:
@@ -258,8 +327,9 @@ def build_pools(
 
     Returns:
       The summary written to `out/build_summary.json`: total, done, already_done, skipped,
-      skip_reasons {category: count}, correspondences (histogram of the pairs with pools),
-      seconds, pairs_per_second (pairs built in this run).
+      skip_reasons {category: count}, correspondences (histogram of the pairs with pools, of
+      the matches their pools were built from), depth_matched (pairs with pools from depth
+      matches), seconds, pairs_per_second (pairs built in this run).
     """
     from tqdm import tqdm
 
@@ -275,6 +345,13 @@ def build_pools(
         raise InputError(f"records: pair names must be unique, repeated: {dupes[:5]}")
     if config.matches_dir is not None and not Path(config.matches_dir).is_dir():
         raise InputError(f"--matches {config.matches_dir}: not a folder")
+    if config.depth_matches_below < 0 or config.depth_matches_num < 0:
+        raise InputError(f"depth_matches_below, depth_matches_num: expected counts >= 0, got "
+                         f"{config.depth_matches_below}, {config.depth_matches_num}")
+    if not 0.0 <= config.depth_matches_outlier_share < 1.0 or config.depth_matches_noise_px < 0:
+        raise InputError(f"depth_matches_outlier_share: expected a share in [0, 1), got "
+                         f"{config.depth_matches_outlier_share}; depth_matches_noise_px: "
+                         f"expected >= 0, got {config.depth_matches_noise_px}")
     out = str(out)
     Path(out).mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -348,6 +425,9 @@ def build_pools(
         "skipped": len(skipped),
         "skip_reasons": dict(sorted(reasons.items())),
         "correspondences": correspondence_histogram([counts[n] for n in order]),
+        # Pairs whose pools hold depth-derived matches (`depth_matches_below`).
+        "depth_matched": sum(entries[n][config.kinds[0]].get("matches_source") == "depth"
+                             for n in order),
         "kinds": list(config.kinds),
         "seconds": round(seconds, 3),
         "pairs_per_second": round(built / seconds, 4) if seconds > 0 else None,

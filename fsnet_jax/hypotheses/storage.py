@@ -39,11 +39,14 @@ files (`data.build_pools`), and rebuilding a folder by hand is `fsnet-jax build-
 |                  |          |         | pools with `inlier_fraction`; the last rows before the GT)
 | depth0, depth1   | []       | str     | depth map paths as given (when known; line coverage and
 |                  |          |         | matching losses read them)
+| matches_source   | []       | str     | where keypoints* come from (`build-pools`): "sift",
+|                  |          |         | "external" (--matches) or "depth" (drawn from the depth
+|                  |          |         | maps, `BuildConfig.depth_matches_below`)
 
 A folder of pools has an index `pools.json` (`POOL_INDEX_NAME`):
 `{"format_version": 2, "pairs": [{"file": "<name>.npz", "image0": ..., "image1": ..., "kind": ...,
-"num_hypotheses": H, "num_correspondences": M, "empty_reason": ""}, ...]}`, file names relative to
-the folder.
+"num_hypotheses": H, "num_correspondences": M, "empty_reason": "", "matches_source": ...}, ...]}`
+(depth0, depth1 and matches_source when the pool holds them), file names relative to the folder.
 
 `load_pool` reads and validates a whole pool; `read_pool_arrays` is the lazy reader for callers
 that need a few arrays of many pools (training examples, a resumed build's index): `.npz` members
@@ -69,7 +72,7 @@ KINDS = ("fundamental", "essential")
 # Correspondences per minimal sample: the width of sample_indices.
 SAMPLE_SIZE = {"fundamental": 7, "essential": 5}
 REQUIRED_KEYS = ("kind", "keypoints0", "keypoints1", "fundamentals", "sample_indices")
-_STRING_KEYS = ("kind", "empty_reason", "image0", "image1", "depth0", "depth1")
+_STRING_KEYS = ("kind", "empty_reason", "image0", "image1", "depth0", "depth1", "matches_source")
 _INT_KEYS = ("format_version", "num_requested", "seed", "gt_index")
 
 
@@ -186,7 +189,7 @@ def pool_index_entry(pool: dict[str, Any], file: str) -> dict[str, Any]:
         "num_hypotheses": int(len(pool["fundamentals"])),
         "num_correspondences": int(len(pool["keypoints0"])),
         "empty_reason": str(pool.get("empty_reason", "")),
-        **{k: str(pool[k]) for k in ("depth0", "depth1") if pool.get(k)},
+        **{k: str(pool[k]) for k in ("depth0", "depth1", "matches_source") if pool.get(k)},
     }
 
 

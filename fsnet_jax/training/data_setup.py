@@ -60,9 +60,15 @@ def synthetic_split_settings(config: ml_collections.ConfigDict, split: str) -> d
         "kinds": [str(k) for k in s.kinds],
         "num_hypotheses": int(s.num_hypotheses),
         "add_ground_truth": training,
-        # Only training pools draw from ground-truth inliers.
+        # Only training pools draw from ground-truth inliers or fall back to depth matches.
         "inlier_fraction": float(s.get("inlier_fraction", 0.0)) if training else 0.0,
+        "depth_matches_below": int(s.get("depth_matches_below", 0)) if training else 0,
     }
+
+
+# Settings recorded since a later version, with the value that a folder recorded without them
+# was generated with: such a folder is reused for that value and refused for another.
+_LATER_SETTINGS = {"depth_matches_below": 0}
 
 
 def _config_text(value: Any) -> str:
@@ -93,6 +99,7 @@ def check_reused_settings(root: Path, done: dict[str, Any], wanted: dict[str, di
         if recorded is None:
             unchecked.append(split)
             continue
+        recorded = {**_LATER_SETTINGS, **recorded}
         for key in dict.fromkeys([*recorded, *want]):
             if recorded.get(key) != want.get(key):
                 differences.setdefault(key, (recorded.get(key), want.get(key)))
@@ -137,7 +144,9 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
     """Generates synthetic scenes and their pools unless already complete.
 
     Splits (`SYNTHETIC_SPLITS`): train (pools with the ground truth and, with
-    `synthetic.inlier_fraction`, inlier-sampled hypotheses), val (choosing checkpoints and
+    `synthetic.inlier_fraction`, inlier-sampled hypotheses; with
+    `synthetic.depth_matches_below`, pairs with fewer SIFT matches get pools from depth-derived
+    matches, `build_pools.depth_matches`), val (choosing checkpoints and
     thresholds) and, with `synthetic.test_scenes` > 0, test (reporting). Fills
     `config.data.train_pools` / `val_pools` / `test_pools` with the generated folders. Each
     split's scenes come from their own seeds, so no scene is in two splits. Interrupted
@@ -180,7 +189,8 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
             records = read_pairs_file(raw / "pairs_with_gt.txt", raw / "images", raw / "depth")
             build = BuildConfig(kinds=tuple(settings["kinds"]), num=settings["num_hypotheses"],
                                 seed=seed, add_ground_truth=settings["add_ground_truth"],
-                                inlier_fraction=settings["inlier_fraction"])
+                                inlier_fraction=settings["inlier_fraction"],
+                                depth_matches_below=settings["depth_matches_below"])
             summary = build_pools(records, pools, build,
                                   workers=int(s.workers), progress=bool(config.progress))
             done[split] = {**summary, "settings": settings}

@@ -1,6 +1,7 @@
 """Pool building: pools with ground truth from every layout, skip-and-count of bad pairs,
 resumability, determinism across worker counts, and the CLI."""
 
+import dataclasses
 import json
 import shutil
 
@@ -14,12 +15,15 @@ from fsnet_jax.data.build_pools import (
     BuildConfig,
     build_pools,
     correspondence_histogram,
+    depth_matches,
     pair_seed,
     pool_path,
 )
 from fsnet_jax.data.pair import load_depth
 from fsnet_jax.data.synthetic import SynthConfig
 from fsnet_jax.geometry.dense_correspondences import dense_correspondences
+from fsnet_jax.geometry.residuals import sampson
+from fsnet_jax.geometry.two_view import essential_from_pose, fundamental_from_essential
 from fsnet_jax.hypotheses import FORMAT_VERSION, load_pool, read_pool_index, save_pool
 
 CONFIG = SynthConfig(image_size=(96, 72), noise=0.0)
@@ -227,3 +231,120 @@ def test_hypotheses_and_build_pools_make_the_same_pool_for_a_pair_and_seed(datas
         np.testing.assert_array_equal(single[key], built[key], err_msg=key)
     # RE1 over the dense ground truth: the two depth readers agree to float32 rounding.
     np.testing.assert_allclose(single["re1"], built["re1"], rtol=1e-5)
+
+
+def _few_matches(dataset, folder, counts=(0, 2)):
+    """External matches: the fixture's, but only counts[i] of them for the first pairs."""
+    root, records = dataset
+    shutil.copytree(root / "matches", folder)
+    for r, n in zip(records, counts, strict=False):
+        with np.load(folder / f"{r.name}.npz") as m:
+            write_npz(folder / f"{r.name}.npz", **{k: m[k][:n] for k in m.files})
+    return str(folder)
+
+
+def test_depth_matches_are_noisy_ground_truth_with_uniform_outliers(dataset):
+    _, records = dataset
+    r = records[0]
+    d0, d1 = load_depth(r.depth0_path), load_depth(r.depth1_path)
+    args = (d0, r.K0, r.K1, r.T_0to1, d1, (72, 96), (72, 96))
+    k0, k1 = depth_matches(*args, seed=3, num=30, noise_px=1.0, outlier_share=0.3, step=4)
+    assert k0.shape == k1.shape == (30, 2)
+    assert np.all((k0 >= 0) & (k0 <= [95, 71])) and np.all((k1 >= 0) & (k1 <= [95, 71]))
+    F = fundamental_from_essential(essential_from_pose(r.T_0to1[:3, :3], r.T_0to1[:3, 3]),
+                                   r.K0, r.K1)
+    dist = np.asarray(sampson(F[None], k0, k1))[0]
+    # 21 inliers within a few pixels of their true lines (1 px noise in each image); the 9
+    # uniform outliers are mostly far off.
+    assert 21 <= np.count_nonzero(dist < 6.0) <= 24
+    again = depth_matches(*args, seed=3, num=30, noise_px=1.0, outlier_share=0.3, step=4)
+    np.testing.assert_array_equal(again[0], k0)
+    np.testing.assert_array_equal(again[1], k1)
+    other = depth_matches(*args, seed=4, num=30, noise_px=1.0, outlier_share=0.3, step=4)
+    assert not np.array_equal(other[0], k0)
+    # Without noise and outliers, the matches are dense ground-truth points themselves.
+    exact0, exact1 = depth_matches(*args, seed=3, num=10, noise_px=0.0, outlier_share=0.0,
+                                   step=4)
+    dense0, dense1 = dense_correspondences(d0, r.K0, r.K1, r.T_0to1, depth1=d1, step=4)
+    rows = [np.flatnonzero(np.all(dense0 == p, axis=1))[0] for p in exact0]
+    np.testing.assert_allclose(exact1, np.clip(dense1[rows], 0, [95, 71]))
+    # No co-visible depth: no matches, and no outliers to make up for them.
+    empty = depth_matches(np.zeros_like(d0), *args[1:], seed=3)
+    assert empty[0].shape == (0, 2)
+
+
+def test_pairs_with_too_few_matches_get_pools_from_depth_matches(dataset, tmp_path):
+    """The option's pools: hypotheses and finite labels for pairs with 0 and 2 matches, built
+    like any training pool; without it, today's (ground truth alone) pools."""
+    _, records = dataset
+    matches = _few_matches(dataset, tmp_path / "matches")
+    base = BuildConfig(num=NUM, add_ground_truth=True, matches_dir=matches, dense_step=4,
+                       inlier_fraction=0.25)
+    off = build_pools(records, tmp_path / "off", base, progress=False)
+    assert off["depth_matched"] == 0
+    index = read_pool_index(tmp_path / "off" / "fundamental")
+    assert [e["num_hypotheses"] for e in index[:2]] == [1, 1]
+    assert {e["matches_source"] for e in index} == {"external"}
+
+    config = dataclasses.replace(base, depth_matches_below=10)
+    on = build_pools(records, tmp_path / "on", config, workers=2, progress=False)
+    assert on["done"] == 4 and on["depth_matched"] == 2
+    index = read_pool_index(tmp_path / "on" / "fundamental")
+    assert [e["matches_source"] for e in index] == ["depth", "depth", "external", "external"]
+    assert [e["num_correspondences"] for e in index] == [30, 30, 60, 60]
+    for r in records[:2]:
+        pool = load_pool(pool_path(tmp_path / "on", "fundamental", r.name))
+        assert pool["matches_source"] == "depth" and "scores" not in pool
+        assert len(pool["fundamentals"]) == NUM and pool["num_inlier_sampled"] == 10
+        assert np.isfinite(pool["err_R"]).all() and np.isfinite(pool["err_t"]).all()
+        assert np.isfinite(pool["re1"]).all()
+        assert pool["err_R"][pool["gt_index"]] < 1e-3
+    for r in records[2:]:  # pairs with enough matches: the same pools as without the option
+        a = np.load(pool_path(tmp_path / "on", "fundamental", r.name))
+        b = np.load(pool_path(tmp_path / "off", "fundamental", r.name))
+        for key in b.files:
+            np.testing.assert_array_equal(a[key], b[key])
+    # The pair's own seed: a serial build makes the same pools as two workers.
+    serial = build_pools(records[:2], tmp_path / "serial", config, progress=False)
+    assert serial["depth_matched"] == 2
+    for r in records[:2]:
+        a = np.load(pool_path(tmp_path / "on", "fundamental", r.name))
+        b = np.load(pool_path(tmp_path / "serial", "fundamental", r.name))
+        for key in b.files:
+            np.testing.assert_array_equal(a[key], b[key])
+    # A resumed build counts the depth-matched pairs it finds.
+    assert build_pools(records, tmp_path / "on", config, progress=False)["depth_matched"] == 2
+
+
+def test_a_pair_without_depth_keeps_its_few_matches(dataset, tmp_path):
+    _, records = dataset
+    no_depth = [dataclasses.replace(r, depth0_path=None, depth1_path=None) for r in records[:1]]
+    config = BuildConfig(num=NUM, add_ground_truth=True, depth_matches_below=10,
+                         matches_dir=_few_matches(dataset, tmp_path / "matches"))
+    summary = build_pools(no_depth, tmp_path / "out", config, progress=False)
+    assert summary["done"] == 1 and summary["depth_matched"] == 0
+    (entry,) = read_pool_index(tmp_path / "out" / "fundamental")
+    assert entry["matches_source"] == "external" and entry["num_correspondences"] == 0
+    assert entry["num_hypotheses"] == 1
+
+
+def test_cli_depth_matches_below(dataset, tmp_path, capsys):
+    root, records = dataset
+    matches = _few_matches(dataset, tmp_path / "matches")
+    assert _cli(["build-pools", "--dataset", "pairs", "--root", str(root), "--out",
+                 str(tmp_path / "out"), "--num", "20", "--add-gt", "--matches", matches,
+                 "--depth-matches-below", "5", "--depth-matches-num", "16",
+                 "--no-progress"]) == 0
+    assert json.loads(capsys.readouterr().out)["depth_matched"] == 2
+    index = read_pool_index(tmp_path / "out" / "fundamental")
+    assert [e["num_correspondences"] for e in index[:2]] == [16, 16]
+    no_depth = tmp_path / "no_depth"
+    shutil.copytree(root, no_depth, ignore=shutil.ignore_patterns("depth"))
+    from fsnet_jax.errors import InputError
+
+    with pytest.raises(InputError, match="--depth-matches-below 5: .*no depth maps"):
+        _cli(["build-pools", "--dataset", "pairs", "--root", str(no_depth), "--out",
+              str(tmp_path / "out2"), "--matches", matches, "--depth-matches-below", "5"])
+    with pytest.raises(InputError, match="--depth-matches-outliers"):
+        _cli(["build-pools", "--dataset", "pairs", "--root", str(root), "--out",
+              str(tmp_path / "out3"), "--depth-matches-outliers", "1.0"])

@@ -181,3 +181,38 @@ def test_interrupted_scenes_of_other_settings_are_refused(tmp_path, monkeypatch)
                                          r" with other settings \(num_scenes, image_size"):
         data_setup.ensure_synthetic_data(_tiny_config(data_dir), tmp_path)
     assert not (data_dir / "READY.json").exists()
+
+
+def test_depth_matches_below_reaches_the_training_pools_only(tmp_path, monkeypatch):
+    calls = _fake_generation(monkeypatch)
+    data_dir = tmp_path / "data"
+    config = _tiny_config(data_dir, val_scenes=1)
+    config.data.synthetic.test_scenes = 1
+    config.data.synthetic.depth_matches_below = 10
+    data_setup.ensure_synthetic_data(config, tmp_path)
+    builds = dict(args for kind, args in calls if kind == "pools")
+    assert builds["train_pools"].depth_matches_below == 10
+    assert builds["val_pools"].depth_matches_below == 0
+    assert builds["test_pools"].depth_matches_below == 0
+    settings = json.loads((data_dir / "READY.json").read_text())
+    assert settings["train"]["settings"]["depth_matches_below"] == 10
+    assert settings["val"]["settings"]["depth_matches_below"] == 0
+
+
+def test_a_folder_recorded_before_depth_matches_below_is_reused_only_for_0(generated, tmp_path,
+                                                                          monkeypatch):
+    """Folders recorded without the key were built without the fallback."""
+    _no_generation(monkeypatch)
+    old = tmp_path / "old_data"
+    old.mkdir()
+    ready = json.loads((generated / "READY.json").read_text())
+    assert ready["train"]["settings"].pop("depth_matches_below") == 0
+    (old / "READY.json").write_text(json.dumps(ready))
+    config = _tiny_config(old)
+    data_setup.ensure_synthetic_data(config, tmp_path)
+    assert config.data.train_pools == (str(old / "train_pools" / "essential"),)
+    config.data.synthetic.depth_matches_below = 5
+    with pytest.raises(InputError) as err:
+        data_setup.ensure_synthetic_data(config, tmp_path)
+    assert "config.data.synthetic.depth_matches_below: folder 0, config 5" in str(err.value)
+    assert "--config.data.synthetic.depth_matches_below=0" in str(err.value)
