@@ -36,6 +36,12 @@ def synthetic_data_root(config: ml_collections.ConfigDict, workdir: Path) -> Pat
     return Path(data_dir) if data_dir else workdir / "data"
 
 
+# The depth-derived matches of training pools (`BuildConfig` fields, the same names in
+# `config.data.synthetic`) and the values BuildConfig gives them.
+_DEPTH_MATCHES_DEFAULTS = {key: getattr(BuildConfig(), key) for key in (
+    "depth_matches_num", "depth_matches_noise_px", "depth_matches_outlier_share")}
+
+
 def synthetic_split_settings(config: ml_collections.ConfigDict, split: str) -> dict[str, Any]:
     """The settings that determine one split's synthetic data, JSON-ready, keyed by their names
     in `config.data.synthetic` (`add_ground_truth` follows from the split).
@@ -63,12 +69,14 @@ def synthetic_split_settings(config: ml_collections.ConfigDict, split: str) -> d
         # Only training pools draw from ground-truth inliers or fall back to depth matches.
         "inlier_fraction": float(s.get("inlier_fraction", 0.0)) if training else 0.0,
         "depth_matches_below": int(s.get("depth_matches_below", 0)) if training else 0,
+        **{key: (type(default)(s.get(key, default)) if training else default)
+           for key, default in _DEPTH_MATCHES_DEFAULTS.items()},
     }
 
 
 # Settings recorded since a later version, with the value that a folder recorded without them
 # was generated with: such a folder is reused for that value and refused for another.
-_LATER_SETTINGS = {"depth_matches_below": 0}
+_LATER_SETTINGS = {"depth_matches_below": 0, **_DEPTH_MATCHES_DEFAULTS}
 
 
 def _config_text(value: Any) -> str:
@@ -190,7 +198,8 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
             build = BuildConfig(kinds=tuple(settings["kinds"]), num=settings["num_hypotheses"],
                                 seed=seed, add_ground_truth=settings["add_ground_truth"],
                                 inlier_fraction=settings["inlier_fraction"],
-                                depth_matches_below=settings["depth_matches_below"])
+                                depth_matches_below=settings["depth_matches_below"],
+                                **{key: settings[key] for key in _DEPTH_MATCHES_DEFAULTS})
             summary = build_pools(records, pools, build,
                                   workers=int(s.workers), progress=bool(config.progress))
             done[split] = {**summary, "settings": settings}

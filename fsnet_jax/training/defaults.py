@@ -97,9 +97,12 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.synthetic.test_scenes = 0  # scenes of the test split (0 = none)
     c.data.synthetic.inlier_fraction = 0.0  # training pools: share from ground-truth inliers
     # Training pools: pairs with fewer SIFT matches than this are built from matches drawn from
-    # their depth maps (30, 1 px noise, 30 % outliers; `data.build_pools.depth_matches`) instead
-    # of being left out for an empty pool; 0 = off. Validation and test pools never.
+    # their depth maps (`data.build_pools.depth_matches`) instead of being left out for an empty
+    # pool; 0 = off. Validation and test pools never.
     c.data.synthetic.depth_matches_below = 0
+    c.data.synthetic.depth_matches_num = 30  # matches per such pair
+    c.data.synthetic.depth_matches_noise_px = 1.0  # their Gaussian noise, render pixels
+    c.data.synthetic.depth_matches_outlier_share = 0.3  # share replaced by uniform outliers
 
     # The evaluators of validation (big_vision's config.evals; fsnet_jax.training.validation):
     # methods of every validation, those added at the end of training, refinement or not.

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from fsnet_jax.data.build_pools import BuildConfig
 from fsnet_jax.errors import InputError
 from fsnet_jax.training import data_setup
 
@@ -189,14 +190,26 @@ def test_depth_matches_below_reaches_the_training_pools_only(tmp_path, monkeypat
     config = _tiny_config(data_dir, val_scenes=1)
     config.data.synthetic.test_scenes = 1
     config.data.synthetic.depth_matches_below = 10
+    config.data.synthetic.depth_matches_num = 40
+    config.data.synthetic.depth_matches_noise_px = 0.5
+    config.data.synthetic.depth_matches_outlier_share = 0.2
     data_setup.ensure_synthetic_data(config, tmp_path)
     builds = dict(args for kind, args in calls if kind == "pools")
-    assert builds["train_pools"].depth_matches_below == 10
+    train = builds["train_pools"]
+    assert (train.depth_matches_below, train.depth_matches_num, train.depth_matches_noise_px,
+            train.depth_matches_outlier_share) == (10, 40, 0.5, 0.2)
     assert builds["val_pools"].depth_matches_below == 0
     assert builds["test_pools"].depth_matches_below == 0
+    assert builds["test_pools"].depth_matches_num == BuildConfig().depth_matches_num
     settings = json.loads((data_dir / "READY.json").read_text())
     assert settings["train"]["settings"]["depth_matches_below"] == 10
+    assert settings["train"]["settings"]["depth_matches_num"] == 40
+    assert settings["train"]["settings"]["depth_matches_outlier_share"] == 0.2
     assert settings["val"]["settings"]["depth_matches_below"] == 0
+    # Another outlier share is other data: the folder is refused, its value named.
+    config.data.synthetic.depth_matches_outlier_share = 0.4
+    with pytest.raises(InputError, match="depth_matches_outlier_share: folder 0.2, config 0.4"):
+        data_setup.ensure_synthetic_data(config, tmp_path)
 
 
 def test_a_folder_recorded_before_depth_matches_below_is_reused_only_for_0(generated, tmp_path,
@@ -207,6 +220,8 @@ def test_a_folder_recorded_before_depth_matches_below_is_reused_only_for_0(gener
     old.mkdir()
     ready = json.loads((generated / "READY.json").read_text())
     assert ready["train"]["settings"].pop("depth_matches_below") == 0
+    for key in ("depth_matches_num", "depth_matches_noise_px", "depth_matches_outlier_share"):
+        ready["train"]["settings"].pop(key)
     (old / "READY.json").write_text(json.dumps(ready))
     config = _tiny_config(old)
     data_setup.ensure_synthetic_data(config, tmp_path)
