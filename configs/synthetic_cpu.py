@@ -18,9 +18,11 @@ The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"
   pair and step from distinct error bins, training pools with a quarter of their hypotheses
   from minimal samples of ground-truth inliers (the low-error models a real pool holds);
 - scenes in the paper's regime: 10-60 % overlap, a third with untextured walls. Splits from
-  disjoint seeds: 400 training scenes, 40 validation scenes (checkpoints, the correspondence
-  filter's threshold), 160 test scenes (the report: 800 pairs, of which 622 with a pool, 237 of
-  them in the 0-25 split; the others have too few SIFT correspondences for a pool).
+  disjoint seeds: 800 training scenes (3995 pairs; the 1251 with fewer than 10 SIFT matches get
+  their pools from 30 depth-derived matches, 30 % of them outliers, instead of none), 40
+  validation scenes (checkpoints, the correspondence filter's threshold), 160 test scenes (the
+  report: 800 pairs, of which 622 with a pool, 237 of them in the 0-25 split; the others have
+  too few SIFT correspondences for a pool).
 The end of training writes WORKDIR/report.json (`fsnet_jax.training.report`): FSNet, the
 correspondence and candidate filters, MAGSAC++, RANSAC, random and oracle per split, with the
 paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir` reuses the data
@@ -28,7 +30,7 @@ paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir`
 
 Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
-  (measured: 60 minutes with the data, 52 with it cached; BENCHMARKS.md).
+  (measured: 66 minutes with the data, 42 with it cached; BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the same recipe, shorter (1500 steps, 150 training
   scenes) so that a sweep of several cells x 2 seeds fits a CPU day, without `pair_ranking`
   (it ranks by RE1 whatever the pose loss); its report scores the validation pairs:
@@ -121,7 +123,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     s = d.synthetic
     s.enabled = True
     s.seed = 0
-    s.train_scenes = 400
+    s.train_scenes = 800
     s.val_scenes = 40
     s.test_scenes = 160
     s.pairs_per_scene = 5
@@ -136,6 +138,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     s.kinds = ("essential",)  # 5-point pools hold far more good hypotheses than 7-point F
     s.num_hypotheses = 128
     s.inlier_fraction = 0.25
+    # A third of the training pairs have fewer than 10 SIFT matches, the low-overlap pairs where
+    # the paper's claim lies: pools from depth-derived matches instead of none (the test pairs
+    # keep their SIFT matches).
+    s.depth_matches_below = 10
     s.workers = 2
     if arg == "gpu":
         official = official_model_config()

@@ -219,11 +219,12 @@ def test_a_folder_recorded_before_depth_matches_below_is_reused_only_for_0(gener
     old = tmp_path / "old_data"
     old.mkdir()
     ready = json.loads((generated / "READY.json").read_text())
-    assert ready["train"]["settings"].pop("depth_matches_below") == 0
-    for key in ("depth_matches_num", "depth_matches_noise_px", "depth_matches_outlier_share"):
+    for key in ("depth_matches_below", "depth_matches_num", "depth_matches_noise_px",
+                "depth_matches_outlier_share"):
         ready["train"]["settings"].pop(key)
     (old / "READY.json").write_text(json.dumps(ready))
     config = _tiny_config(old)
+    config.data.synthetic.depth_matches_below = 0
     data_setup.ensure_synthetic_data(config, tmp_path)
     assert config.data.train_pools == (str(old / "train_pools" / "essential"),)
     config.data.synthetic.depth_matches_below = 5
