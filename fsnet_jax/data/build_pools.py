@@ -100,6 +100,17 @@ class BuildConfig:
     depth_matches_noise_px: float = 1.0
     depth_matches_outlier_share: float = 0.3
 
+    def __post_init__(self) -> None:
+        if self.depth_matches_below < 0 or self.depth_matches_num < 0:
+            raise InputError(f"depth_matches_below, depth_matches_num: expected counts >= 0, "
+                             f"got {self.depth_matches_below}, {self.depth_matches_num}")
+        if not 0.0 <= self.depth_matches_outlier_share < 1.0:
+            raise InputError(f"depth_matches_outlier_share: expected a share in [0, 1), got "
+                             f"{self.depth_matches_outlier_share}")
+        if not self.depth_matches_noise_px >= 0.0:
+            raise InputError(f"depth_matches_noise_px: expected >= 0 pixels, got "
+                             f"{self.depth_matches_noise_px}")
+
 
 def pair_seed(seed: int, name: str) -> int:
     """The sampling seed of pair `name` under base seed `seed` (stable across runs and machines)."""
@@ -345,13 +356,6 @@ def build_pools(
         raise InputError(f"records: pair names must be unique, repeated: {dupes[:5]}")
     if config.matches_dir is not None and not Path(config.matches_dir).is_dir():
         raise InputError(f"--matches {config.matches_dir}: not a folder")
-    if config.depth_matches_below < 0 or config.depth_matches_num < 0:
-        raise InputError(f"depth_matches_below, depth_matches_num: expected counts >= 0, got "
-                         f"{config.depth_matches_below}, {config.depth_matches_num}")
-    if not 0.0 <= config.depth_matches_outlier_share < 1.0 or config.depth_matches_noise_px < 0:
-        raise InputError(f"depth_matches_outlier_share: expected a share in [0, 1), got "
-                         f"{config.depth_matches_outlier_share}; depth_matches_noise_px: "
-                         f"expected >= 0, got {config.depth_matches_noise_px}")
     out = str(out)
     Path(out).mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()

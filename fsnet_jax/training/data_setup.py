@@ -185,6 +185,13 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
                                 untextured_prob=settings["untextured_prob"],
                                 noise=settings["noise"])
             seed = settings["seed"] + SYNTHETIC_SPLITS[split][0]
+            # Built (and so checked) before the scenes are rendered: a bad pool setting fails
+            # at once, not after the rendering.
+            build = BuildConfig(kinds=tuple(settings["kinds"]), num=settings["num_hypotheses"],
+                                seed=seed, add_ground_truth=settings["add_ground_truth"],
+                                inlier_fraction=settings["inlier_fraction"],
+                                depth_matches_below=settings["depth_matches_below"],
+                                **{key: settings[key] for key in _DEPTH_MATCHES_DEFAULTS})
             raw, pools = (root / f"{split}_raw").absolute(), root / f"{split}_pools"
             if (raw / "synth_config.json").is_file():
                 _check_interrupted_scenes(raw, pools, settings[f"{split}_scenes"],
@@ -195,11 +202,6 @@ def ensure_synthetic_data(config: ml_collections.ConfigDict, workdir: Path) -> N
                                 workers=int(s.workers), overwrite=True,
                                 progress=bool(config.progress))
             records = read_pairs_file(raw / "pairs_with_gt.txt", raw / "images", raw / "depth")
-            build = BuildConfig(kinds=tuple(settings["kinds"]), num=settings["num_hypotheses"],
-                                seed=seed, add_ground_truth=settings["add_ground_truth"],
-                                inlier_fraction=settings["inlier_fraction"],
-                                depth_matches_below=settings["depth_matches_below"],
-                                **{key: settings[key] for key in _DEPTH_MATCHES_DEFAULTS})
             summary = build_pools(records, pools, build,
                                   workers=int(s.workers), progress=bool(config.progress))
             done[split] = {**summary, "settings": settings}

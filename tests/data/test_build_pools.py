@@ -21,6 +21,7 @@ from fsnet_jax.data.build_pools import (
 )
 from fsnet_jax.data.pair import load_depth
 from fsnet_jax.data.synthetic import SynthConfig
+from fsnet_jax.errors import InputError
 from fsnet_jax.geometry.dense_correspondences import dense_correspondences
 from fsnet_jax.geometry.residuals import sampson
 from fsnet_jax.geometry.two_view import essential_from_pose, fundamental_from_essential
@@ -197,7 +198,6 @@ def test_cli_build_pools(dataset, tmp_path, capsys):
     assert summary["done"] == 2 and summary["kinds"] == ["fundamental", "essential"]
     pool = load_pool(pool_path(tmp_path, "essential", records[0].name))
     assert len(pool["fundamentals"]) == 20 and "re1" in pool  # depth found under ROOT/depth
-    from fsnet_jax.errors import InputError
 
     with pytest.raises(InputError, match="needs --root"):
         _cli(["build-pools", "--dataset", "scannet", "--out", str(tmp_path)])
@@ -340,7 +340,6 @@ def test_cli_depth_matches_below(dataset, tmp_path, capsys):
     assert [e["num_correspondences"] for e in index[:2]] == [16, 16]
     no_depth = tmp_path / "no_depth"
     shutil.copytree(root, no_depth, ignore=shutil.ignore_patterns("depth"))
-    from fsnet_jax.errors import InputError
 
     with pytest.raises(InputError, match="--depth-matches-below 5: .*no depth maps"):
         _cli(["build-pools", "--dataset", "pairs", "--root", str(no_depth), "--out",
@@ -348,3 +347,13 @@ def test_cli_depth_matches_below(dataset, tmp_path, capsys):
     with pytest.raises(InputError, match="--depth-matches-outliers"):
         _cli(["build-pools", "--dataset", "pairs", "--root", str(root), "--out",
               str(tmp_path / "out3"), "--depth-matches-outliers", "1.0"])
+
+
+@pytest.mark.parametrize("field, value, expected", [
+    ("depth_matches_outlier_share", 1.0, r"a share in \[0, 1\)"),
+    ("depth_matches_noise_px", float("nan"), r"expected >= 0 pixels"),
+    ("depth_matches_num", -1, r"expected counts >= 0"),
+])
+def test_build_config_refuses_bad_depth_matches_settings(field, value, expected):
+    with pytest.raises(InputError, match=f"{field}.*{expected}"):
+        BuildConfig(**{field: value})

@@ -232,3 +232,13 @@ def test_a_folder_recorded_before_depth_matches_below_is_reused_only_for_0(gener
         data_setup.ensure_synthetic_data(config, tmp_path)
     assert "config.data.synthetic.depth_matches_below: folder 0, config 5" in str(err.value)
     assert "--config.data.synthetic.depth_matches_below=0" in str(err.value)
+
+
+def test_a_bad_depth_matches_setting_fails_before_any_rendering(tmp_path, monkeypatch):
+    calls = _fake_generation(monkeypatch)
+    config = _tiny_config(tmp_path / "data")
+    config.data.synthetic.depth_matches_outlier_share = 1.0
+    with pytest.raises(InputError, match=r"depth_matches_outlier_share: expected a share in "
+                                         r"\[0, 1\), got 1.0"):
+        data_setup.ensure_synthetic_data(config, tmp_path)
+    assert calls == []
