@@ -31,12 +31,15 @@ paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir`
 Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
   (measured: 66 minutes with the data, 42 with it cached; BENCHMARKS.md).
-- `ablation`: the loss ablation's cells on the same recipe, shorter (1500 steps, 150 training
-  scenes) so that a sweep of several cells x 2 seeds fits a CPU day, without `pair_ranking`
-  (it ranks by RE1 whatever the pose loss); its report scores the validation pairs:
+- `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps, about
+  18 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU day, without
+  `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report scores the test
+  pairs (with runs side by side, `--parallel 2`, add `--config.data.workers=0`: an idle input
+  worker per run holds about 0.9 GB):
 
       python -m fsnet_jax.training.sweep --config configs/synthetic_cpu.py:ablation \
           --workdir runs/loss_ablation --seeds 0,1 \
+          --config.data.synthetic.data_dir=runs/synthetic_data \
           --sweep loss=soft_l1,l1,fsnet_jax.training.losses:ignore_labels
 
 - `gpu`: the same recipe at the official model size (256 px input, official widths, 45
@@ -63,11 +66,8 @@ VARIANT_OVERRIDES = {
         # RANSAC / MAGSAC++ do not depend on the loss.
         "evals.validation.final_methods": (),
         "data.max_val_pairs": 100, "data.val_loss_batches": 1,
-        # Batches built in the trainer's process: with runs side by side (--parallel) an idle
-        # grain worker per run holds ~0.9 GB and imports JAX at start-up for little gain.
-        "data.workers": 0,
-        "data.synthetic.train_scenes": 150, "data.synthetic.val_scenes": 40,
-        "data.synthetic.test_scenes": 0,
+        # The recipe's data (its data_dir is reused as it is): 3995 training pairs, and its
+        # 622 test pairs for the sweep's report, four times the validation split's.
     },
     "gpu": {
         "total_steps": 50_000, "batch_size": 32, "learning_rate": 2e-4, "warmup_steps": 1000,

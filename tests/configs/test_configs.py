@@ -59,6 +59,8 @@ def test_synthetic_cpu_variants_are_valid_models_that_cover_their_lines():
     assert all(gpu[k] == official[k] for k in ("image_size", "block_dims", "d_model",
                                                 "num_samples", "sample_spacing", "query_step"))
     assert module.get_config().data.synthetic.test_scenes > 0
-    assert module.get_config("ablation").data.synthetic.test_scenes == 0
+    # The ablation reuses a recipe run's data folder: the same data settings, test split included.
+    assert (module.get_config("ablation").data.synthetic.to_dict()
+            == module.get_config().data.synthetic.to_dict())
     with pytest.raises(ValueError, match="unknown variant"):
         module.get_config("tpu")

@@ -228,6 +228,9 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
     train_pools = make_pools(tmp_path / "train", num_pairs=4, hypotheses=6, seed=0)
     val_pools = make_pools(tmp_path / "val", num_pairs=6, hypotheses=6, seed=1,
                            exact_first=False)
+    # The report scores the test split, not the val pools that chose the best checkpoints.
+    test_pools = make_pools(tmp_path / "test", num_pairs=5, hypotheses=6, seed=2,
+                            exact_first=False)
     config = tmp_path / "tiny.py"
     config.write_text(textwrap.dedent(f"""
         import sys
@@ -237,7 +240,8 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
         def get_config():
             return train_config({str(train_pools)!r}, total_steps=4, checkpoint_every=2,
                                 eval_every=4, learning_rate=0.003,
-                                **{{"data.val_pools": ({str(val_pools)!r},)}})
+                                **{{"data.val_pools": ({str(val_pools)!r},),
+                                    "data.test_pools": ({str(test_pools)!r},)}})
     """))
     root = tmp_path / "sweep"
     # The override gives the soft_l1 run test_trainer's default training program (learning rate
@@ -292,7 +296,8 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
     errs = {}
     for run in runs:
         with np.load(run.workdir / sweep_report.HELDOUT_NAME) as z:
-            assert len(z["err_R"]) == 6
+            assert len(z["err_R"]) == 5
+            assert all(Path(p).parent == test_pools.resolve() for p in z["pair"])
             errs[run.cell] = np.maximum(z["err_R"], z["err_t"])
     for split in ("0-100", "all"):  # the tiny pools have 10 correspondences: 100-inf is empty
         for metric, by_hand in (("maa@10", _maa_by_hand), ("auc@10", _auc10_by_hand)):
@@ -303,7 +308,7 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
             d = report["paired"]["loss=l1"][split][metric]
             assert d["diff"] == pytest.approx(value["loss=l1"] - value["loss=soft_l1"],
                                               abs=1e-12)
-            assert d["lo"] <= d["hi"] and d["num_pairs"] == 6 and d["num_seeds"] == 1
+            assert d["lo"] <= d["hi"] and d["num_pairs"] == 5 and d["num_seeds"] == 1
     lo, hi = _seed_bootstrap_by_hand(errs["loss=l1"][None], errs["loss=soft_l1"][None],
                                      _maa_by_hand, 200)
     d = report["paired"]["loss=l1"]["all"]["maa@10"]

@@ -19,9 +19,9 @@ GPUs that `CUDA_VISIBLE_DEVICES` / `nvidia-smi -L` shows) each run gets one GPU;
 hosts sharing DIR, `--shard i/n` on host i runs every n-th run (the report is written by the
 invocation that sees every run finished, or by `--report`).
 
-At the end (or with `--report`) the final model of every run (`model_last`, not `model_best`:
-the best checkpoint was chosen on these same held-out pools) picks one hypothesis per held-out
-pair with its loss's selection cost; the per-pair errors are cached in
+At the end (or with `--report`) the final model of every run (`model_last`, not `model_best`,
+which the val pools chose) picks one hypothesis per held-out pair (the test pools, else the val
+pools) with its loss's selection cost; the per-pair errors are cached in
 `DIR/runs/*/heldout_errors.npz` and summarised in `DIR/report.json`, `DIR/report.md` and
 `DIR/report.png` (`build_report` says what they hold).
 """

@@ -45,10 +45,11 @@ def heldout_errors(workdir: str | os.PathLike, chunk_size: int = 100,
                    scorer_cache: dict | None = None) -> dict[str, np.ndarray]:
     """Per held-out pair: the errors of the hypothesis the run's final model prefers.
 
-    Reads WORKDIR/config.json (the val pools, the loss) and WORKDIR/model_last, and scores every
-    pair of the val pools (`config.data.max_val_pairs` limits only the validation during
-    training) with `training.validation.held_out_errors`: the `fsnet` method of the evaluation
-    runner, unrefined, ranking hypotheses with the loss's selection cost, as validation does.
+    Reads WORKDIR/config.json (the held-out pools, the loss) and WORKDIR/model_last, and scores
+    every pair of the run's test pools, or of its val pools where it has none
+    (`config.data.max_val_pairs` limits only the validation during training), with
+    `training.validation.held_out_errors`: the `fsnet` method of the evaluation runner,
+    unrefined, ranking hypotheses with the loss's selection cost, as validation does.
     Cached in WORKDIR/heldout_errors.npz (recomputed when model_last is newer).
 
     Returns:
@@ -73,8 +74,12 @@ def heldout_errors(workdir: str | os.PathLike, chunk_size: int = 100,
         with np.load(cache) as z:
             return {k: z[k] for k in z.files}
     run = json.loads((workdir / "config.json").read_text())
-    if not run["data"].get("val_pools"):
-        raise InputError(f"{workdir}: the run has no config.data.val_pools to report on")
+    # The test split where there is one: the val pools chose the runs' best checkpoints and
+    # hold a quarter as many pairs as the recipe's test split.
+    split = "test_pools" if run["data"].get("test_pools") else "val_pools"
+    if not run["data"].get(split):
+        raise InputError(f"{workdir}: the run has no config.data.test_pools or val_pools to "
+                         "report on")
     spec = resolve_loss(run)
     model_config, variables = load_checkpoint(model)
     key = json.dumps(run["model"], sort_keys=True, default=str)
@@ -85,14 +90,14 @@ def heldout_errors(workdir: str | os.PathLike, chunk_size: int = 100,
         scorer = FSNetScorer(model_config, variables, chunk_size=chunk_size)
         if scorer_cache is not None:
             scorer_cache[key] = scorer
-    entries, _ = list_pools(list(run["data"]["val_pools"]), 1,
+    entries, _ = list_pools(list(run["data"][split]), 1,
                             run["data"].get("image_root") or None)
     held = held_out_errors(scorer, entries, ("fsnet",), spec, refine=False,
                            hooks={"rank_corr": _rank_corr_hook})
     fsnet = held["errors"]["fsnet"]
     if len(fsnet["err_R"]) != len(held["pairs"]):
-        raise InputError(f"{workdir}: some val pools have no ground-truth errors (err_R / "
-                         "err_t); the sweep's report needs them on every pair")
+        raise InputError(f"{workdir}: some of the {split} have no ground-truth errors "
+                         "(err_R / err_t); the sweep's report needs them on every pair")
     # Every run reports on the same pairs: one the runner skipped counts as a failed pair.
     row = {name: i for i, name in enumerate(held["pairs"])}
     eR = np.full(len(entries), FAILURE_ERROR_DEG)
