@@ -31,11 +31,12 @@ paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir`
 Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
   (measured: 66 minutes with the data, 42 with it cached; BENCHMARKS.md).
-- `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps, about
-  18 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU day, without
-  `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report scores the test
-  pairs (with runs side by side, `--parallel 2`, add `--config.data.workers=0`: an idle input
-  worker per run holds about 0.9 GB):
+- `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps,
+  measured 20-21 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
+  day, without `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report
+  scores the test pairs (the label-blind sanity cell: -3.2 [-4.4, -2.1] points of mAA@10
+  against soft-L1, BENCHMARKS.md). With runs side by side (`--parallel 2`) add
+  `--config.data.workers=0`: an idle input worker per run holds about 0.9 GB.
 
       python -m fsnet_jax.training.sweep --config configs/synthetic_cpu.py:ablation \
           --workdir runs/loss_ablation --seeds 0,1 \
