@@ -86,6 +86,9 @@ def base_config() -> ml_collections.ConfigDict:
     c.data.perturbed_fraction = 0.0
     c.data.perturbed_max_rotation = 15.0
     c.data.perturbed_max_translation = 30.0
+    # Probability that a training example's two images are mirrored left to right, its
+    # hypotheses with them and its labels kept (fsnet_jax/training/augmentation.py); 0 = the paper.
+    c.data.flip_prob = 0.0
     c.data.workers = 4  # input worker processes (0 = in the training process; ~1 core each)
     c.data.prefetch = 4  # batches ahead, spread over the workers (see input_pipeline.BatchIterator)
     c.data.max_val_pairs = 1000  # validation pairs (the first ones of the val pools' indices)

@@ -39,6 +39,7 @@ from fsnet_jax.errors import InputError
 from fsnet_jax.geometry.two_view import essential_from_pose, fundamental_from_essential
 from fsnet_jax.hypotheses import read_pool_arrays
 from fsnet_jax.runtime.worker_pools import initialize_worker
+from fsnet_jax.training import augmentation
 from fsnet_jax.training.bin_sampler import draw_hypotheses, example_rng
 from fsnet_jax.training.perturbed_hypotheses import POOL_KEYS, replace_with_perturbed
 
@@ -138,11 +139,13 @@ def usable_errors(pool: dict[str, np.ndarray], loss: str) -> np.ndarray:
 
 def example_matches(entry: PoolEntry, pool: dict[str, Any], shape_a: tuple[int, int],
                     shape_b: tuple[int, int], geometry: Sequence[np.ndarray],
-                    image_size: int) -> dict[str, np.ndarray]:
+                    image_size: int, flip: bool = False) -> dict[str, np.ndarray]:
     """`match_ab`, `match_ba` ([h * w] int32 each, -1 = none) of a pair: every feature-map cell's
     depth-derived match in the other map (`line_coverage.feature_map_matches`);
     `match_xy_ab`, `match_xy_ba` ([h * w, 2] float32 (x, y) map pixels, NaN = none): the matches
     themselves; `fundamental_gt` ([3, 3] float32, original pixels): the pair's ground truth.
+    With `flip`, of the pair with both images mirrored (`augmentation`; `geometry` is then the
+    mirrored images' crop geometry).
 
     Raises:
       InputError naming the pool when it has no depth paths or ground-truth pose.
@@ -158,18 +161,21 @@ def example_matches(entry: PoolEntry, pool: dict[str, Any], shape_a: tuple[int, 
     depth_a, depth_b = load_depth(entry.depth0), load_depth(entry.depth1)
     T = np.asarray(pool["T_0to1"], np.float64)
     T = np.vstack([T[:3], [0.0, 0.0, 0.0, 1.0]])
+    K0, K1 = np.asarray(pool["K0"], np.float64), np.asarray(pool["K1"], np.float64)
+    if flip:
+        depth_a, depth_b = augmentation.flip_image(depth_a), augmentation.flip_image(depth_b)
+        K0, K1 = (augmentation.flip_intrinsics(K0, shape_a[1]),
+                  augmentation.flip_intrinsics(K1, shape_b[1]))
+        T = augmentation.flip_relative_pose(T)
     T_inv = np.linalg.inv(T)
     side = image_size // 4
     ys, xs = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
     cells = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
     da, sa, db, sb = geometry
-    ab = feature_map_matches(cells, depth_a, pool["K0"], pool["K1"], T, da, sa, db, sb, side,
-                             depth_b, shape_b)
-    ba = feature_map_matches(cells, depth_b, pool["K1"], pool["K0"], T_inv, db, sb, da, sa, side,
-                             depth_a, shape_a)
-    F_gt = fundamental_from_essential(essential_from_pose(T[:3, :3], T[:3, 3]),
-                                      np.asarray(pool["K0"], np.float64),
-                                      np.asarray(pool["K1"], np.float64))
+    ab = feature_map_matches(cells, depth_a, K0, K1, T, da, sa, db, sb, side, depth_b, shape_b)
+    ba = feature_map_matches(cells, depth_b, K1, K0, T_inv, db, sb, da, sa, side, depth_a,
+                             shape_a)
+    F_gt = fundamental_from_essential(essential_from_pose(T[:3, :3], T[:3, 3]), K0, K1)
     return {"match_ab": flat_match_indices(ab, side), "match_ba": flat_match_indices(ba, side),
             "match_xy_ab": ab.astype(np.float32), "match_xy_ba": ba.astype(np.float32),
             "fundamental_gt": (F_gt / np.linalg.norm(F_gt)).astype(np.float32)}
@@ -178,7 +184,7 @@ def example_matches(entry: PoolEntry, pool: dict[str, Any], shape_a: tuple[int, 
 def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, loss: str,
                  bin_edges: Sequence[float], hypotheses_per_pair: int = 1,
                  perturbation: Sequence[float] = (0.0, 0.0, 0.0), resize: str = "bilinear",
-                 matches: bool = False) -> dict[str, np.ndarray]:
+                 matches: bool = False, flip_prob: float = 0.0) -> dict[str, np.ndarray]:
     """Builds global example `example` from pair `entry` (see the module docstring).
 
     Returns:
@@ -189,7 +195,9 @@ def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, los
       hypothesis is replaced with that probability by a perturbed ground truth
       (`perturbed_hypotheses`; re1 0 for those). `resize`: the model's input resampling
       (`preprocessing.RESIZE_MODES`). With `matches`, also `match_ab`, `match_ba`
-      (`example_matches`).
+      (`example_matches`). `flip_prob`: probability that both images are mirrored left to
+      right, the fundamental matrices and matches with them, the labels kept (`augmentation`;
+      drawn after the hypotheses, so 0 leaves every example as it was).
       Raises on unreadable inputs (the caller falls back to another pair).
     """
     from fsnet_jax.preprocessing import preprocess, read_image
@@ -208,6 +216,11 @@ def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, los
         fundamentals[m], err_R[m], err_t[m], re1[m] = (swap["fundamentals"], swap["err_R"],
                                                        swap["err_t"], 0.0)
     image_a, image_b = read_image(entry.image0), read_image(entry.image1)
+    flip = float(flip_prob) > 0 and rng.random() < float(flip_prob)
+    if flip:
+        fundamentals = augmentation.flip_fundamentals(fundamentals, image_a.shape[1],
+                                                      image_b.shape[1])
+        image_a, image_b = augmentation.flip_image(image_a), augmentation.flip_image(image_b)
     pa = preprocess(image_a, image_size, entry.image0, resize)
     pb = preprocess(image_b, image_size, entry.image1, resize)
     f32 = np.float32
@@ -220,7 +233,7 @@ def load_example(entry: PoolEntry, example: int, seed: int, image_size: int, los
     }
     if matches:
         out.update(example_matches(entry, pool, image_a.shape[:2], image_b.shape[:2],
-                                   (pa.disp, pa.scale, pb.disp, pb.scale), image_size))
+                                   (pa.disp, pa.scale, pb.disp, pb.scale), image_size, flip))
     if k == 1:  # the paper's layout: one hypothesis per example, no hypothesis axis
         for key in ("fundamental", "err_t", "err_R", "re1"):
             out[key] = out[key][0]
@@ -276,7 +289,8 @@ class _LocalBatch:
             try:
                 return load_example(entry, k, s["seed"], s["image_size"], s["loss"],
                                     s["bin_edges"], s["hypotheses_per_pair"],
-                                    s["perturbation"], s["resize"], s["matches"]), skipped
+                                    s["perturbation"], s["resize"], s["matches"],
+                                    s["flip_prob"]), skipped
             except Exception as err:  # noqa: BLE001 - a bad pair is skipped, never the end
                 skipped.append(f"{entry.pool_file}: {type(err).__name__}: {err}")
         return None, skipped
@@ -324,6 +338,7 @@ class BatchIterator:
       resize: the model's input resampling (`preprocessing.RESIZE_MODES`).
       matches: add `match_ab`, `match_ba` [B/n, h * w] int32 (`example_matches`), for the
         auxiliary loss terms that need them.
+      flip_prob: probability that an example's images are mirrored (`augmentation`); 0 = off.
 
     Each item is {image_a, image_b: [B/n, S, S, 3] float32, fundamental: [B/n, 3, 3], disp_*,
     scale_*: [B/n, 2], err_t, err_R (degrees), re1 (pixels): [B/n]} (n processes).
@@ -334,7 +349,7 @@ class BatchIterator:
                  prefetch: int = 4, shard: grain.sharding.ShardOptions | None = None,
                  start_batch: int = 0, hypotheses_per_pair: int = 1,
                  perturbation: Sequence[float] = (0.0, 0.0, 0.0), resize: str = "bilinear",
-                 matches: bool = False):
+                 matches: bool = False, flip_prob: float = 0.0):
         if not entries:
             raise InputError("config.data.train_pools: no training pairs (empty pools?)")
         if not 0.0 <= float(perturbation[0]) <= 1.0:
@@ -343,6 +358,8 @@ class BatchIterator:
         if float(perturbation[0]) > 0 and loss == "re1":
             raise InputError("config.data.perturbed_fraction: must be 0 with loss 're1' (a "
                              "perturbed hypothesis has no dense RE1 ground truth)")
+        if not 0.0 <= float(flip_prob) <= 1.0:
+            raise InputError(f"config.data.flip_prob: expected in [0, 1], got {flip_prob}")
         if hypotheses_per_pair < 1:
             raise InputError(f"config.data.hypotheses_per_pair: expected >= 1, got "
                              f"{hypotheses_per_pair}")
@@ -354,7 +371,8 @@ class BatchIterator:
                     "bin_edges": tuple(float(x) for x in bin_edges),
                     "hypotheses_per_pair": int(hypotheses_per_pair),
                     "perturbation": tuple(float(x) for x in perturbation),
-                    "resize": str(resize), "matches": bool(matches)}
+                    "resize": str(resize), "matches": bool(matches),
+                    "flip_prob": float(flip_prob)}
         self.build = _LocalBatch(entries, settings, int(global_batch_size), shard)
         self.local_batch_size = self.build.local_batch
         # Batch b of the run is element b: random access for validation batches and restores.

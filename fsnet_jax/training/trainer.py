@@ -204,7 +204,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
                                 prefetch=int(d.prefetch),
                                 start_batch=int(run.data_state["next_batch"]),
                                 perturbation=perturbation, matches=needs_matches(terms),
-                                **common)
+                                flip_prob=float(d.get("flip_prob", 0.0)), **common)
         scorer = None
         if data.val_entries:
             scorer = FSNetScorer(config.model, _host_variables(run.state),
