@@ -57,6 +57,21 @@ RANDOM_DRAWS = 256
 POOL_ERRORS_HOOK = "pool_max_errors"
 
 
+def reported_pools(data: dict[str, Any]) -> tuple[list[str], str]:
+    """The pool folders a run is reported on, and which split they are: the run's test pools
+    (`config.data.test_pools`), else its val pools, which also chose its checkpoints and the
+    correspondence filter's threshold.
+
+    Args:
+      data: the run's `config.data` (as in WORKDIR/config.json).
+
+    Returns:
+      (folders, "test_pools" | "val_pools"); ([], "val_pools") when the run has neither.
+    """
+    split = "test_pools" if data.get("test_pools") else "val_pools"
+    return list(data.get(split) or ()), split
+
+
 def pool_ranking(err_R: np.ndarray, err_t: np.ndarray, re1: np.ndarray | None = None,
                  cost: np.ndarray | None = None) -> dict[str, Any]:
     """How a scorer's cost ranks one pool, and what RE1 would pick there.

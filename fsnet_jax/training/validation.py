@@ -292,15 +292,17 @@ def _write_report(args: argparse.Namespace, run: dict[str, Any],
     from fsnet_jax.scoring import FSNetScorer
     from fsnet_jax.training.input_pipeline import list_pools
     from fsnet_jax.training.line_coverage import entries_line_coverage
-    from fsnet_jax.training.report import format_report, selection_report
+    from fsnet_jax.training.report import format_report, reported_pools, selection_report
 
     image_root = run["data"].get("image_root") or None
     val_entries, _ = list_pools(run["data"]["val_pools"], 1, image_root)
-    test_pools = args.test_pools or run["data"].get("test_pools")
-    if not test_pools:
+    if args.test_pools:
+        test_pools, split = list(args.test_pools), "test_pools"
+    else:
+        test_pools, split = reported_pools(run["data"])
+    if split == "val_pools":
         log.warning("the run has no test pools: reporting on its validation pools, on which "
                     "the correspondence filter's threshold is also chosen (pass --test-pools)")
-        test_pools = run["data"]["val_pools"]
     test_entries, _ = list_pools(test_pools, 1, image_root)
     coverage = entries_line_coverage(config, test_entries)
     report = selection_report(FSNetScorer(config, variables, chunk_size=args.chunk_size),

@@ -108,12 +108,13 @@ def test_mirrored_example_is_the_unmirrored_one_mirrored(tmp_path, resize):
     match = flipped["match_xy_ab"].astype(np.float64) / per_px + plain["disp_b"]
     ok = np.isfinite(match).all(axis=1)
     assert ok.sum() >= 40  # of 64 cells
-    to_plain = np.array([79.0, 0.0]), np.array([-1.0, 1.0])
-    depth_a = np.load(entry.depth0)
+    def unmirrored(xy):  # pixel x -> 79 - x in the 80-pixel-wide images
+        return (augmentation.flip_matrix(80) @ np.c_[xy, np.ones(len(xy))].T)[:2].T
+
     T = np.vstack([pool["T_0to1"][:3], [0, 0, 0, 1]])
-    expected = warp_pixels(to_plain[0] + to_plain[1] * cells[ok], depth_a, pool["K0"],
-                           pool["K1"], T, np.load(entry.depth1), image_shape1=(64, 80))
-    np.testing.assert_allclose(to_plain[0] + to_plain[1] * match[ok], expected, atol=1e-3)
+    expected = warp_pixels(unmirrored(cells[ok]), np.load(entry.depth0), pool["K0"], pool["K1"],
+                           T, np.load(entry.depth1), image_shape1=(64, 80))
+    np.testing.assert_allclose(unmirrored(match[ok]), expected, atol=1e-3)
     # Off, the example is drawn as before: no extra draw from the example's generator.
     np.testing.assert_array_equal(load_example(entry, **args)["fundamental"],
                                   plain["fundamental"])

@@ -16,6 +16,7 @@ from fsnet_jax.training.report import (
     choose_corresp_threshold,
     expected_pick_metrics,
     format_report,
+    reported_pools,
 )
 
 
@@ -134,3 +135,11 @@ def test_report_re1_oracle_per_split():
     plain = build_report(held_out(ncorr, errors), None)
     assert plain["re1_oracle"]["all"] is None
     assert "smallest RE1" not in format_report(plain)
+
+
+def test_reported_pools_are_the_test_split_else_the_validation_split():
+    both = {"val_pools": ["v"], "test_pools": ["t1", "t2"]}
+    assert reported_pools(both) == (["t1", "t2"], "test_pools")
+    assert reported_pools({"val_pools": ["v"], "test_pools": []}) == (["v"], "val_pools")
+    assert reported_pools({"val_pools": ("v",)}) == (["v"], "val_pools")
+    assert reported_pools({}) == ([], "val_pools")

@@ -21,6 +21,7 @@ from fsnet_jax.metrics import (
     split_masks,
     split_metric,
 )
+from fsnet_jax.training.report import reported_pools
 from fsnet_jax.training.sweep.plan import Run
 
 SPLITS = ("0-100", "100-inf", "all")
@@ -74,10 +75,8 @@ def heldout_errors(workdir: str | os.PathLike, chunk_size: int = 100,
         with np.load(cache) as z:
             return {k: z[k] for k in z.files}
     run = json.loads((workdir / "config.json").read_text())
-    # The test split where there is one: the val pools chose the runs' best checkpoints and
-    # hold a quarter as many pairs as the recipe's test split.
-    split = "test_pools" if run["data"].get("test_pools") else "val_pools"
-    if not run["data"].get(split):
+    folders, split = reported_pools(run["data"])
+    if not folders:
         raise InputError(f"{workdir}: the run has no config.data.test_pools or val_pools to "
                          "report on")
     spec = resolve_loss(run)
@@ -90,7 +89,7 @@ def heldout_errors(workdir: str | os.PathLike, chunk_size: int = 100,
         scorer = FSNetScorer(model_config, variables, chunk_size=chunk_size)
         if scorer_cache is not None:
             scorer_cache[key] = scorer
-    entries, _ = list_pools(list(run["data"][split]), 1,
+    entries, _ = list_pools(folders, 1,
                             run["data"].get("image_root") or None)
     held = held_out_errors(scorer, entries, ("fsnet",), spec, refine=False,
                            hooks={"rank_corr": _rank_corr_hook})
