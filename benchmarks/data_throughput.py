@@ -8,6 +8,16 @@ third holds the workers' start-up).
 
     .venv/bin/python benchmarks/data_throughput.py --scenes 8 --pairs-per-scene 5 --workers 2
 
+With `--recipe`, it measures instead the training split of `configs/synthetic_cpu.py` as a run
+generates it (`training.data_setup.ensure_synthetic_data`: 256 x 256 renders in the pairs layout,
+essential pools with inlier-sampled and depth-matched hypotheses), `--scenes` scenes, split into
+rendering and pool building; `--before REPO` runs the same with REPO's `fsnet_jax` and config
+(e.g. a checkout of an earlier commit), alternating the two sides over `--repeats`, each run in
+its own process, and reports the ratios (> 1: the working tree is faster):
+
+    .venv/bin/python benchmarks/data_throughput.py --recipe --scenes 40 --before ../base \
+        --repeats 2
+
 Prints one JSON object.
 """
 
@@ -17,6 +27,8 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -90,8 +102,67 @@ class MemorySampler:
         }
 
 
+def _recipe_case(repo: str, scenes: int, workers: int) -> dict:
+    """One side of `--recipe`: the recipe's training split generated with `repo`'s code."""
+    sys.path.insert(0, repo)
+    import importlib.util
+
+    from fsnet_jax.training.data_setup import ensure_synthetic_data
+
+    spec = importlib.util.spec_from_file_location("synthetic_cpu",
+                                                  Path(repo) / "configs" / "synthetic_cpu.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    config = module.get_config()
+    s = config.data.synthetic
+    s.train_scenes, s.val_scenes, s.test_scenes, s.workers = scenes, 0, 0, workers
+    config.progress = False
+    with tempfile.TemporaryDirectory() as tmp:
+        s.data_dir = tmp
+        start = time.perf_counter()
+        ensure_synthetic_data(config, Path(tmp))
+        total_s = time.perf_counter() - start
+        train = json.loads((Path(tmp) / "READY.json").read_text())["train"]
+    import fsnet_jax
+
+    return {"repo": repo, "package": str(Path(fsnet_jax.__file__).parent), "scenes": scenes,
+            "workers": workers, "pairs": train["done"], "total_s": round(total_s, 2),
+            "render_s": round(total_s - train["seconds"], 2),
+            "pools_s": round(train["seconds"], 2)}
+
+
+def _recipe(args: argparse.Namespace) -> dict:
+    repos = {"current": str(Path(__file__).resolve().parents[1])}
+    if args.before:
+        repos["before"] = str(Path(args.before).resolve())
+    runs: dict[str, list[dict]] = {name: [] for name in repos}
+    for rep in range(args.repeats):
+        order = list(repos) if rep % 2 == 0 else list(reversed(repos))
+        for name in order:
+            out = subprocess.run(
+                [sys.executable, __file__, "--recipe-case", repos[name], "--scenes",
+                 str(args.scenes), "--workers", str(args.workers)],
+                check=True, capture_output=True, text=True).stdout
+            runs[name].append(json.loads(out))
+            print(f"repeat {rep + 1}/{args.repeats}: {name} {runs[name][-1]['total_s']} s",
+                  file=sys.stderr, flush=True)
+    result: dict = {"machine": f"{platform.machine()}, {os.cpu_count()} CPUs, "
+                               f"{platform.platform()}", "runs": runs}
+    if args.before:
+        result["speedup_of_best"] = {
+            stage: round(min(r[stage] for r in runs["before"])
+                         / min(r[stage] for r in runs["current"]), 2)
+            for stage in ("total_s", "render_s", "pools_s")}
+    return result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--recipe", action="store_true",
+                        help="the recipe's training split (configs/synthetic_cpu.py) instead")
+    parser.add_argument("--before", help="with --recipe: also run with this repository's code")
+    parser.add_argument("--repeats", type=int, default=1, help="with --recipe: runs per side")
+    parser.add_argument("--recipe-case", help=argparse.SUPPRESS)
     parser.add_argument("--scenes", type=int, default=8)
     parser.add_argument("--pairs-per-scene", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)
@@ -103,6 +174,12 @@ def main() -> None:
                         help="recycle a pool-building worker after this many pairs")
     parser.add_argument("--out", help="working folder (default: a temporary one)")
     args = parser.parse_args()
+    if args.recipe_case:
+        print(json.dumps(_recipe_case(args.recipe_case, args.scenes, args.workers)))
+        return
+    if args.recipe:
+        print(json.dumps(_recipe(args), indent=2))
+        return
 
     from fsnet_jax.data.build_pools import BuildConfig, build_pools
     from fsnet_jax.data.layouts import write_synthetic

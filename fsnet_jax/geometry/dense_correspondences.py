@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+# Smallest correspondence count `mean_dense_residual` pads to (shapes below it share one
+# compilation).
+MIN_PADDED_CORRESPONDENCES = 1024
+
 
 def _check_matrix(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     value = np.asarray(value, dtype=np.float64)
@@ -145,8 +149,15 @@ def mean_dense_residual(residual, fundamentals: np.ndarray, dense0: np.ndarray,
     out = np.full(len(fundamentals), np.inf)
     if len(dense0) == 0 or len(fundamentals) == 0:
         return out
-    r = np.asarray(residual(np.asarray(fundamentals, np.float32), np.asarray(dense0, np.float32),
-                            np.asarray(dense1, np.float32)), dtype=np.float64)
+    # Padded with NaN rows (residual +inf, left out below) to a power of two: the residuals are
+    # jit-compiled per shape, and every pair has its own M (one compilation, ~0.1 s, a pair).
+    m = len(dense0)
+    padded = max(MIN_PADDED_CORRESPONDENCES, 1 << (m - 1).bit_length())
+    x0 = np.full((padded, 2), np.nan, np.float32)
+    x1 = np.full((padded, 2), np.nan, np.float32)
+    x0[:m], x1[:m] = dense0, dense1
+    r = np.asarray(residual(np.asarray(fundamentals, np.float32), x0, x1),
+                   dtype=np.float64)[:, :m]
     finite = np.isfinite(r)
     n = finite.sum(axis=1)
     return np.where(n > 0, np.where(finite, r, 0.0).sum(axis=1) / np.maximum(n, 1), np.inf)

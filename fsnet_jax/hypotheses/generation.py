@@ -26,12 +26,12 @@ import numpy as np
 
 from fsnet_jax.errors import InputError
 from fsnet_jax.geometry.minimal_solvers import five_point_batch, seven_point_batch
-from fsnet_jax.geometry.residuals import sampson
 from fsnet_jax.geometry.two_view import (
     essential_from_fundamental,
     essential_from_pose,
     fundamental_from_essential,
     normalize_points,
+    sampson_signed,
 )
 from fsnet_jax.hypotheses.labels import dense_sampson_errors, pose_errors_of_fundamentals
 from fsnet_jax.hypotheses.storage import FORMAT_VERSION, KINDS, SAMPLE_SIZE
@@ -175,7 +175,9 @@ def generate_pool(
     inliers = np.zeros(0, np.int64)
     if inlier_fraction > 0 and len(finite) >= s:
         F_gt = fundamental_from_essential(essential_from_pose(T[:3, :3], T[:3, 3]), K0, K1)
-        dist = np.asarray(sampson(F_gt[None], kpts0[finite], kpts1[finite]))[0]
+        # NumPy: one model against a pair's own number of matches, which the jit-compiled
+        # `residuals.sampson` would compile for anew at every pair.
+        dist = np.abs(sampson_signed(F_gt[None], kpts0[finite], kpts1[finite]))[0]
         inliers = finite[dist < float(inlier_threshold_px)]
     wanted_inlier = int(round(int(num) * float(inlier_fraction))) if len(inliers) >= s else 0
     if int(num) == 0:

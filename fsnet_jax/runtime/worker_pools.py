@@ -56,23 +56,34 @@ def watch_parent(poll_s: float = PARENT_POLL_S) -> None:
     threading.Thread(target=poll, name="fsnet-parent-watchdog", daemon=True).start()
 
 
+def single_threaded_native_libraries() -> None:
+    """Limits OpenCV and the BLAS / OpenMP pools (OpenBLAS, MKL: `threadpoolctl`) of this
+    process to one thread each.
+
+    A worker is one of a pool sized to the cores; each native pool sized to the cores as well
+    oversubscribes them: rendering synthetic scenes in 2 workers on 2 cores took 1.04 s a scene
+    with OpenBLAS' default threads and 0.44 s with one (its small matrix products spin
+    threads that wait for each other; benchmarks/synthetic_data.py, BENCHMARKS.md).
+    """
+    import cv2
+    import threadpoolctl
+
+    cv2.setNumThreads(1)
+    threadpoolctl.threadpool_limits(1)  # called, not entered: the limit stays for the process
+
+
 def _initialize_worker(initializer: Callable[..., None] | None, initargs: tuple) -> None:
     watch_parent()
     # Ctrl-C reaches the whole process group: the parent decides what stops (and stops us).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        import cv2
-
-        cv2.setNumThreads(1)  # the workers are the parallelism
-    except ImportError:  # pragma: no cover - OpenCV is a dependency
-        pass
+    single_threaded_native_libraries()  # the workers are the parallelism
     if initializer is not None:
         initializer(*initargs)
 
 
 def initialize_worker(*_: Any) -> None:
     """Worker set-up for pools that are not `spawn_pool` (grain's `worker_init_fn`): the
-    parent-death watchdog and single-threaded OpenCV."""
+    parent-death watchdog and single-threaded native libraries."""
     _initialize_worker(None, ())
 
 

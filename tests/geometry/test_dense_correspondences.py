@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fsnet_jax.geometry.dense_correspondences import dense_correspondences
+from fsnet_jax.geometry.dense_correspondences import dense_correspondences, mean_dense_residual
 
 K = np.array([[100.0, 0.0, 32.0], [0.0, 100.0, 24.0], [0.0, 0.0, 1.0]])
 
@@ -75,3 +75,26 @@ def test_points_behind_camera_one_are_dropped_and_shapes_checked():
         dense_correspondences(depth0, K, np.eye(2), T)
     with pytest.raises(ValueError, match="depth0"):
         dense_correspondences(np.ones(5), K, K, T)
+
+
+def test_mean_dense_residual_pads_without_changing_the_mean():
+    """Padded to a power of two (one compilation for every pair of a size class), the mean is
+    the unpadded one: the padding rows are left out, not averaged in as +inf or 0."""
+    from fsnet_jax.geometry.residuals import sampson
+    from fsnet_jax.geometry.two_view import sampson_signed
+
+    rng = np.random.default_rng(0)
+    fundamentals = rng.normal(size=(5, 3, 3))
+    sizes = (1100, 1900)  # both pad to 2048
+    means = {}
+    before = sampson._cache_size()
+    for m in sizes:
+        d0, d1 = rng.uniform(0, 640, (m, 2)), rng.uniform(0, 480, (m, 2))
+        d0[7] = np.nan  # a non-finite row of the pair's own is still left out
+        means[m] = mean_dense_residual(sampson, fundamentals, d0, d1)
+        r = np.abs(sampson_signed(fundamentals.astype(np.float32), d0.astype(np.float32),
+                                  d1.astype(np.float32))).astype(np.float64)
+        expected = np.nanmean(r, axis=1)
+        # float32 residuals summed over ~2000 terms in two different orders.
+        np.testing.assert_allclose(means[m], expected, rtol=1e-5)
+    assert sampson._cache_size() - before <= 1

@@ -158,3 +158,23 @@ def test_train_and_evaluate_leave_no_workers(tmp_path):
         [sys.executable, str(REPO / "evaluate.py"), "--cache", str(tmp_path / "cache"),
          "--workers", "2", "--no-progress"], tmp_path)
     assert code != 0
+
+
+def _native_thread_counts() -> dict[str, int]:
+    import cv2
+    import threadpoolctl
+
+    counts = {f"{p['internal_api']}": p["num_threads"] for p in threadpoolctl.threadpool_info()}
+    return {**counts, "opencv": cv2.getNumThreads()}
+
+
+def test_workers_run_native_libraries_on_one_thread():
+    """Each worker of a pool sized to the cores must not start a BLAS pool sized to them too
+    (rendering ran 2.4x slower so); the parent keeps its own threads."""
+    from fsnet_jax.runtime.worker_pools import spawn_pool
+
+    with spawn_pool(1) as pool:
+        counts = pool.submit(_native_thread_counts).result(timeout=60)
+    assert counts["opencv"] == 1
+    assert counts.get("openblas", 1) == 1 and counts.get("mkl", 1) == 1, counts
+    assert len(counts) >= 2, f"no BLAS found in the worker: {counts}"
