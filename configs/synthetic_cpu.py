@@ -18,7 +18,7 @@ The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"
   pair and step from distinct error bins, training pools with a quarter of their hypotheses
   from minimal samples of ground-truth inliers (the low-error models a real pool holds);
 - scenes in the paper's regime: 10-60 % overlap, a third with untextured walls. Splits from
-  disjoint seeds: 800 training scenes (3995 pairs; the 1251 with fewer than 10 SIFT matches get
+  disjoint seeds: 1600 training scenes (7994 pairs; the 2513 with fewer than 10 SIFT matches get
   their pools from 30 depth-derived matches, 30 % of them outliers, instead of none), 40
   validation scenes (checkpoints, the correspondence filter's threshold), 160 test scenes (the
   report: 800 pairs, of which 622 with a pool, 237 of them in the 0-25 split; the others have
@@ -30,13 +30,14 @@ paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir`
 
 Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
-  (measured: 66 minutes with the data, 42 with it cached; BENCHMARKS.md).
+  (measured: 53 minutes with the data, 35 with it cached; BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps,
   measured 20-21 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
   day, without `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report
-  scores the test pairs (the label-blind sanity cell: -3.2 [-4.4, -2.1] points of mAA@10
-  against soft-L1, BENCHMARKS.md). With runs side by side (`--parallel 2`) add
-  `--config.data.workers=0`: an idle input worker per run holds about 0.9 GB.
+  scores the test pairs (the label-blind sanity cell, on the 800 scenes of the recipe before:
+  -3.2 [-4.4, -2.1] points of mAA@10 against soft-L1, BENCHMARKS.md). With runs side by
+  side (`--parallel 2`) add `--config.data.workers=0`: an idle input worker per run holds
+  about 0.9 GB.
 
       python -m fsnet_jax.training.sweep --config configs/synthetic_cpu.py:ablation \
           --workdir runs/loss_ablation --seeds 0,1 \
@@ -67,7 +68,7 @@ VARIANT_OVERRIDES = {
         # RANSAC / MAGSAC++ do not depend on the loss.
         "evals.validation.final_methods": (),
         "data.max_val_pairs": 100, "data.val_loss_batches": 1,
-        # The recipe's data (its data_dir is reused as it is): 3995 training pairs, and its
+        # The recipe's data (its data_dir is reused as it is): 7994 training pairs, and its
         # 622 test pairs for the sweep's report, four times the validation split's.
     },
     "gpu": {
@@ -124,7 +125,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     s = d.synthetic
     s.enabled = True
     s.seed = 0
-    s.train_scenes = 800
+    # 400 -> 800 -> 1600 scenes raised held-out mAA@10 0.055 -> 0.065 -> 0.081 (seed 0).
+    s.train_scenes = 1600
     s.val_scenes = 40
     s.test_scenes = 160
     s.pairs_per_scene = 5
