@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-# Smallest correspondence count `mean_dense_residual` pads to (shapes below it share one
-# compilation).
-MIN_PADDED_CORRESPONDENCES = 1024
+# The chunk sizes of `mean_dense_residual`: powers of two from MIN to MAX correspondences, so
+# that a whole job compiles each residual a handful of times.
+MIN_RESIDUAL_CHUNK = 1024
+MAX_RESIDUAL_CHUNK = 16384
 
 
 def _check_matrix(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -146,18 +147,24 @@ def mean_dense_residual(residual, fundamentals: np.ndarray, dense0: np.ndarray,
       [H] float64 pixels: the mean over the finite residuals; +inf when none is finite or there
       is no dense correspondence.
     """
-    out = np.full(len(fundamentals), np.inf)
     if len(dense0) == 0 or len(fundamentals) == 0:
-        return out
-    # Padded with NaN rows (residual +inf, left out below) to a power of two: the residuals are
-    # jit-compiled per shape, and every pair has its own M (one compilation, ~0.1 s, a pair).
+        return np.full(len(fundamentals), np.inf)
+    # The residuals are jit-compiled per shape and every pair has its own M (a compilation,
+    # ~0.1 s, a pair): they run on chunks of a few fixed sizes instead, NaN-padded (residual
+    # +inf, left out), which also bounds the memory of large images to [H, MAX_CHUNK].
     m = len(dense0)
-    padded = max(MIN_PADDED_CORRESPONDENCES, 1 << (m - 1).bit_length())
+    chunk = min(MAX_RESIDUAL_CHUNK, max(MIN_RESIDUAL_CHUNK, 1 << (m - 1).bit_length()))
+    padded = -(-m // chunk) * chunk
     x0 = np.full((padded, 2), np.nan, np.float32)
     x1 = np.full((padded, 2), np.nan, np.float32)
     x0[:m], x1[:m] = dense0, dense1
-    r = np.asarray(residual(np.asarray(fundamentals, np.float32), x0, x1),
-                   dtype=np.float64)[:, :m]
-    finite = np.isfinite(r)
-    n = finite.sum(axis=1)
-    return np.where(n > 0, np.where(finite, r, 0.0).sum(axis=1) / np.maximum(n, 1), np.inf)
+    F = np.asarray(fundamentals, np.float32)
+    total = np.zeros(len(F))
+    count = np.zeros(len(F), np.int64)
+    for start in range(0, padded, chunk):
+        r = np.asarray(residual(F, x0[start:start + chunk], x1[start:start + chunk]),
+                       dtype=np.float64)[:, :m - start]
+        finite = np.isfinite(r)
+        count += finite.sum(axis=1)
+        total += np.where(finite, r, 0.0).sum(axis=1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.inf)

@@ -77,24 +77,24 @@ def test_points_behind_camera_one_are_dropped_and_shapes_checked():
         dense_correspondences(np.ones(5), K, K, T)
 
 
-def test_mean_dense_residual_pads_without_changing_the_mean():
-    """Padded to a power of two (one compilation for every pair of a size class), the mean is
-    the unpadded one: the padding rows are left out, not averaged in as +inf or 0."""
+def test_mean_dense_residual_chunks_without_changing_the_mean():
+    """Run on NaN-padded chunks of a few sizes (one compilation for every pair of a size class,
+    bounded memory), the mean is the unchunked one: the padding is left out, not averaged in as
+    +inf or 0, and chunks beyond the largest size add up."""
+    from fsnet_jax.geometry.dense_correspondences import MAX_RESIDUAL_CHUNK
     from fsnet_jax.geometry.residuals import sampson
     from fsnet_jax.geometry.two_view import sampson_signed
 
     rng = np.random.default_rng(0)
     fundamentals = rng.normal(size=(5, 3, 3))
-    sizes = (1100, 1900)  # both pad to 2048
-    means = {}
+    sizes = (1100, 1900, MAX_RESIDUAL_CHUNK + 3000)  # a 2048 chunk twice, then two 16384 ones
     before = sampson._cache_size()
     for m in sizes:
         d0, d1 = rng.uniform(0, 640, (m, 2)), rng.uniform(0, 480, (m, 2))
         d0[7] = np.nan  # a non-finite row of the pair's own is still left out
-        means[m] = mean_dense_residual(sampson, fundamentals, d0, d1)
+        mean = mean_dense_residual(sampson, fundamentals, d0, d1)
         r = np.abs(sampson_signed(fundamentals.astype(np.float32), d0.astype(np.float32),
                                   d1.astype(np.float32))).astype(np.float64)
-        expected = np.nanmean(r, axis=1)
-        # float32 residuals summed over ~2000 terms in two different orders.
-        np.testing.assert_allclose(means[m], expected, rtol=1e-5)
-    assert sampson._cache_size() - before <= 1
+        # float32 residuals, summed in float64 in two different orders.
+        np.testing.assert_allclose(mean, np.nanmean(r, axis=1), rtol=1e-5)
+    assert sampson._cache_size() - before <= 2
