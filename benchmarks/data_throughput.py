@@ -104,16 +104,13 @@ class MemorySampler:
 
 def _recipe_case(repo: str, scenes: int, workers: int) -> dict:
     """One side of `--recipe`: the recipe's training split generated with `repo`'s code."""
-    sys.path.insert(0, repo)
-    import importlib.util
+    sys.path.insert(0, repo)  # before importing fsnet_jax: this side's package is repo's
+    from train_speed import synthetic_cpu_config  # the sibling benchmark's config loader
 
+    import fsnet_jax
     from fsnet_jax.training.data_setup import ensure_synthetic_data
 
-    spec = importlib.util.spec_from_file_location("synthetic_cpu",
-                                                  Path(repo) / "configs" / "synthetic_cpu.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    config = module.get_config()
+    config = synthetic_cpu_config(repo)
     s = config.data.synthetic
     s.train_scenes, s.val_scenes, s.test_scenes, s.workers = scenes, 0, 0, workers
     config.progress = False
@@ -123,8 +120,6 @@ def _recipe_case(repo: str, scenes: int, workers: int) -> dict:
         ensure_synthetic_data(config, Path(tmp))
         total_s = time.perf_counter() - start
         train = json.loads((Path(tmp) / "READY.json").read_text())["train"]
-    import fsnet_jax
-
     return {"repo": repo, "package": str(Path(fsnet_jax.__file__).parent), "scenes": scenes,
             "workers": workers, "pairs": train["done"], "total_s": round(total_s, 2),
             "render_s": round(total_s - train["seconds"], 2),

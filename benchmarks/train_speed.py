@@ -32,7 +32,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _synthetic_cpu_config(repo: str | Path = REPO):
+def synthetic_cpu_config(repo: str | Path = REPO):
     """`repo`'s own configs/synthetic_cpu.py (a "before" revision runs with its own config)."""
     import importlib.util
 
@@ -49,7 +49,7 @@ def _input_case(args: argparse.Namespace) -> dict:
     sys.path.insert(0, args.repo)
     from fsnet_jax.training.input_pipeline import BatchIterator, list_pools
 
-    config = _synthetic_cpu_config(args.repo)
+    config = synthetic_cpu_config(args.repo)
     kinds = tuple(config.data.synthetic.kinds)
     pools = [str(Path(args.data) / "data" / "train_pools" / k) for k in kinds]
     entries, _ = list_pools(pools, int(config.data.min_hypotheses))
@@ -85,7 +85,7 @@ def _case(args: argparse.Namespace) -> dict:
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
 
-    config = _synthetic_cpu_config(args.repo)
+    config = synthetic_cpu_config(args.repo)
     data = Path(args.data)
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp) / "run"
@@ -147,7 +147,7 @@ def _ensure_data(folder: Path) -> None:
     sys.path.insert(0, str(REPO))
     from fsnet_jax.training.data_setup import ensure_synthetic_data
 
-    config = _synthetic_cpu_config()
+    config = synthetic_cpu_config()
     config.data.synthetic.train_scenes = 6
     config.data.synthetic.val_scenes = 1
     config.progress = False

@@ -63,7 +63,7 @@ def single_threaded_native_libraries() -> None:
     A worker is one of a pool sized to the cores; each native pool sized to the cores as well
     oversubscribes them: rendering synthetic scenes in 2 workers on 2 cores took 1.04 s a scene
     with OpenBLAS' default threads and 0.44 s with one (its small matrix products spin
-    threads that wait for each other; benchmarks/synthetic_data.py, BENCHMARKS.md).
+    threads that wait for each other; `benchmarks/data_throughput.py --recipe`, BENCHMARKS.md).
     """
     import cv2
     import threadpoolctl

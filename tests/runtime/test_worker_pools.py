@@ -164,13 +164,13 @@ def _native_thread_counts() -> dict[str, int]:
     import cv2
     import threadpoolctl
 
-    counts = {f"{p['internal_api']}": p["num_threads"] for p in threadpoolctl.threadpool_info()}
+    counts = {p["internal_api"]: p["num_threads"] for p in threadpoolctl.threadpool_info()}
     return {**counts, "opencv": cv2.getNumThreads()}
 
 
 def test_workers_run_native_libraries_on_one_thread():
     """Each worker of a pool sized to the cores must not start a BLAS pool sized to them too
-    (rendering ran 2.4x slower so); the parent keeps its own threads."""
+    (rendering ran 2.4x slower so)."""
     from fsnet_jax.runtime.worker_pools import spawn_pool
 
     with spawn_pool(1) as pool:
