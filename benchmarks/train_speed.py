@@ -19,6 +19,7 @@ the process, and of its input workers) is its own. Prints JSON.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import platform
@@ -29,17 +30,17 @@ import tempfile
 import time
 from pathlib import Path
 
+import ml_collections
+
 REPO = Path(__file__).resolve().parents[1]
 
 
-def synthetic_cpu_config(repo: str | Path = REPO):
+def synthetic_cpu_config(repo: str | Path = REPO) -> ml_collections.ConfigDict:
     """`repo`'s own configs/synthetic_cpu.py (a "before" revision runs with its own config)."""
-    import importlib.util
-
-    loader = importlib.util.spec_from_file_location("synthetic_cpu",
-                                                    Path(repo) / "configs" / "synthetic_cpu.py")
-    module = importlib.util.module_from_spec(loader)
-    loader.loader.exec_module(module)
+    spec = importlib.util.spec_from_file_location("synthetic_cpu",
+                                                  Path(repo) / "configs" / "synthetic_cpu.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
     return module.get_config()
 
 
