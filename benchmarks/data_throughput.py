@@ -27,7 +27,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import threading
@@ -127,6 +126,9 @@ def _recipe_case(repo: str, scenes: int, workers: int) -> dict:
 
 
 def _recipe(args: argparse.Namespace) -> dict:
+    # Here, not at the top: each case runs this file with a "before" checkout's fsnet_jax.
+    from fsnet_jax.runtime.worker_pools import run_command
+
     repos = {"current": str(Path(__file__).resolve().parents[1])}
     if args.before:
         repos["before"] = str(Path(args.before).resolve())
@@ -134,7 +136,7 @@ def _recipe(args: argparse.Namespace) -> dict:
     for rep in range(args.repeats):
         order = list(repos) if rep % 2 == 0 else list(reversed(repos))
         for name in order:
-            out = subprocess.run(
+            out = run_command(
                 [sys.executable, __file__, "--recipe-case", repos[name], "--scenes",
                  str(args.scenes), "--workers", str(args.workers)],
                 check=True, capture_output=True, text=True).stdout

@@ -24,7 +24,6 @@ import json
 import os
 import platform
 import resource
-import subprocess
 import sys
 import tempfile
 import time
@@ -180,6 +179,9 @@ def main() -> int:
     if args.case:
         print(json.dumps(_input_case(args) if args.case == "input" else _case(args)))
         return 0
+    # Here, not at the top: each case runs this file with a "before" checkout's fsnet_jax.
+    from fsnet_jax.runtime.worker_pools import run_command
+
     results = {"machine": f"{platform.processor() or platform.machine()}, "
                           f"{os.cpu_count()} cores", "cases": []}
     with tempfile.TemporaryDirectory() as tmp:
@@ -199,7 +201,7 @@ def main() -> int:
                    str(args.paper_steps), "--paper-batch", str(args.paper_batch), "--repo", repo,
                    "--workers", str(workers), "--input-batches", str(args.input_batches)]
             env = dict(os.environ, PYTHONPATH=repo)
-            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env)
+            proc = run_command(cmd, capture_output=True, text=True, cwd=REPO, env=env)
             if proc.returncode != 0:
                 results["cases"].append({"case": case, "repo": repo, "error": proc.stderr[-2000:]})
                 continue

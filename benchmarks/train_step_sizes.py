@@ -15,15 +15,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
+
+from fsnet_jax.runtime.worker_pools import run_command
 
 CASES = {
     "64": dict(image_size=64, num_samples=16, sample_spacing=24.0, regressor_dim=64),
     "96_q3": dict(image_size=96, query_step=3, num_samples=24, sample_spacing=16.0,
                   regressor_dim=64),
     "96_q2": dict(image_size=96, num_samples=24, sample_spacing=16.0, regressor_dim=64),
+    # 32 x 32 maps, 8 x 8 queries; 32 samples 12 official px apart = 1.5 map px, as at 96 px.
+    "128_q4": dict(image_size=128, query_step=4, num_samples=32, sample_spacing=12.0,
+                   regressor_dim=64),
 }
 
 
@@ -89,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(_run_case(args.case, args.batch, args.steps)), flush=True)
         return 0
     for name in args.cases:
-        code = subprocess.run([sys.executable, __file__, "--case", name, "--batch",
-                               str(args.batch), "--steps", str(args.steps)]).returncode
+        code = run_command([sys.executable, __file__, "--case", name, "--batch",
+                            str(args.batch), "--steps", str(args.steps)]).returncode
         if code:
             return code
     return 0

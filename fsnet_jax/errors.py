@@ -11,7 +11,8 @@ a traceback and exits with status 2. The exit codes, the same for every command:
 - 2 (`EXIT_BAD_INPUT`): bad input or environment: a missing or malformed file, a bad argument,
   an output that cannot be written (checked before the work starts); also argparse's own usage
   errors.
-- 130 (`EXIT_INTERRUPTED`): interrupted (Ctrl-C, or a second SIGTERM during training).
+- 130 (`EXIT_INTERRUPTED`): interrupted (Ctrl-C, SIGTERM during a parallel phase or a child
+  command, or a second SIGTERM during training).
 """
 
 from __future__ import annotations
@@ -53,6 +54,10 @@ def check_pixels(flag: str, value: float) -> None:
         raise InputError(f"{flag}: expected a positive number of pixels, got {value}")
 
 
+class Terminated(Exception):  # noqa: N818 - named for the signal, like KeyboardInterrupt
+    """SIGTERM arrived while a `runtime.worker_pools.stop_on_signals` block was running."""
+
+
 def describe_os_error(err: OSError) -> str:
     """'PATH: reason' for an OSError, naming the file it was about where it says."""
     reason = err.strerror or str(err) or type(err).__name__
@@ -64,7 +69,8 @@ def describe_os_error(err: OSError) -> str:
 def run_reporting_errors(prog: str, command: Callable[[], int | None]) -> int:
     """Runs `command` and returns its exit code; an `InputError` or an `OSError` (a file that
     vanished, a full disk) is printed as `prog: error: ...` on stderr and gives EXIT_BAD_INPUT,
-    Ctrl-C gives EXIT_INTERRUPTED. `InputWarning`s are printed as `prog: warning: ...`."""
+    Ctrl-C or SIGTERM (`Terminated`) gives EXIT_INTERRUPTED. `InputWarning`s are printed as
+    `prog: warning: ...`."""
 
     def show(message, category, filename, lineno, file=None, line=None):
         if issubclass(category, InputWarning):
@@ -82,7 +88,7 @@ def run_reporting_errors(prog: str, command: Callable[[], int | None]) -> int:
         print(f"{prog}: error: {err}", file=sys.stderr)
     except OSError as err:
         print(f"{prog}: error: {describe_os_error(err)}", file=sys.stderr)
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
+    except (Terminated, KeyboardInterrupt) as err:
+        print(f"{prog}: interrupted ({str(err) or 'SIGINT'})", file=sys.stderr)
         return EXIT_INTERRUPTED
     return EXIT_BAD_INPUT

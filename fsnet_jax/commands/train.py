@@ -22,7 +22,15 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from fsnet_jax.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_NO_ANSWER, EXIT_OK
+from fsnet_jax.errors import (
+    EXIT_BAD_INPUT,
+    EXIT_INTERRUPTED,
+    EXIT_NO_ANSWER,
+    EXIT_OK,
+    InputError,
+    Terminated,
+    describe_os_error,
+)
 
 _FLAGS_DEFINED = False
 
@@ -69,8 +77,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "train.py") -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("fsnet_jax").setLevel(logging.INFO)
     from fsnet_jax.atomic_io import check_output_dir
-    from fsnet_jax.errors import InputError, describe_os_error
-    from fsnet_jax.runtime.worker_pools import Terminated
     from fsnet_jax.training.trainer import TrainingDiverged, train
 
     try:
@@ -86,7 +92,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "train.py") -> int:
         print(f"{prog}: training diverged: {err}", file=sys.stderr)
         return EXIT_NO_ANSWER
     except (Terminated, KeyboardInterrupt) as err:  # outside the loop, or a second signal
-        print(f"{prog}: interrupted ({err or 'SIGINT'}); rerun the same command to resume",
+        print(f"{prog}: interrupted ({str(err) or 'SIGINT'}); rerun the same command to resume",
               file=sys.stderr)
         return EXIT_INTERRUPTED
     summary.pop("final_validation", None)

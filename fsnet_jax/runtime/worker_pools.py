@@ -1,16 +1,19 @@
-"""Spawned worker processes that never outlive the command that started them.
+"""Spawned worker processes, and child commands, that never outlive the command that started them.
 
 Every parallel phase of a long command (synthetic generation, pool building, the training input
 pipeline) runs in spawned processes; forked ones would inherit JAX's threads, which do not survive a
 fork. Three ways a worker could be left behind, and what closes each:
 - the parent is signalled (SIGTERM from a scheduler, Ctrl-C): `spawn_pool` turns SIGTERM and
   SIGINT into exceptions in the main thread (`stop_on_signals`) and kills its workers on the way
-  out;
+  out; a signal to the whole process group (Ctrl-C, a scheduler's SIGTERM to every process of
+  a job) is ignored by `spawn_pool`'s workers, so that the parent's stop is the clean one;
 - the parent fails (any exception, including a failed task): the same path;
 - the parent dies without running any code (SIGKILL, OOM killer): each worker runs
   `watch_parent`, a thread that ends the worker as soon as it has been re-parented.
 `PR_SET_PDEATHSIG` is not used: it fires when the *thread* that started the worker exits, and
 both `ProcessPoolExecutor` and grain start workers from helper threads.
+Commands that run other commands (the benchmarks that time `train.py` or one case a process)
+start them with `run_command`, which stops the child before the parent goes.
 """
 
 from __future__ import annotations
@@ -20,18 +23,17 @@ import contextlib
 import multiprocessing
 import os
 import signal
+import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
+
+from fsnet_jax.errors import Terminated
 
 # How often a worker checks that its parent is alive, seconds.
 PARENT_POLL_S = 0.5
-
-
-class Terminated(Exception):  # noqa: N818 - named for the signal, like KeyboardInterrupt
-    """SIGTERM arrived while a `stop_on_signals` block was running."""
 
 
 def watch_parent(poll_s: float = PARENT_POLL_S) -> None:
@@ -72,10 +74,16 @@ def single_threaded_native_libraries() -> None:
     threadpoolctl.threadpool_limits(1)  # called, not entered: the limit stays for the process
 
 
-def _initialize_worker(initializer: Callable[..., None] | None, initargs: tuple) -> None:
+def _initialize_worker(initializer: Callable[..., None] | None, initargs: tuple,
+                       ignore_sigterm: bool = False) -> None:
     watch_parent()
     # Ctrl-C reaches the whole process group: the parent decides what stops (and stops us).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if ignore_sigterm:
+        # So does a scheduler's SIGTERM to every process of a job (Slurm's scancel, `timeout`):
+        # a worker that died of it would surface in the parent as a BrokenProcessPool
+        # traceback instead of its clean stop. `kill_workers` uses SIGKILL.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
     single_threaded_native_libraries()  # the workers are the parallelism
     if initializer is not None:
         initializer(*initargs)
@@ -179,7 +187,7 @@ def spawn_pool(workers: int, initializer: Callable[..., None] | None = None,
     pool = cf.ProcessPoolExecutor(max_workers=int(workers),
                                   mp_context=multiprocessing.get_context("spawn"),
                                   initializer=_initialize_worker,
-                                  initargs=(initializer, tuple(initargs)), **extra)
+                                  initargs=(initializer, tuple(initargs), True), **extra)
     with stop_on_signals():
         try:
             yield pool
@@ -187,3 +195,51 @@ def spawn_pool(workers: int, initializer: Callable[..., None] | None = None,
         except BaseException:
             kill_workers(pool)
             raise
+
+
+def run_command(cmd: Sequence[str], stop_timeout_s: float = 60.0, poll_s: float = PARENT_POLL_S,
+                **popen_kwargs: Any) -> subprocess.CompletedProcess:
+    """`subprocess.run(cmd, **popen_kwargs)` whose child does not outlive a signalled parent.
+
+    A SIGTERM or SIGINT to this process (`stop_on_signals`) sends SIGTERM to the child, waits up
+    to `stop_timeout_s` seconds for it to exit (`train.py` finishes its step and saves a
+    checkpoint, so a rerun resumes), kills it after that, and then raises `Terminated` /
+    KeyboardInterrupt here. Without this, a SIGTERM from a scheduler or `kill` ends the parent
+    only and leaves the child running (Ctrl-C in a terminal reaches both anyway).
+
+    Args:
+      cmd: the command, as for `subprocess.Popen`.
+      stop_timeout_s: seconds the child gets to exit after SIGTERM before it is killed.
+      poll_s: how often the wait wakes to look for a signal, seconds.
+      popen_kwargs: `subprocess.Popen` arguments (`stdout`, `capture_output=True`, `text`,
+        `env`, `cwd`, ...); `check=True` raises `CalledProcessError` on a non-zero exit.
+
+    Returns:
+      The `CompletedProcess` (`returncode`, and `stdout` / `stderr` where captured).
+    """
+    check = bool(popen_kwargs.pop("check", False))
+    if popen_kwargs.pop("capture_output", False):
+        popen_kwargs.update(stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    with stop_on_signals():
+        proc = subprocess.Popen(list(cmd), **popen_kwargs)
+        try:
+            while True:
+                try:
+                    # communicate, not wait: it keeps draining captured output.
+                    out, err = proc.communicate(timeout=poll_s)
+                    break
+                except subprocess.TimeoutExpired:
+                    check_signals()
+        except BaseException:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=stop_timeout_s)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+            raise
+    done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    if check:
+        done.check_returncode()
+    return done

@@ -7,12 +7,14 @@ later. Descendants are read from /proc (Linux)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -63,13 +65,37 @@ def _env() -> dict[str, str]:
     return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(REPO))
 
 
-def signal_in_parallel_phase(cmd: list[str], cwd: Path, workers: int = 2,
-                             sig: int = signal.SIGTERM, timeout_s: float = 240.0) -> int:
-    """Starts `cmd`, waits until it has `workers` worker processes, sends `sig` and checks that
-    the command and all its descendants are gone within 10 s; returns the exit status."""
-    proc = subprocess.Popen(cmd, cwd=cwd, env=_env(), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+def left_after(pids: set[int] | list[int], timeout_s: float = 10.0) -> list[int]:
+    """The processes of `pids` still alive after waiting up to `timeout_s` for them to go."""
+    deadline = time.monotonic() + timeout_s
+    while any(_stat(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return [p for p in pids if _stat(p)]
+
+
+@contextlib.contextmanager
+def reaped(proc: subprocess.Popen) -> Iterator[subprocess.Popen]:
+    """Kills `proc` and everything below it on the way out, whatever the test asserted."""
     try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for p in descendants(proc.pid):
+            os.kill(p, signal.SIGKILL)
+
+
+def signal_in_parallel_phase(cmd: list[str], cwd: Path, workers: int = 2,
+                             sig: int = signal.SIGTERM, timeout_s: float = 240.0,
+                             group: bool = False, stderr: list[str] | None = None) -> int:
+    """Starts `cmd`, waits until it has `workers` worker processes, sends `sig` (to the whole
+    process group where `group`, as a scheduler does) and checks that the command and all its
+    descendants are gone within 10 s; returns the exit status (and appends its stderr to
+    `stderr` when given)."""
+    proc = subprocess.Popen(cmd, cwd=cwd, env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=group)
+    with reaped(proc):
         deadline = time.monotonic() + timeout_s
         seen: set[int] = set()
         while len(seen) < workers:
@@ -80,20 +106,16 @@ def signal_in_parallel_phase(cmd: list[str], cwd: Path, workers: int = 2,
             time.sleep(0.2)
         time.sleep(0.5)
         seen |= descendants(proc.pid)
-        proc.send_signal(sig)
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
         code = proc.wait(timeout=60)
-        deadline = time.monotonic() + 10
-        while any(_stat(p) for p in seen) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        left = [p for p in seen if _stat(p)]
+        if stderr is not None:
+            stderr.append(proc.stderr.read())
+        left = left_after(seen)
         assert not left, f"{cmd}: processes left after {signal.Signals(sig).name}: {left}"
         return code
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        for p in descendants(proc.pid):
-            os.kill(p, signal.SIGKILL)
 
 
 def test_a_worker_exits_when_its_parent_is_killed(tmp_path):
@@ -110,21 +132,13 @@ def test_a_worker_exits_when_its_parent_is_killed(tmp_path):
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], env=_env(), cwd=tmp_path,
                             stdout=subprocess.PIPE, text=True)
-    try:
+    with reaped(proc):
         workers = [int(p) for p in proc.stdout.readline().split()]
         assert len(workers) == 2 and all(_stat(p) for p in workers)
         time.sleep(1.0)  # the workers are up (their initializer ran before the first task)
         proc.kill()
         proc.wait()
-        deadline = time.monotonic() + 10
-        while any(_stat(p) for p in workers) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert not [p for p in workers if _stat(p)], "workers outlived their killed parent"
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        for p in descendants(proc.pid):
-            os.kill(p, signal.SIGKILL)
+        assert not left_after(workers), "workers outlived their killed parent"
 
 
 def test_synth_and_build_pools_leave_no_workers(tmp_path):
@@ -144,6 +158,18 @@ def test_synth_and_build_pools_leave_no_workers(tmp_path):
                "--images", str(data / "images"), "--out", str(tmp_path / "pools"),
                "--num", "2000", "--workers", "2", "--no-progress"], tmp_path, sig=signal.SIGINT)
     assert code != 0
+
+
+def test_a_signal_to_the_whole_group_stops_cleanly(tmp_path):
+    """SIGTERM to every process of the command (Slurm's scancel, `timeout`): the workers leave
+    the stop to their parent, which exits as interrupted instead of with a BrokenProcessPool."""
+    err: list[str] = []
+    code = signal_in_parallel_phase(
+        [sys.executable, "-m", "fsnet_jax.cli", "synth", "--out", str(tmp_path / "big"),
+         "--scenes", "200", "--pairs-per-scene", "2", "--workers", "2", "--layout", "pairs",
+         "--size", "96", "72", "--no-progress"], tmp_path, group=True, stderr=err)
+    assert code == 130, err[0][-2000:]
+    assert "Traceback" not in err[0] and "BrokenProcessPool" not in err[0], err[0][-2000:]
 
 
 def test_train_and_evaluate_leave_no_workers(tmp_path):
@@ -178,3 +204,55 @@ def test_workers_run_native_libraries_on_one_thread():
     assert counts["opencv"] == 1
     assert counts.get("openblas", 1) == 1 and counts.get("mkl", 1) == 1, counts
     assert len(counts) >= 2, f"no BLAS found in the worker: {counts}"
+
+
+_CHILD = textwrap.dedent("""
+    import signal, sys, time
+    mode = sys.argv[1]
+    def on_term(signum, frame):
+        open("child_got_sigterm", "w").close()
+        if mode == "polite":
+            sys.exit(3)
+    signal.signal(signal.SIGTERM, on_term)
+    print("child up", flush=True)
+    time.sleep(120)
+""")
+
+
+@pytest.mark.parametrize("mode", ["polite", "stubborn"])
+def test_run_command_stops_its_child_when_the_parent_is_signalled(tmp_path, mode):
+    """SIGTERM to a command that runs another (`learning_recipe.py` runs `train.py`): the child
+    gets SIGTERM, and is killed when it does not exit in time; the parent then fails."""
+    parent = textwrap.dedent(f"""
+        import subprocess, sys
+        from fsnet_jax.runtime.worker_pools import Terminated, run_command
+        try:
+            run_command([sys.executable, "-c", {_CHILD!r}, {mode!r}], stop_timeout_s=1.0,
+                        poll_s=0.05, stdout=sys.stdout)
+        except Terminated:
+            print("parent: terminated", flush=True)
+            sys.exit(143)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", parent], env=_env(), cwd=tmp_path,
+                            stdout=subprocess.PIPE, text=True)
+    with reaped(proc):
+        assert proc.stdout.readline().strip() == "child up"
+        children = descendants(proc.pid)
+        assert children
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 143
+        assert proc.stdout.read().strip() == "parent: terminated"
+        assert (tmp_path / "child_got_sigterm").exists()
+        assert not left_after(children, timeout_s=0.0), "the child outlived its parent"
+
+
+def test_run_command_returns_like_subprocess_run(tmp_path):
+    from fsnet_jax.runtime.worker_pools import run_command
+
+    # More output than a pipe buffer holds: a plain wait() on a captured child would hang.
+    big = [sys.executable, "-c", "import sys; sys.stdout.write('x' * 300000); sys.exit(4)"]
+    done = run_command(big, capture_output=True, text=True, poll_s=0.05)
+    assert done.returncode == 4 and len(done.stdout) == 300000 and done.stderr == ""
+    with pytest.raises(subprocess.CalledProcessError):
+        run_command(big, capture_output=True, check=True)
+    assert run_command([sys.executable, "-c", "pass"], cwd=tmp_path).returncode == 0
