@@ -126,6 +126,8 @@ def _timed(fn) -> float:
 def _single(args) -> dict:
     import jax
 
+    from fsnet_jax.runtime.device_memory import peak_device_memory_mib
+
     sizes = args.sizes or [1, 100, 500]
     repeats = args.repeats or 1
     config, scorer, ref, img_a, img_b, geo, pool = _setup(
@@ -158,9 +160,9 @@ def _single(args) -> dict:
         "score": results,
         "peak_host_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
-    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
-    if stats and "peak_bytes_in_use" in stats:
-        report["peak_device_memory_mib"] = round(stats["peak_bytes_in_use"] / 2**20, 1)
+    peak = peak_device_memory_mib([device])
+    if peak is not None:
+        report["peak_device_memory_mib"] = peak
     deviation = _deviation(ref, scorer.score_encoded(pair, pool[:64], geo))
     if deviation is not None:
         report["max_abs_diff_vs_official"] = deviation

@@ -38,6 +38,7 @@ from fsnet_jax.atomic_io import write_json
 from fsnet_jax.checkpoint.io import save_checkpoint
 from fsnet_jax.config import config_to_dict
 from fsnet_jax.errors import InputError
+from fsnet_jax.runtime.device_memory import peak_device_memory_mib
 from fsnet_jax.scoring import FSNetScorer
 from fsnet_jax.training.data_setup import setup_data
 from fsnet_jax.training.distributed import PreemptionRequest, maybe_initialize_distributed
@@ -291,6 +292,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
                "val_pairs": len(data.val_entries), "devices": int(run.mesh.devices.size),
                "processes": jax.process_count(), "input_wait_s": round(logger.input_wait_s, 3),
                "skipped_pairs": batches.skipped, "best_val_maa": best_value,
+               "peak_device_memory_mib": peak_device_memory_mib(jax.local_devices()),
                "tensorboard": writer.tensorboard_backend, "preempted": preempted,
                "line_coverage": None if coverage is None else {
                    k: coverage[k] for k in ("coverage", "covered", "matches", "pairs")}}
