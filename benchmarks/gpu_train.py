@@ -15,8 +15,11 @@ the test report's FSNet and MAGSAC++ mAA@10. The numbers say whether the recipe 
 not what it learns: at 600 steps it has barely started.
 
 It refuses to run on the CPU backend (`--allow-cpu` for trying the script itself with a small
-config, as its test does). On a device machine, the packages its image lacks travel as wheels
-(BENCHMARKS.md, "GPU training").
+config, e.g. `--config configs/synthetic_cpu.py:smoke --train-scenes 4 --val-scenes 2
+--test-scenes 2 --steps 6 --eval-every 3`: about 2.5 minutes on 2 cores). The backend is asked
+in a short child process, so that this one never holds accelerator memory beside `train.py`.
+On a device machine, the packages its image lacks travel as wheels (BENCHMARKS.md, "GPU
+training").
 """
 
 from __future__ import annotations
@@ -91,9 +94,14 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as err:
         print(f"{p.prog}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    import jax
-
-    backend = jax.default_backend()
+    probe_code = ("import jax, json; print(json.dumps([jax.default_backend(), "
+                  "jax.devices()[0].device_kind, jax.__version__]))")
+    probe = run_command([sys.executable, "-c", probe_code], capture_output=True, text=True)
+    if probe.returncode != 0:
+        print(f"{p.prog}: error: JAX does not start here:\n{probe.stderr[-2000:]}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    backend, device_kind, jax_version = json.loads(probe.stdout.strip().splitlines()[-1])
     if backend == "cpu" and not args.allow_cpu:
         print(f"{p.prog}: error: JAX sees no accelerator (backend cpu); this benchmark is for "
               "one GPU or TPU (--allow-cpu to try it anyway)", file=sys.stderr)
@@ -121,11 +129,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{p.prog}: train.py exited {code} without finishing; see {workdir / 'train.log'}",
               file=sys.stderr)
         return 1
-    device = jax.devices()[0]
     result = {"benchmark": "gpu_train", "date": time.strftime("%Y-%m-%d", time.gmtime()),
-              "machine": {"device": device.device_kind, "backend": backend,
-                          "jax": jax.__version__, "host": platform.processor()
-                          or platform.machine()},
+              "machine": {"device": device_kind, "backend": backend, "jax": jax_version,
+                          "host": platform.processor() or platform.machine()},
               "command": " ".join(cmd), "minutes_with_data": round(minutes, 2),
               **summarise(workdir / "run")}
     write_json(args.out, result)

@@ -11,7 +11,10 @@ def peak_device_memory_mib(devices: Sequence[Any]) -> float | None:
     reports it (the CPU backend keeps no such count)."""
     peaks = []
     for device in devices:
-        stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+        try:
+            stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+        except Exception:  # some backends raise instead of returning None; a summary is kept
+            stats = None
         if stats and "peak_bytes_in_use" in stats:
             peaks.append(stats["peak_bytes_in_use"])
     return round(max(peaks) / 2**20, 1) if peaks else None

@@ -126,13 +126,14 @@ def stop_on_signals() -> Iterator[None]:
         _RECEIVED.append(signum)
 
     previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+    mark = len(_RECEIVED)  # an enclosing block's signals stay recorded for it
     try:
         yield
         check_signals()
     finally:
         for sig, handler_before in previous.items():
             signal.signal(sig, handler_before)
-        _RECEIVED.clear()
+        del _RECEIVED[mark:]
 
 
 def kill_workers(pool: cf.ProcessPoolExecutor, timeout_s: float = 5.0) -> None:
@@ -173,8 +174,11 @@ def spawn_pool(workers: int, initializer: Callable[..., None] | None = None,
 
     On leaving the block normally the pool is shut down (waiting for its tasks); on any exception,
     SIGINT or SIGTERM (`stop_on_signals`) its workers are killed first, then the exception
-    propagates. Each worker runs `watch_parent` and then `initializer(*initargs)`. Wait for
-    results with `as_completed` (or `cf.wait` with a timeout, then `check_signals`).
+    propagates. Each worker runs `watch_parent` and then `initializer(*initargs)`, and ignores
+    SIGINT and SIGTERM (the parent stops them). Wait for results with `as_completed` (or
+    `cf.wait` with a timeout, then `check_signals`), and let a `BrokenProcessPool` propagate: it
+    is what brings the remaining workers to `kill_workers` (the executor's own clean-up would
+    wait for their tasks, since they ignore its SIGTERM).
 
     Args:
       workers: number of processes (>= 1).
@@ -194,6 +198,9 @@ def spawn_pool(workers: int, initializer: Callable[..., None] | None = None,
             pool.shutdown(wait=True)
         except BaseException:
             kill_workers(pool)
+            # A group-wide SIGTERM can reach a worker still starting up (before it ignores
+            # SIGTERM): the pool then breaks, and the signal, not the broken pool, is the cause.
+            check_signals()
             raise
 
 
@@ -203,9 +210,11 @@ def run_command(cmd: Sequence[str], stop_timeout_s: float = 60.0, poll_s: float 
 
     A SIGTERM or SIGINT to this process (`stop_on_signals`) sends SIGTERM to the child, waits up
     to `stop_timeout_s` seconds for it to exit (`train.py` finishes its step and saves a
-    checkpoint, so a rerun resumes), kills it after that, and then raises `Terminated` /
-    KeyboardInterrupt here. Without this, a SIGTERM from a scheduler or `kill` ends the parent
-    only and leaves the child running (Ctrl-C in a terminal reaches both anyway).
+    checkpoint, so a rerun resumes), kills it after that or at a second signal, and then raises
+    `Terminated` / KeyboardInterrupt here. Without this, a SIGTERM from a scheduler or `kill`
+    ends the parent only and leaves the child running. The child runs in a session of its own
+    (`start_new_session`): a signal to the terminal's or the job's process group reaches the
+    parent alone, which passes on one SIGTERM (`train.py` takes a second one as "stop now").
 
     Args:
       cmd: the command, as for `subprocess.Popen`.
@@ -220,7 +229,9 @@ def run_command(cmd: Sequence[str], stop_timeout_s: float = 60.0, poll_s: float 
     check = bool(popen_kwargs.pop("check", False))
     if popen_kwargs.pop("capture_output", False):
         popen_kwargs.update(stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    popen_kwargs.setdefault("start_new_session", True)
     with stop_on_signals():
+        signals_before = len(_RECEIVED)
         proc = subprocess.Popen(list(cmd), **popen_kwargs)
         try:
             while True:
@@ -233,11 +244,12 @@ def run_command(cmd: Sequence[str], stop_timeout_s: float = 60.0, poll_s: float 
         except BaseException:
             if proc.poll() is None:
                 proc.terminate()
-                try:
-                    proc.wait(timeout=stop_timeout_s)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+                deadline = time.monotonic() + stop_timeout_s
+                while proc.poll() is None:
+                    if time.monotonic() > deadline or len(_RECEIVED) > signals_before + 1:
+                        proc.kill()
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        proc.communicate(timeout=poll_s)  # drains captured output meanwhile
             raise
     done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     if check:

@@ -21,8 +21,13 @@ def test_the_largest_reported_peak_in_mib():
     assert peak_device_memory_mib(devices) == 5.5
 
 
+class _Refusing:
+    def memory_stats(self):
+        raise RuntimeError("not supported on this backend")
+
+
 def test_none_where_no_device_reports_it():
-    assert peak_device_memory_mib([_Device(None), object()]) is None
+    assert peak_device_memory_mib([_Device(None), object(), _Refusing()]) is None
     # The CPU backend keeps no peak: the trainer's summary says None there, not 0.
     if jax.default_backend() == "cpu":
         assert peak_device_memory_mib(jax.local_devices()) is None

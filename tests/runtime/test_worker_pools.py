@@ -61,6 +61,16 @@ def workers_of(pid: int) -> set[int]:
     return out
 
 
+def _ignores_sigterm(pid: int) -> bool:
+    """Whether a live process ignores SIGTERM (its SigIgn mask in /proc/PID/status)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    mask = next(line.split()[1] for line in status.splitlines() if line.startswith("SigIgn:"))
+    return bool(int(mask, 16) & (1 << (signal.SIGTERM - 1)))
+
+
 def _env() -> dict[str, str]:
     return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(REPO))
 
@@ -107,6 +117,11 @@ def signal_in_parallel_phase(cmd: list[str], cwd: Path, workers: int = 2,
         time.sleep(0.5)
         seen |= descendants(proc.pid)
         if group:
+            # Workers ignore SIGTERM once their initializer has run; before that a group
+            # signal kills one (and the parent reports that as the signal, spawn_pool).
+            while not all(_ignores_sigterm(p) for p in workers_of(proc.pid)):
+                assert time.monotonic() < deadline, f"{cmd}: workers never ignore SIGTERM"
+                time.sleep(0.1)
             os.killpg(proc.pid, sig)
         else:
             proc.send_signal(sig)
@@ -210,8 +225,10 @@ _CHILD = textwrap.dedent("""
     import signal, sys, time
     mode = sys.argv[1]
     def on_term(signum, frame):
-        open("child_got_sigterm", "w").close()
+        with open("child_sigterms", "a") as f:
+            f.write("SIGTERM\\n")
         if mode == "polite":
+            time.sleep(1.0)  # a checkpoint being saved: a second SIGTERM would arrive now
             sys.exit(3)
     signal.signal(signal.SIGTERM, on_term)
     print("child up", flush=True)
@@ -219,30 +236,59 @@ _CHILD = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("mode", ["polite", "stubborn"])
-def test_run_command_stops_its_child_when_the_parent_is_signalled(tmp_path, mode):
-    """SIGTERM to a command that runs another (`learning_recipe.py` runs `train.py`): the child
-    gets SIGTERM, and is killed when it does not exit in time; the parent then fails."""
-    parent = textwrap.dedent(f"""
-        import subprocess, sys
-        from fsnet_jax.runtime.worker_pools import Terminated, run_command
+def _run_command_parent(mode: str, stop_timeout_s: float) -> str:
+    return textwrap.dedent(f"""
+        import sys
+        from fsnet_jax.errors import Terminated
+        from fsnet_jax.runtime.worker_pools import run_command
         try:
-            run_command([sys.executable, "-c", {_CHILD!r}, {mode!r}], stop_timeout_s=1.0,
-                        poll_s=0.05, stdout=sys.stdout)
+            run_command([sys.executable, "-c", {_CHILD!r}, {mode!r}],
+                        stop_timeout_s={stop_timeout_s}, poll_s=0.05, stdout=sys.stdout)
         except Terminated:
             print("parent: terminated", flush=True)
             sys.exit(143)
     """)
-    proc = subprocess.Popen([sys.executable, "-c", parent], env=_env(), cwd=tmp_path,
-                            stdout=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("mode, group", [("polite", False), ("stubborn", False),
+                                         ("polite", True)])
+def test_run_command_stops_its_child_when_the_parent_is_signalled(tmp_path, mode, group):
+    """SIGTERM to a command that runs another (`learning_recipe.py` runs `train.py`), to it alone
+    or to its whole process group (a scheduler): the child gets exactly one SIGTERM (`train.py`
+    takes a second as "stop now"), is killed when it does not exit in time, and the parent
+    then fails."""
+    proc = subprocess.Popen([sys.executable, "-c", _run_command_parent(mode, 2.0)], env=_env(),
+                            cwd=tmp_path, stdout=subprocess.PIPE, text=True,
+                            start_new_session=group)
     with reaped(proc):
         assert proc.stdout.readline().strip() == "child up"
         children = descendants(proc.pid)
         assert children
-        proc.send_signal(signal.SIGTERM)
+        if group:
+            os.killpg(proc.pid, signal.SIGTERM)
+        else:
+            proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=30) == 143
         assert proc.stdout.read().strip() == "parent: terminated"
-        assert (tmp_path / "child_got_sigterm").exists()
+        assert (tmp_path / "child_sigterms").read_text().split() == ["SIGTERM"]
+        assert not left_after(children, timeout_s=0.0), "the child outlived its parent"
+
+
+def test_a_second_signal_kills_the_child_at_once(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", _run_command_parent("stubborn", 600.0)],
+                            env=_env(), cwd=tmp_path, stdout=subprocess.PIPE, text=True)
+    with reaped(proc):
+        assert proc.stdout.readline().strip() == "child up"
+        children = descendants(proc.pid)
+        proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        while not (tmp_path / "child_sigterms").exists():
+            assert time.monotonic() < deadline, "the child got no SIGTERM"
+            time.sleep(0.05)
+        start = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 143
+        assert time.monotonic() - start < 10  # not the 600 s the child was given
         assert not left_after(children, timeout_s=0.0), "the child outlived its parent"
 
 
