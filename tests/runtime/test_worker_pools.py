@@ -224,15 +224,18 @@ def test_workers_run_native_libraries_on_one_thread():
 _CHILD = textwrap.dedent("""
     import signal, sys, time
     mode = sys.argv[1]
-    def on_term(signum, frame):
+    asked = []
+    def on_term(signum, frame):  # records, as train.py's preemption handler does
+        asked.append(signum)
         with open("child_sigterms", "a") as f:
             f.write("SIGTERM\\n")
-        if mode == "polite":
-            time.sleep(1.0)  # a checkpoint being saved: a second SIGTERM would arrive now
-            sys.exit(3)
     signal.signal(signal.SIGTERM, on_term)
     print("child up", flush=True)
-    time.sleep(120)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (asked and mode == "polite"):
+        time.sleep(0.05)
+    time.sleep(1.0)  # a checkpoint being saved: a second SIGTERM would arrive now
+    sys.exit(3)
 """)
 
 
@@ -302,3 +305,35 @@ def test_run_command_returns_like_subprocess_run(tmp_path):
     with pytest.raises(subprocess.CalledProcessError):
         run_command(big, capture_output=True, check=True)
     assert run_command([sys.executable, "-c", "pass"], cwd=tmp_path).returncode == 0
+
+
+def test_a_sweep_signalled_as_a_group_passes_one_sigterm_to_its_runs(tmp_path):
+    """The sweep runner's children (train.py runs) in sessions of their own: a scheduler's
+    SIGTERM to the whole group reaches each run once, from the sweep, which waits for it."""
+    parent = textwrap.dedent(f"""
+        import signal, sys
+        from pathlib import Path
+        from fsnet_jax.training.sweep.plan import Run
+        from fsnet_jax.training.sweep.run import run_all
+        signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))  # the CLI's
+        run = Run("a", (), 0, Path("sweep/runs/a"), "")
+        run_all([run], {{"a": [sys.executable, "-c", {_CHILD!r}, "polite"]}}, 1, [])
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", parent], env=_env(), cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    with reaped(proc):
+        deadline = time.monotonic() + 60
+        log = tmp_path / "sweep" / "runs" / "a" / "train.log"
+        while not (log.is_file() and "child up" in log.read_text()):
+            assert proc.poll() is None, proc.stderr.read()[-2000:]
+            assert time.monotonic() < deadline, "the run never started"
+            time.sleep(0.05)
+        children = descendants(proc.pid)
+        # Out of the group's reach: a group signal and the sweep's own SIGTERM could otherwise
+        # both arrive (they coalesce only when close enough in time).
+        assert all(os.getsid(c) != os.getsid(proc.pid) for c in children)
+        os.killpg(proc.pid, signal.SIGTERM)
+        assert proc.wait(timeout=60) == 143
+        assert (tmp_path / "child_sigterms").read_text().split() == ["SIGTERM"]
+        assert not left_after(children, timeout_s=0.0), "a run outlived the sweep"

@@ -3,6 +3,7 @@ subprocesses (`run_all`), `parallel` at a time."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
@@ -130,8 +131,12 @@ def run_all(runs: Sequence[Run], commands: dict[str, list[str]], parallel: int,
                     env["CUDA_VISIBLE_DEVICES"] = slot
                 logf = open(run.workdir / "train.log", "a")
                 log.info("start %s%s", run.name, f" on GPU {slot}" if slot else "")
+                # A session of its own: a group-wide signal (Ctrl-C, a scheduler's SIGTERM)
+                # reaches the sweep alone, which passes on one SIGTERM below (train.py takes a
+                # second one as "stop now", before its checkpoint).
                 proc = subprocess.Popen(commands[run.name], stdout=logf,
-                                        stderr=subprocess.STDOUT, env=env, cwd=Path.cwd())
+                                        stderr=subprocess.STDOUT, env=env, cwd=Path.cwd(),
+                                        start_new_session=True)
                 active[run.name] = (proc, logf, slot, run)
             time.sleep(0.5)
             for name, (proc, logf, slot, run) in list(active.items()):
@@ -148,15 +153,21 @@ def run_all(runs: Sequence[Run], commands: dict[str, list[str]], parallel: int,
                     log.error("run %s failed (exit %d): see %s", name, rc,
                               run.workdir / "train.log")
     finally:
-        for proc, _, _, _ in active.values():
-            proc.terminate()
-        for proc, logf, _, _ in active.values():
-            try:
-                proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-            logf.close()
+        procs = [proc for proc, _, _, _ in active.values()]
+        try:
+            for proc in procs:
+                proc.terminate()
+            deadline = time.monotonic() + 60
+            for proc in procs:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(timeout=max(deadline - time.monotonic(), 0.0))
+        finally:  # also when a second Ctrl-C / SIGTERM interrupts the wait
+            for proc in procs:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+            for _, logf, _, _ in active.values():
+                logf.close()
     return codes
 
 
