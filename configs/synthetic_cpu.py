@@ -32,10 +32,10 @@ Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
   (measured: 53 minutes with the data, 35 with it cached; BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps,
-  measured 20-21 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
+  measured 21-25 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
   day, without `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report
-  scores the test pairs (the label-blind sanity cell, on the 800 scenes of the recipe before:
-  -3.2 [-4.4, -2.1] points of mAA@10 against soft-L1, BENCHMARKS.md). With runs side by
+  scores the test pairs (the label-blind sanity cell, seed 0: -3.7 [-5.0, -2.4] points of
+  mAA@10 against soft-L1, BENCHMARKS.md). With runs side by
   side (`--parallel 2`) add `--config.data.workers=0`: an idle input worker per run holds
   about 0.9 GB.
 
