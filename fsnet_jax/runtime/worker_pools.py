@@ -149,6 +149,14 @@ def kill_workers(pool: cf.ProcessPoolExecutor, timeout_s: float = 5.0) -> None:
     for p in processes:
         with contextlib.suppress(Exception):
             p.join(max(deadline - time.monotonic(), 0.0))
+    # The executor's manager thread closes its wake-up pipe on the way out; the interpreter's
+    # exit hook writes to that pipe while the thread lives, and a close between its check and
+    # its write prints "Exception ignored ... Bad file descriptor" after the command's own
+    # message. Once the thread has ended, the hook finds the pipe closed and leaves it.
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None:
+        with contextlib.suppress(Exception):
+            manager.join(max(deadline - time.monotonic(), 0.0))
 
 
 def as_completed(futures: Iterable[cf.Future], poll_s: float = PARENT_POLL_S
