@@ -49,12 +49,8 @@ def summarise(workdir: Path) -> dict:
     out = {
         "steps": summary["step"], "train_pairs": summary["train_pairs"],
         "val_pairs": summary["val_pairs"], "devices": summary["devices"],
-        "steps_per_s_median": statistics.median(r["steps_per_s"] for r in windows)
-        if windows else None,
-        "pairs_per_s_median": statistics.median(r["pairs_per_s"] for r in windows)
-        if windows else None,
-        "input_wait_share_median": statistics.median(r["input_wait_share"] for r in windows)
-        if windows else None,
+        **{f"{key}_median": statistics.median(r[key] for r in windows) if windows else None
+           for key in ("steps_per_s", "pairs_per_s", "input_wait_share")},
         "peak_device_memory_mib": summary.get("peak_device_memory_mib"),
         "validations": [{"step": r["step"], "val_maa": r["val_maa"]}
                         for r in rows if "val_maa" in r],

@@ -30,8 +30,8 @@ import sys
 import time
 from pathlib import Path
 
-from fsnet_jax.atomic_io import write_json
-from fsnet_jax.errors import EXIT_INTERRUPTED, Terminated
+from fsnet_jax.atomic_io import check_output_file, write_json
+from fsnet_jax.errors import EXIT_INTERRUPTED, InputError, Terminated
 from fsnet_jax.runtime.worker_pools import run_command
 
 REPO = Path(__file__).resolve().parents[1]
@@ -79,8 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
     root = Path(args.workdir)
     out = Path(args.out or REPO / "benchmarks" / "results" / f"learning_recipe_{_commit()}.json")
-    if out.is_dir() or not out.absolute().parent.is_dir():
-        p.error(f"--out {out}: expected a file path in an existing folder")
+    try:
+        check_output_file(out, "--out")
+    except InputError as err:
+        p.error(str(err))
     root.mkdir(parents=True, exist_ok=True)
     runs = {}
     for seed in seeds:
