@@ -206,9 +206,9 @@ def report_markdown(report: dict[str, Any]) -> str:
     lines = ["# Sweep report", "",
              *([f"Partial: not finished (left out): {', '.join(unfinished)}.", ""]
                if unfinished else []),
-             f"Held-out mAA@10 / AUC@10 (LoFTR) of max(e_R, e_t), in %, mean ± sample sd over "
-             f"seeds; baseline `{report['baseline']}`. Rank corr: mean over pairs of the "
-             "Spearman correlation of the selection cost with the true error.", "",
+             "Held-out mAA@10 and AUC@10 (LoFTR's definition) of max(e_R, e_t), in %, mean ± "
+             f"sample sd over seeds; baseline `{report['baseline']}`. Rank corr: mean over pairs "
+             "of the Spearman correlation of the selection cost with the true error.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for cell, c in report["cells"].items():
         row = [f"`{cell}`", str(len(c["runs"]))]
