@@ -30,8 +30,9 @@ paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir`
 
 Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
-  (measured: 53 minutes with the data, 35 with it cached; BENCHMARKS.md).
-- `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps,
+  at a peak learning rate of 1e-3 (measured: 41-44 minutes a run with the data cached, the data
+  about 19 more; BENCHMARKS.md).
+- `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps at 5e-4,
   measured 21-25 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
   day, without `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report
   scores the test pairs (seed 0: the label-blind sanity cell -3.7 [-5.0, -2.4] points of
@@ -62,6 +63,8 @@ VARIANTS = (None, "", "ablation", "gpu", "smoke")
 VARIANT_OVERRIDES = {
     "ablation": {
         "total_steps": 1500, "warmup_steps": 100, "checkpoint_every": 500, "eval_every": 500,
+        # Its cells were measured at 5e-4 (the recipe's rate then): kept, so that they stand.
+        "learning_rate": 5e-4,
         # The ranking term supervises the selection cost itself: off, so that the cells differ
         # only by the pose loss and a label-blind loss is blind (the feature terms stay).
         "loss_terms.pair_ranking": 0.0,
@@ -95,7 +98,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c = base_config()
     c.total_steps = 3500
     c.batch_size = 12
-    c.learning_rate = 5e-4
+    # 5e-4 -> 1e-3 raised held-out mAA@10 0.081 / 0.066 -> 0.096 / 0.100 (seeds 0 / 1;
+    # BENCHMARKS.md).
+    c.learning_rate = 1e-3
     c.lr_schedule = "cosine"
     c.lr_final_fraction = 0.05
     c.warmup_steps = 200
