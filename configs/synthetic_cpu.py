@@ -98,8 +98,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     c = base_config()
     c.total_steps = 3500
     c.batch_size = 12
-    # 5e-4 -> 1e-3 raised held-out mAA@10 0.081 / 0.066 -> 0.096 / 0.100 (seeds 0 / 1;
-    # BENCHMARKS.md).
+    # 5e-4 -> 1e-3 raised held-out mAA@10 0.081 / 0.066 -> 0.096 / 0.100 (seeds 0 / 1); 2e-3
+    # gave 0.099 on seed 0 but 0.047 against 0.058 on the 0-25 split (BENCHMARKS.md).
     c.learning_rate = 1e-3
     c.lr_schedule = "cosine"
     c.lr_final_fraction = 0.05
