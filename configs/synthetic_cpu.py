@@ -130,8 +130,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     s = d.synthetic
     s.enabled = True
     s.seed = 0
-    # 400 -> 800 -> 1600 scenes raised held-out mAA@10 0.055 -> 0.065 -> 0.081 (seed 0); 3200
-    # gave 0.082 in 93 minutes with the data, over the 90-minute budget (BENCHMARKS.md).
+    # At learning rate 5e-4, 400 -> 800 -> 1600 scenes raised held-out mAA@10 0.055 -> 0.065 ->
+    # 0.081 (seed 0); 3200 gave 0.082 in 93 minutes with the data, over the 90-minute budget
+    # (BENCHMARKS.md).
     s.train_scenes = 1600
     s.val_scenes = 40
     s.test_scenes = 160
