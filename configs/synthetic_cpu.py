@@ -35,8 +35,9 @@ Variants (the argument):
 - `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps at 5e-4,
   measured 21-25 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
   day, without `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report
-  scores the test pairs (seed 0: the label-blind sanity cell -3.7 [-5.0, -2.4] points of
-  mAA@10 against soft-L1; CE, RE1, L1 -0.5 to -1.0, intervals reaching 0; BENCHMARKS.md).
+  scores the test pairs (the label-blind sanity cell -3.3 [-4.6, -2.1] points of mAA@10
+  against soft-L1 over seeds 0 and 1; on seed 0 CE, RE1, L1 -0.5 to -1.0, intervals reaching
+  0; BENCHMARKS.md).
   With runs side by side (`--parallel 2`) add `--config.data.workers=0`: an idle input worker
   per run holds about 0.9 GB.
 
