@@ -33,11 +33,11 @@ Variants (the argument):
   at a peak learning rate of 1e-3 (measured: 41-44 minutes a run with the data cached, the data
   about 19 more; BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps at 5e-4,
-  measured 21-25 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
+  measured 20-25 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
   day, without `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report
-  scores the test pairs (the label-blind sanity cell -3.3 [-4.6, -2.1] points of mAA@10
-  against soft-L1 over seeds 0 and 1; on seed 0 CE, RE1, L1 -0.5 to -1.0, intervals reaching
-  0; BENCHMARKS.md).
+  scores the test pairs (over seeds 0 and 1: the label-blind sanity cell -3.3 [-4.6, -2.1]
+  points of mAA@10 against soft-L1; RE1, CE, L1 -0.3 to -0.8, intervals reaching 0;
+  BENCHMARKS.md).
   With runs side by side (`--parallel 2`) add `--config.data.workers=0`: an idle input worker
   per run holds about 0.9 GB.
 
