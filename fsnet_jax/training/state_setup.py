@@ -112,7 +112,7 @@ _JITTED_STEPS_KEPT = 4
 # The optimizer's settings that its program depends on; not the learning rate, which is the
 # train step's argument.
 _OPTIMIZER_KEYS = ("lr_schedule", "lr_final_fraction", "warmup_steps", "grad_clip_norm",
-                   "adam_b1", "adam_b2", "adam_eps")
+                   "adam_b1", "adam_b2", "adam_eps", "weight_decay")
 
 
 def _optimizer_settings(config: ml_collections.ConfigDict) -> dict[str, Any]:

@@ -67,20 +67,35 @@ def learning_rate_schedule(config: ml_collections.ConfigDict,
 def make_optimizer(config: ml_collections.ConfigDict,
                    learning_rate: float | jnp.ndarray | None = None
                    ) -> optax.GradientTransformation:
-    """Adam (the paper: lr 1e-4, constant) with the `learning_rate_schedule` and optional
-    global-norm clipping. The state's structure does not depend on the learning rate, so
-    `tx.init` of any `learning_rate` makes the state that the train step's `tx` updates.
+    """Adam (the paper: lr 1e-4, constant) with the `learning_rate_schedule`, optional
+    decoupled weight decay (AdamW) and optional global-norm clipping. The state's structure
+    does not depend on the learning rate, so `tx.init` of any `learning_rate` makes the state
+    that the train step's `tx` updates.
 
     Config fields: learning_rate (unless `learning_rate` is given, possibly traced), lr_schedule,
     lr_final_fraction, warmup_steps (0 = none), total_steps, grad_clip_norm (0 = none), adam_b1,
-    adam_b2, adam_eps.
+    adam_b2, adam_eps, weight_decay (0 = none: plain Adam, whose state checkpoints written
+    before the option hold; else each step subtracts `lr * weight_decay * w` from every kernel
+    `w`, the parameters of two or more axes, not from biases or normalisation scales).
     """
-    adam = optax.adam(learning_rate_schedule(config, learning_rate),
-                      b1=float(config.get("adam_b1", 0.9)),
-                      b2=float(config.get("adam_b2", 0.999)),
-                      eps=float(config.get("adam_eps", 1e-8)))
+    schedule = learning_rate_schedule(config, learning_rate)
+    b1, b2 = float(config.get("adam_b1", 0.9)), float(config.get("adam_b2", 0.999))
+    eps = float(config.get("adam_eps", 1e-8))
+    weight_decay = float(config.get("weight_decay", 0.0) or 0.0)
+    if weight_decay < 0:
+        raise ValueError(f"config.weight_decay: expected >= 0, got {weight_decay}")
+    if weight_decay > 0:
+        adam = optax.adamw(schedule, b1=b1, b2=b2, eps=eps, weight_decay=weight_decay,
+                           mask=_kernels)
+    else:
+        adam = optax.adam(schedule, b1=b1, b2=b2, eps=eps)
     clip = float(config.get("grad_clip_norm", 0.0))
     return optax.chain(optax.clip_by_global_norm(clip), adam) if clip > 0 else adam
+
+
+def _kernels(params: Any) -> Any:
+    """True for the parameters weight decay applies to: kernels (two or more axes)."""
+    return jax.tree.map(lambda p: jnp.ndim(p) >= 2, params)
 
 
 def dummy_inputs(image_size: int, batch: int = 1) -> tuple:

@@ -76,3 +76,27 @@ def test_learning_rate_as_an_argument_equals_the_constant_and_is_applied(schedul
     for got, want in zip(run(jnp.float32(4e-3)), constant, strict=True):
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
             np.testing.assert_allclose(np.asarray(a), 4 * np.asarray(b), rtol=1e-5, atol=0)
+
+
+def test_weight_decay_shrinks_kernels_only_by_hand():
+    """With zero gradients Adam's update is 0, so one AdamW step is the decay alone:
+    -lr * weight_decay * w on the kernel, nothing on the bias."""
+    params = {"kernel": jnp.linspace(-1.0, 1.0, 12).reshape(3, 4), "bias": jnp.ones(4)}
+    zeros = jax.tree.map(jnp.zeros_like, params)
+    tx = make_optimizer(_config(weight_decay=0.1, grad_clip_norm=1.0))
+    updates, _ = tx.update(zeros, tx.init(params), params)
+    np.testing.assert_allclose(np.asarray(updates["kernel"]),
+                               -1e-3 * 0.1 * np.asarray(params["kernel"]), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(updates["bias"]), 0.0)
+
+
+def test_no_weight_decay_keeps_the_adam_state():
+    """weight_decay 0 (or absent, a config from before the option) is plain Adam: the same
+    optimizer state, so older checkpoints resume."""
+    params = {"kernel": jnp.ones((2, 3)), "bias": jnp.ones(3)}
+    old = _config()
+    structure = jax.tree.structure(make_optimizer(old).init(params))
+    assert jax.tree.structure(make_optimizer(_config(weight_decay=0.0)).init(params)) == structure
+    assert jax.tree.structure(make_optimizer(_config(weight_decay=0.1)).init(params)) != structure
+    with pytest.raises(ValueError, match="config.weight_decay"):
+        make_optimizer(_config(weight_decay=-1.0))

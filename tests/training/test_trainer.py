@@ -499,7 +499,7 @@ def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools)
     cosine = dict(lr_schedule="cosine")
     assert key(**cosine) == key(**cosine, learning_rate=1e-2)
     for changed in (dict(loss="l1"), dict(soft_l1_scale=2.0), dict(adam_eps=1e-8),
-                    dict(cpu_fast_compile=False)):
+                    dict(weight_decay=0.1), dict(cpu_fast_compile=False)):
         assert key(**changed) != key(), changed
     assert key(**cosine) != key(**cosine, total_steps=60)
     assert _step_compiler_options(train_config(pools)) == CPU_FAST_COMPILE_OPTIONS
