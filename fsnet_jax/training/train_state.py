@@ -81,7 +81,7 @@ def make_optimizer(config: ml_collections.ConfigDict,
     schedule = learning_rate_schedule(config, learning_rate)
     b1, b2 = float(config.get("adam_b1", 0.9)), float(config.get("adam_b2", 0.999))
     eps = float(config.get("adam_eps", 1e-8))
-    weight_decay = float(config.get("weight_decay", 0.0) or 0.0)
+    weight_decay = float(config.get("weight_decay", 0.0))
     if weight_decay < 0:
         raise ValueError(f"config.weight_decay: expected >= 0, got {weight_decay}")
     if weight_decay > 0:
