@@ -37,6 +37,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.grad_clip_norm = 0.0  # 0 = no clipping (the paper does not mention any)
     c.adam_b1, c.adam_b2, c.adam_eps = 0.9, 0.999, 1e-8
     c.weight_decay = 0.0  # decoupled (AdamW), on kernels only; 0 = Adam, the paper
+    # Moving average of the parameters, validated and exported instead of them; 0 = none (paper).
+    c.ema_decay = 0.0
 
     # 'soft_l1' (paper), 'l1', 'ce', 're1', or a user loss 'module.path:function'
     # (fsnet_jax/training/losses.py says what it receives).

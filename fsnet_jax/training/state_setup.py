@@ -35,7 +35,8 @@ from fsnet_jax.training.train_state import (
 
 def load_init_variables(path: str, model_config: ml_collections.ConfigDict) -> dict[str, Any]:
     """{'params', 'batch_stats'} to fine-tune from: an official `.pth`, a converted checkpoint
-    folder, or an earlier training workdir (its best checkpoint if any, else its latest)."""
+    folder, or an earlier training workdir (its best checkpoint if any, else its latest; the
+    moving average of its parameters if it kept one)."""
 
     p = Path(path)
     if (p / "checkpoints").is_dir():
@@ -47,7 +48,9 @@ def load_init_variables(path: str, model_config: ml_collections.ConfigDict) -> d
                 restored = mngr.restore(step, args=ocp.args.Composite(
                     state=ocp.args.StandardRestore()))["state"]
                 mngr.close()
-                return {"params": restored["params"], "batch_stats": restored["batch_stats"]}
+                # The weights that run validated and exported: its moving average if it kept one.
+                params = restored.get("ema_params") or restored["params"]
+                return {"params": params, "batch_stats": restored["batch_stats"]}
             mngr.close()
         raise InputError(f"config.init_from: {p} is a training workdir without checkpoints")
     if not p.exists():
@@ -56,6 +59,29 @@ def load_init_variables(path: str, model_config: ml_collections.ConfigDict) -> d
     _, variables = load_checkpoint(p, model_config)
     return variables
 
+
+
+def _restore_matching(ckpt: Checkpointer, abstract: Any, step: int, workdir: Path,
+                      ema_decay: float) -> tuple[Any, dict[str, int]]:
+    """`ckpt.restore(abstract)`; a checkpoint whose state has another structure than this
+    config's (a moving average kept or not, weight decay switched on or off, another model) is
+    refused with an InputError naming the option, not orbax's tree difference alone."""
+    try:
+        return ckpt.restore(abstract)
+    except ValueError as e:
+        if "do not match" not in str(e):
+            raise
+        if "ema_params" in str(e):
+            kept = "without" if ema_decay > 0 else "with"
+            raise InputError(
+                f"{workdir}: its checkpoint of step {step} was written {kept} a moving average "
+                f"of the parameters, and config.ema_decay is {ema_decay:g}: resume with the "
+                "run's own setting, or train into another --workdir") from e
+        raise InputError(
+            f"{workdir}: its checkpoint of step {step} holds a train state of another "
+            "structure than this config makes (were config.model, config.weight_decay or "
+            "config.ema_decay changed since it was written?): resume with the run's own "
+            f"settings, or train into another --workdir. Orbax: {e}") from e
 
 
 @dataclasses.dataclass
@@ -123,6 +149,14 @@ def _optimizer_settings(config: ml_collections.ConfigDict) -> dict[str, Any]:
     return optimizer
 
 
+def ema_decay_of(config: ml_collections.ConfigDict) -> float:
+    """`config.ema_decay` (0 or absent: no moving average of the parameters), checked."""
+    decay = float(config.get("ema_decay", 0.0))
+    if not 0.0 <= decay < 1.0:
+        raise InputError(f"config.ema_decay: expected 0 (none) or a decay in (0, 1), got {decay}")
+    return decay
+
+
 def _step_compiler_options(config: ml_collections.ConfigDict) -> dict[str, Any] | None:
     """XLA options of the training and evaluation steps: `config.cpu_fast_compile` on the CPU
     gives `xla_options.CPU_FAST_COMPILE_OPTIONS` (faster to compile, slower to run); else
@@ -137,14 +171,14 @@ def _steps_key(config: ml_collections.ConfigDict, loss: Any, model: FSNet, mesh:
     """What `make_train_step` / `make_eval_step`'s programs depend on: the model (a hashable
     Flax module), the optimizer's settings (total_steps only for the cosine schedule; not the
     learning rate, an argument of the step), the loss and its parameters, the auxiliary terms
-    and their weights, the mesh."""
+    and their weights, the moving average's decay, the mesh."""
     optimizer = _optimizer_settings(config)
     loss_settings = {"loss": loss.name, "loss_params": dict(config.get("loss_params") or {}),
                      **{k: config.get(k) for k in BUILTIN_PARAMS.get(loss.name, ())},
                      "loss_terms": [(t.name, t.weight) for t in terms],
                      "matching_warmup_steps": int(config.get("matching_warmup_steps", 0))}
     return (model, json.dumps(optimizer, sort_keys=True, default=str),
-            json.dumps(loss_settings, sort_keys=True, default=str), mesh,
+            json.dumps(loss_settings, sort_keys=True, default=str), ema_decay_of(config), mesh,
             json.dumps(_step_compiler_options(config), sort_keys=True))
 
 
@@ -180,7 +214,9 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any,
     # program (a single-device program is a different one on every process: it names its
     # device), so that jobs of any number of processes run the same initialisation (up to a
     # few float32 ulps: the plain run's program is compiled without LLVM optimisation).
-    make_state = jax.jit(functools.partial(create_train_state, model, tx, int(config.seed)),
+    ema_decay = ema_decay_of(config)
+    make_state = jax.jit(functools.partial(create_train_state, model, tx, int(config.seed),
+                                           ema=ema_decay > 0),
                          in_shardings=replicated, out_shardings=replicated)
     if resume_step is None:
         variables = init_vars
@@ -191,7 +227,7 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any,
         abstract = jax.tree.map(
             lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated),
             jax.eval_shape(make_state, None))
-        state, data_state = ckpt.restore(abstract)
+        state, data_state = _restore_matching(ckpt, abstract, resume_step, workdir, ema_decay)
     key = _steps_key(config, loss, model, mesh, terms)
     options = _step_compiler_options(config)
     if key not in _JITTED_STEPS:
@@ -202,7 +238,8 @@ def setup_state(config: ml_collections.ConfigDict, workdir: Path, loss: Any,
                         make_optimizer, ml_collections.ConfigDict(
                             {k: v for k, v in _optimizer_settings(config).items()
                              if v is not None})),
-                        loss_fn, tuple(terms), int(config.get("matching_warmup_steps", 0))),
+                        loss_fn, tuple(terms), int(config.get("matching_warmup_steps", 0)),
+                        ema_decay),
                     in_shardings=(replicated, sharded, replicated),
                     out_shardings=(replicated, replicated), donate_argnums=0,
                     compiler_options=options),

@@ -10,7 +10,7 @@ import optax
 
 from fsnet_jax.models.fsnet import FSNet, Geometry
 from fsnet_jax.training.loss_terms import LossTerm, needs_attention, total_terms
-from fsnet_jax.training.train_state import TrainState
+from fsnet_jax.training.train_state import TrainState, ema_update
 
 Batch = Mapping[str, jnp.ndarray]
 LossFn = Callable[[jnp.ndarray, Batch], jnp.ndarray]
@@ -43,7 +43,7 @@ def batch_geometry(batch: Batch) -> Geometry:
 def make_train_step(model: FSNet,
                     optimizer: Callable[[jnp.ndarray], optax.GradientTransformation],
                     loss_fn: LossFn, loss_terms: tuple[LossTerm, ...] = (),
-                    pose_loss_after: int = 0
+                    pose_loss_after: int = 0, ema_decay: float = 0.0
                     ) -> Callable[[TrainState, Batch, jnp.ndarray],
                                   tuple[TrainState, dict[str, jnp.ndarray]]]:
     """`train_step(state, batch, learning_rate) -> (state, metrics)`: one Adam step on the
@@ -60,7 +60,9 @@ def make_train_step(model: FSNet,
     the batch is split over devices. `loss_terms` (`training.loss_terms`) are added to the
     mean loss with their weights; before step `pose_loss_after` the pose-error loss is left out
     of the objective (a matching-only warm-up of the extractor, `config.matching_warmup_steps`;
-    still computed and logged). Metrics: loss (the whole objective), pose_loss (the pose-error
+    still computed and logged). With `ema_decay` > 0 the state's `ema_params` follow the
+    parameters (`train_state.ema_update`; the state must have been made with `ema=True`).
+    Metrics: loss (the whole objective), pose_loss (the pose-error
     loss alone), one entry per auxiliary term (`term_<name>`, unweighted), grad_norm (before
     clipping), pred_t / pred_R (batch means, degrees), finite (1.0 when loss and gradients are
     finite).
@@ -95,8 +97,14 @@ def make_train_step(model: FSNet,
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         grad_norm = optax.tree.norm(grads)
+        ema_params = state.ema_params
+        if ema_decay > 0:
+            if ema_params is None:
+                raise ValueError("ema_decay > 0 needs a state made with "
+                                 "create_train_state(..., ema=True)")
+            ema_params = ema_update(ema_params, params, state.step, ema_decay)
         new_state = state.replace(step=state.step + 1, params=params, batch_stats=batch_stats,
-                                  opt_state=opt_state)
+                                  opt_state=opt_state, ema_params=ema_params)
         metrics = {"loss": loss, "pose_loss": pose_loss,
                    **{f"term_{name}": v for name, v in values.items()},
                    "grad_norm": grad_norm, "pred_t": pred[:, 0].mean(),

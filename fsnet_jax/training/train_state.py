@@ -27,6 +27,9 @@ class TrainState:
       batch_stats: BatchNorm running statistics.
       opt_state: the optax optimizer state.
       rng: [2] uint32 PRNG key, split once per step (for stochastic layers and augmentation).
+      ema_params: None, or (`config.ema_decay` > 0) the exponential moving average of `params`
+        over the steps (`ema_update`): the weights the run validates and exports. None holds no
+        leaves, so checkpoints of runs without it keep their structure.
     """
 
     step: jnp.ndarray
@@ -34,10 +37,25 @@ class TrainState:
     batch_stats: Any
     opt_state: Any
     rng: jnp.ndarray
+    ema_params: Any = None
 
     def variables(self) -> dict[str, Any]:
-        """{'params', 'batch_stats'}: what `FSNet.apply` and `FSNetScorer` take."""
-        return {"params": self.params, "batch_stats": self.batch_stats}
+        """{'params', 'batch_stats'} to evaluate and export (what `FSNet.apply` and
+        `FSNetScorer` take): the moving average of the parameters when the run keeps one, else
+        the parameters; the running BatchNorm statistics either way."""
+        params = self.params if self.ema_params is None else self.ema_params
+        return {"params": params, "batch_stats": self.batch_stats}
+
+
+def ema_update(ema_params: Any, params: Any, step: jnp.ndarray, decay: float) -> Any:
+    """The moving average after a step: `d * ema + (1 - d) * params`, where `params` are the
+    parameters after the step and `d = min(decay, (1 + step) / (10 + step))` (`step`: [] int,
+    the steps taken before it). The ramp keeps the average from holding on to the random
+    initialisation for about 1 / (1 - decay) steps (TensorFlow's ExponentialMovingAverage with
+    num_updates)."""
+    t = jnp.asarray(step, jnp.float32)
+    d = jnp.minimum(jnp.float32(decay), (1.0 + t) / (10.0 + t))
+    return jax.tree.map(lambda e, p: d * e + (1.0 - d) * p, ema_params, params)
 
 
 def learning_rate_schedule(config: ml_collections.ConfigDict,
@@ -146,7 +164,8 @@ def _compiled_init(model: FSNet) -> Callable:
 
 
 def create_train_state(model: FSNet, tx: optax.GradientTransformation, seed: int,
-                       variables: dict[str, Any] | None = None) -> TrainState:
+                       variables: dict[str, Any] | None = None, ema: bool = False
+                       ) -> TrainState:
     """A fresh state: `variables` (fine-tuning, or `initial_variables`) or a random
     initialisation from `seed`. Jit it with the state's sharding as `out_shardings` to make it
     in place (one small program) when `variables` are given.
@@ -156,6 +175,7 @@ def create_train_state(model: FSNet, tx: optax.GradientTransformation, seed: int
       tx: the optimizer.
       seed: initialisation and training RNG seed.
       variables: optional {'params', 'batch_stats'} to start from (shapes must match `model`).
+      ema: keep a moving average of the parameters (`TrainState.ema_params`), starting at them.
     """
     if variables is None:
         fresh = initial_variables(model, seed)
@@ -170,4 +190,5 @@ def create_train_state(model: FSNet, tx: optax.GradientTransformation, seed: int
     params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), fresh["params"])
     batch_stats = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), fresh["batch_stats"])
     return TrainState(step=jnp.zeros((), jnp.int32), params=params, batch_stats=batch_stats,
-                      opt_state=tx.init(params), rng=_rngs(seed)[1])
+                      opt_state=tx.init(params), rng=_rngs(seed)[1],
+                      ema_params=jax.tree.map(jnp.copy, params) if ema else None)

@@ -52,7 +52,7 @@ from fsnet_jax.training.loss_terms import needs_matches, resolve_loss_terms
 from fsnet_jax.training.losses import resolve_loss
 from fsnet_jax.training.metrics_log import MetricsWriter, jsonable, plot_curves
 from fsnet_jax.training.report import format_report, selection_report
-from fsnet_jax.training.state_setup import setup_state
+from fsnet_jax.training.state_setup import ema_decay_of, setup_state
 from fsnet_jax.training.validation import run_evals
 
 log = logging.getLogger(__name__)
@@ -161,9 +161,10 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
     workdir.mkdir(parents=True, exist_ok=True)
     chief = jax.process_index() == 0
     config = ml_collections.ConfigDict(config.to_dict())  # a private, unlocked copy
-    # A bad loss or loss term fails here, before any data is made or read.
+    # A bad loss, loss term or moving-average decay fails here, before any data is made or read.
     loss = resolve_loss(config)
     terms = resolve_loss_terms(config)
+    ema_decay_of(config)
     if int(config.get("matching_warmup_steps", 0)) > 0 and not terms:
         raise InputError("config.matching_warmup_steps: a warm-up on the loss terms alone "
                          "needs at least one config.loss_terms entry with a weight above 0")

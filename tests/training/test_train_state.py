@@ -1,5 +1,8 @@
-"""The learning-rate schedules of `train_state.learning_rate_schedule`, by hand, and the
-optimizer with its learning rate as a runtime argument."""
+"""The learning-rate schedules of `train_state.learning_rate_schedule`, by hand, the optimizer
+with its learning rate as a runtime argument, and the moving average of the parameters."""
+
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -7,7 +10,17 @@ import ml_collections
 import numpy as np
 import pytest
 
-from fsnet_jax.training.train_state import learning_rate_schedule, make_optimizer
+from fsnet_jax.models.fsnet import FSNet
+from fsnet_jax.training.train_state import (
+    TrainState,
+    create_train_state,
+    ema_update,
+    learning_rate_schedule,
+    make_optimizer,
+)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from fsnet_testing import tiny_config  # noqa: E402
 
 
 def _config(**kw) -> ml_collections.ConfigDict:
@@ -100,3 +113,39 @@ def test_no_weight_decay_keeps_the_adam_state():
     assert jax.tree.structure(make_optimizer(_config(weight_decay=0.1)).init(params)) != structure
     with pytest.raises(ValueError, match="config.weight_decay"):
         make_optimizer(_config(weight_decay=-1.0))
+
+
+def test_moving_average_by_hand():
+    """ema_update: d * ema + (1 - d) * params with d = min(decay, (1 + t) / (10 + t)): 0.1 at
+    the first step (the average leaves the initialisation at once), `decay` once the ramp
+    passes it (t >= 89 for 0.9)."""
+    ema, params = {"w": jnp.full((2, 2), 4.0)}, {"w": jnp.full((2, 2), 2.0)}
+    np.testing.assert_allclose(ema_update(ema, params, jnp.int32(0), 0.9)["w"],
+                               0.1 * 4.0 + 0.9 * 2.0, rtol=1e-6)
+    np.testing.assert_allclose(ema_update(ema, params, jnp.int32(10), 0.9)["w"],
+                               11 / 20 * 4.0 + 9 / 20 * 2.0, rtol=1e-6)
+    np.testing.assert_allclose(ema_update(ema, params, jnp.int32(500), 0.9)["w"],
+                               0.9 * 4.0 + 0.1 * 2.0, rtol=1e-6)
+
+
+def test_state_evaluates_its_moving_average_and_holds_no_leaf_without_one():
+    """`TrainState.variables()` (what validation and the exports read) is the moving average
+    when the state keeps one; without one the state has the leaves it had before the option,
+    so earlier checkpoints restore into it."""
+    model = FSNet.from_config(tiny_config(), score_maps=False)
+    tx = make_optimizer(_config())
+    plain = create_train_state(model, tx, seed=0)
+    assert plain.ema_params is None
+    fields = ("step", "params", "batch_stats", "opt_state", "rng")
+    assert len(jax.tree.leaves(plain)) == len(jax.tree.leaves([getattr(plain, f)
+                                                               for f in fields]))
+    assert plain.variables()["params"] is plain.params
+    averaged = create_train_state(model, tx, seed=0, ema=True)
+    for a, b in zip(jax.tree.leaves(averaged.ema_params), jax.tree.leaves(plain.params),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    moved = averaged.replace(ema_params=jax.tree.map(lambda x: x + 1.0, averaged.ema_params))
+    assert isinstance(moved, TrainState)
+    for a, b in zip(jax.tree.leaves(moved.variables()["params"]),
+                    jax.tree.leaves(averaged.params), strict=True):
+        np.testing.assert_allclose(a, b + 1.0)

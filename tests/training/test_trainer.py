@@ -467,6 +467,64 @@ def test_bfloat16_compute_keeps_float32_parameters(pools, tmp_path):
     assert all(np.asarray(x).dtype == np.float32 for x in jax.tree.leaves(restored["params"]))
 
 
+def test_moving_average_is_exported_resumed_and_fine_tuned_from(pools, straight_run, tmp_path):
+    """config.ema_decay: the state carries the moving average (`train_state.ema_update`), the
+    export is the average, not the parameters (which follow those of the same run without
+    it: the average does not feed back into training); SIGTERM after step 4 and a rerun end
+    with the straight run's average; a fine-tune from the workdir starts from the average; a
+    resume that changes whether the run keeps an average (or the optimizer state's structure)
+    is refused, naming the option; a decay outside [0, 1) is refused before any data is
+    read."""
+    import signal
+
+    import jax
+
+    from fsnet_jax.errors import InputError
+    from fsnet_jax.training.state_setup import load_init_variables
+    from fsnet_jax.training.trainer import train
+
+    averaged = dict(ema_decay=0.5)
+    straight = tmp_path / "straight"
+    train(train_config(pools, **averaged), straight)
+    restored = restore_state(straight, 6)
+    for a, b in zip(jax.tree.leaves(restored["params"]),
+                    jax.tree.leaves(restore_state(straight_run, 6)["params"]), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    exported = final_params(straight)
+    want = jax.tree.leaves({"batch_stats": restored["batch_stats"],
+                            "params": restored["ema_params"]})
+    for a, b in zip(exported, want, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    moved = [np.abs(a - b).max() for a, b in zip(jax.tree.leaves(restored["ema_params"]),
+                                                  jax.tree.leaves(restored["params"]),
+                                                  strict=True)]
+    assert max(moved) > 1e-4, "the average must differ from the last parameters"
+
+    def sigterm_after_4(step):
+        if step == 4:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    resumed = tmp_path / "resumed"
+    assert train(train_config(pools, **averaged), resumed, after_step=sigterm_after_4)[
+        "preempted"]
+    train(train_config(pools, **averaged), resumed)
+    for a, b in zip(final_params(resumed), exported, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+
+    init = load_init_variables(str(straight), train_config(pools).model)
+    for a, b in zip(jax.tree.leaves(init["params"]), jax.tree.leaves(restored["ema_params"]),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    with pytest.raises(InputError, match="config.ema_decay"):
+        train(train_config(pools, total_steps=8), straight)
+    with pytest.raises(InputError, match="another structure.*config.weight_decay"):
+        train(train_config(pools, total_steps=8, weight_decay=0.1, **averaged), straight)
+    with pytest.raises(InputError, match="config.ema_decay"):
+        train(train_config(pools, ema_decay=1.0), tmp_path / "bad")
+    assert not (tmp_path / "bad" / "checkpoints").exists()
+
+
 def restore_state(workdir: Path, step: int):
     import orbax.checkpoint as ocp
 
@@ -499,7 +557,7 @@ def test_runs_share_jitted_steps_exactly_when_their_programs_are_the_same(pools)
     cosine = dict(lr_schedule="cosine")
     assert key(**cosine) == key(**cosine, learning_rate=1e-2)
     for changed in (dict(loss="l1"), dict(soft_l1_scale=2.0), dict(adam_eps=1e-8),
-                    dict(weight_decay=0.1), dict(cpu_fast_compile=False)):
+                    dict(weight_decay=0.1), dict(ema_decay=0.9), dict(cpu_fast_compile=False)):
         assert key(**changed) != key(), changed
     assert key(**cosine) != key(**cosine, total_steps=60)
     assert _step_compiler_options(train_config(pools)) == CPU_FAST_COMPILE_OPTIONS
