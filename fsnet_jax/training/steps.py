@@ -62,10 +62,9 @@ def make_train_step(model: FSNet,
     of the objective (a matching-only warm-up of the extractor, `config.matching_warmup_steps`;
     still computed and logged). With `ema_decay` > 0 the state's `ema_params` follow the
     parameters (`train_state.ema_update`; the state must have been made with `ema=True`).
-    Metrics: loss (the whole objective), pose_loss (the pose-error
-    loss alone), one entry per auxiliary term (`term_<name>`, unweighted), grad_norm (before
-    clipping), pred_t / pred_R (batch means, degrees), finite (1.0 when loss and gradients are
-    finite).
+    Metrics: loss (the whole objective), pose_loss (the pose-error loss alone), one entry per
+    auxiliary term (`term_<name>`, unweighted), grad_norm (before clipping), pred_t / pred_R
+    (batch means, degrees), finite (1.0 when loss and gradients are finite).
     """
     attention = needs_attention(loss_terms)
 
