@@ -29,9 +29,9 @@ paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir`
 (a variant with other data settings is refused there: give it its own `data_dir`).
 
 Variants (the argument):
-- none: the recipe above for 2 CPU cores: the data, then 3500 steps of 12 pairs x 4 hypotheses
-  at a peak learning rate of 1e-3 (measured: 41-44 minutes a run with the data cached, the data
-  about 19 more; BENCHMARKS.md).
+- none: the recipe above for 2 CPU cores: the data, then 3500 steps of 16 pairs x 4 hypotheses
+  at a peak learning rate of 1e-3 (measured: 41-45 minutes a run with the data cached, the data
+  about 18 more; BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps at 5e-4,
   measured 20-25 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
   day, without `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report
@@ -64,8 +64,9 @@ VARIANTS = (None, "", "ablation", "gpu", "smoke")
 VARIANT_OVERRIDES = {
     "ablation": {
         "total_steps": 1500, "warmup_steps": 100, "checkpoint_every": 500, "eval_every": 500,
-        # Its cells were measured at 5e-4 (the recipe's rate then): kept, so that they stand.
-        "learning_rate": 5e-4,
+        # Its cells were measured at 5e-4 and 12 pairs a step (the recipe's then): kept, so
+        # that they stand.
+        "learning_rate": 5e-4, "batch_size": 12,
         # The ranking term supervises the selection cost itself: off, so that the cells differ
         # only by the pose loss and a label-blind loss is blind (the feature terms stay).
         "loss_terms.pair_ranking": 0.0,
@@ -98,9 +99,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
                          "'ablation', 'gpu', 'smoke' or none)")
     c = base_config()
     c.total_steps = 3500
-    c.batch_size = 12
-    # 5e-4 -> 1e-3 raised held-out mAA@10 0.081 / 0.066 -> 0.096 / 0.100 (seeds 0 / 1); 2e-3
-    # gave 0.099 on seed 0 but 0.047 against 0.058 on the 0-25 split (BENCHMARKS.md).
+    # 12 -> 16 pairs raised held-out mAA@10 0.093 / 0.091 -> 0.098 / 0.110 (seeds 0 / 1, paired
+    # over both: +1.2 [-0.6, +3.2] points), 0-25 0.059 / 0.074 -> 0.067 / 0.057 (BENCHMARKS.md).
+    c.batch_size = 16
+    # At 12 pairs, 5e-4 -> 1e-3 raised held-out mAA@10 0.081 / 0.066 -> 0.096 / 0.100 (seeds
+    # 0 / 1); 2e-3 gave 0.099 on seed 0 but 0.047 against 0.058 on the 0-25 split (BENCHMARKS.md).
     c.learning_rate = 1e-3
     c.lr_schedule = "cosine"
     c.lr_final_fraction = 0.05

@@ -62,8 +62,9 @@ def test_synthetic_cpu_variants_are_valid_models_that_cover_their_lines():
     # The ablation reuses a recipe run's data folder: the same data settings, test split included.
     assert (module.get_config("ablation").data.synthetic.to_dict()
             == module.get_config().data.synthetic.to_dict())
-    # ... and the learning rate its cells were measured at, not the recipe's.
-    assert (module.get_config("ablation").learning_rate, module.get_config().learning_rate) == (
-        5e-4, 1e-3)
+    # ... and the learning rate and batch its cells were measured at, not the recipe's.
+    ablation, recipe = module.get_config("ablation"), module.get_config()
+    assert (ablation.learning_rate, ablation.batch_size) == (5e-4, 12)
+    assert (recipe.learning_rate, recipe.batch_size) == (1e-3, 16)
     with pytest.raises(ValueError, match="unknown variant"):
         module.get_config("tpu")
