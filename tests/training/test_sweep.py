@@ -157,7 +157,8 @@ def test_report_over_seeds_pairs_each_seed_with_the_baselines(tmp_path):
         e = errors[f"{cell}__seed{seed}"]
         return np.maximum(e["err_R"], e["err_t"])
 
-    masks = {"0-100": ncorr < 100, "100-inf": ncorr >= 100, "all": np.ones(8, bool)}
+    masks = {"0-25": ncorr <= 25, "0-100": ncorr < 100, "100-inf": ncorr >= 100,
+             "all": np.ones(8, bool)}
     for split, m in masks.items():
         for metric, by_hand in (("maa@10", _maa_by_hand), ("auc@10", _auc10_by_hand)):
             for cell, seeds in (("loss=soft_l1", (0, 1)), ("loss=l1", (1, 0))):
@@ -299,7 +300,7 @@ def test_sweep_resumes_skips_and_reports_paired_differences(tmp_path, capsys):
             assert len(z["err_R"]) == 5
             assert all(Path(p).parent == test_pools.resolve() for p in z["pair"])
             errs[run.cell] = np.maximum(z["err_R"], z["err_t"])
-    for split in ("0-100", "all"):  # the tiny pools have 10 correspondences: 100-inf is empty
+    for split in ("0-25", "0-100", "all"):  # the tiny pools have 10 correspondences each
         for metric, by_hand in (("maa@10", _maa_by_hand), ("auc@10", _auc10_by_hand)):
             value = {c: by_hand(errs[c]) for c in ("loss=soft_l1", "loss=l1")}
             cell = report["cells"]["loss=l1"]["metrics"][split][metric]

@@ -16,6 +16,7 @@ from fsnet_jax.errors import InputError
 from fsnet_jax.metrics import (
     FAILURE_ERROR_DEG,
     SPLIT_METRICS,
+    correspondence_splits,
     paired_difference,
     spearman,
     split_masks,
@@ -24,7 +25,8 @@ from fsnet_jax.metrics import (
 from fsnet_jax.training.report import reported_pools
 from fsnet_jax.training.sweep.plan import Run
 
-SPLITS = ("0-100", "100-inf", "all")
+# The paper's splits, and 0-25 first: where scoring without correspondences should win.
+SPLITS = ("0-25", "0-100", "100-inf", "all")
 METRICS = SPLIT_METRICS
 HELDOUT_NAME = "heldout_errors.npz"
 
@@ -152,7 +154,8 @@ def build_report(runs: Sequence[Run], errors: dict[str, dict[str, np.ndarray]],
             raise InputError(f"{run.workdir}: its held-out pairs differ from "
                              f"{runs[0].workdir}'s; a sweep compares runs on the same pairs")
     first = errors[runs[0].name]
-    masks = split_masks(first["num_correspondences"])
+    masks = {"0-25": correspondence_splits(first["num_correspondences"])["0-25"],
+             **split_masks(first["num_correspondences"])}
 
     def max_err(run: Run) -> np.ndarray:
         e = errors[run.name]
