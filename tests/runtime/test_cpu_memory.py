@@ -38,11 +38,11 @@ def test_opt_out_by_environment():
 # A jitted call with an 85 MB temporary (an outer product, multiplied by a thin matrix): above
 # the 64 MB that a glibc thread arena's heap holds. The backend starts before the malloc setting,
 # as in a process that loads a checkpoint before it builds the scorer. Prints whether the setting
-# is in effect and the median page faults of seven calls after three warm-up calls (the heap
-# grows by a block or two in its first calls, when a call allocates before the last one's
-# temporary is back on malloc's free lists).
+# is in effect and how many of 17 calls after three warm-up calls took fewer than 2000 page faults
+# (the heap grows by a block or two in its first calls, when a call allocates before the last
+# one's temporary is back on malloc's free lists, and under load in a few later ones).
 _LARGE_TEMPORARY = """
-import resource, statistics, sys
+import resource, sys
 from fsnet_jax.runtime import cpu_memory
 inline = cpu_memory.run_cpu_computations_inline() if sys.argv[1] == "inline" else False
 import jax, jax.numpy as jnp
@@ -51,11 +51,11 @@ a, b = jnp.ones((4608, 8)), jnp.ones((8, 4608))
 f(a, b).block_until_ready()
 assert cpu_memory.keep_freed_memory_mapped()
 faults = []
-for i in range(10):
+for i in range(20):
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     f(a, b).block_until_ready()
     faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
-print(inline, int(statistics.median(faults[3:])))
+print(inline, sum(n < 2_000 for n in faults[3:]))
 """
 
 
@@ -74,9 +74,12 @@ def test_inline_cpu_computations_reuse_their_large_temporaries():
     # Dispatched asynchronously, XLA allocates the temporary on a worker thread, whose arena
     # maps it afresh every call, one fault per 4 KB page: 20.7 K per call in 8 processes of 8
     # (`"async"`). Run inline, on the calling thread, it comes from the main arena, which keeps it.
-    inline, faults = _large_temporary("inline")
+    # Counted in calls, not as a median: under load the heap still grows in a few calls, and a
+    # median of seven flaked. Asynchronous dispatch reuses it in none (so the count can fail).
+    inline, reused = _large_temporary("inline")
     assert inline == "True"
-    assert faults < 2_000, f"{faults} page faults per call"
+    assert reused >= 12, f"{reused} of 17 calls reused the temporary"
+    assert _large_temporary("async")[1] <= 3
 
 
 @linux_only
