@@ -20,8 +20,8 @@ The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"
 - scenes in the paper's regime: 10-60 % overlap, a third with untextured walls. Splits from
   disjoint seeds: 1600 training scenes (7994 pairs; the 2513 with fewer than 10 SIFT matches get
   their pools from 30 depth-derived matches, 30 % of them outliers, instead of none), 40
-  validation scenes (checkpoints, the correspondence filter's threshold), 160 test scenes (the
-  report: 800 pairs, of which 622 with a pool, 237 of them in the 0-25 split; the others have
+  validation scenes (checkpoints, the correspondence filter's threshold), 480 test scenes (the
+  report: 2386 pairs, of which 1898 with a pool, 729 of them in the 0-25 split; the others have
   too few SIFT correspondences for a pool).
 The end of training writes WORKDIR/report.json (`fsnet_jax.training.report`): FSNet, the
 correspondence and candidate filters, MAGSAC++, RANSAC, random and oracle per split, with the
@@ -30,8 +30,8 @@ paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir`
 
 Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 16 pairs x 4 hypotheses
-  at a peak learning rate of 1e-3 (measured: 41-45 minutes a run with the data cached, the data
-  about 18 more; BENCHMARKS.md).
+  at a peak learning rate of 1e-3 (measured: 41-45 minutes a run with the data cached, the
+  report on the test pairs 2 of them; the data about 20 more; BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps at 5e-4,
   measured 20-25 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
   day, without `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report
@@ -74,7 +74,7 @@ VARIANT_OVERRIDES = {
         "evals.validation.final_methods": (),
         "data.max_val_pairs": 100, "data.val_loss_batches": 1,
         # The recipe's data (its data_dir is reused as it is): 7994 training pairs, and its
-        # 622 test pairs for the sweep's report, four times the validation split's.
+        # 1898 test pairs for the sweep's report, twelve times the validation split's.
     },
     "gpu": {
         "total_steps": 50_000, "batch_size": 32, "learning_rate": 2e-4, "warmup_steps": 1000,
@@ -139,7 +139,11 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # (BENCHMARKS.md).
     s.train_scenes = 1600
     s.val_scenes = 40
-    s.test_scenes = 160
+    # 160 test scenes (622 pairs, 237 in 0-25) put FSNet above MAGSAC++ on 0-25 by +0.013 /
+    # +0.003 (seeds 0 / 1, intervals +-0.03); the same models on 480 scenes (a superset: scenes
+    # and pools are seeded by their index and name) are at -0.006 / -0.010, intervals +-0.016
+    # (BENCHMARKS.md). 2 more minutes of data and of the final report.
+    s.test_scenes = 480
     s.pairs_per_scene = 5
     s.image_size = (256, 256)  # square: the centre crop keeps the whole render
     s.overlap_range = (0.1, 0.6)
