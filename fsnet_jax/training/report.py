@@ -3,7 +3,9 @@ learned, and where it beats the correspondence-based scorers.
 
 Per split of the test pairs by correspondence count (`REPORT_SPLITS`: 0-25, 26-100, 100-inf,
 all) and per method (`REPORT_METHODS`), the mAA@10 and AUC@10 (LoFTR) of max(e_R, e_t) of the
-hypothesis each method picks from the pair's pool (no refinement: selection alone):
+hypothesis each method picks from the pair's pool (selection alone by default; `refine=True`
+refines every method's pick on its inliers, the paper's protocol, and the report says
+`refined`):
 - `fsnet`, `fsnet_candidate_filter` (FSNet among MAGSAC++'s top k), `magsac`, `ransac`, `oracle`
   through the shared evaluation methods (`evaluation.methods`);
 - `fsnet_corresp_filter`: FSNet on pairs with at most T correspondences, MAGSAC++ elsewhere, T
@@ -26,8 +28,8 @@ JSON: {"splits": {split: {method: {"mAA_max", "auc10", "pairs"}}}, "paired": {sp
 ...}}, "ceiling_ladder": {split: {"<10": {"mAA_max", "auc10"}, ...}}, "rank_correlation":
 {split: mean Spearman}, "rank_correlation_re1": {split: mean Spearman of the cost with RE1},
 "re1_oracle": {split: {"mAA_max", "auc10", "pairs"} or null}, "corresp_threshold":
-{"value", "candidates", "val_mAA_max"}, "line_coverage": share or null, "test_pairs",
-"val_pairs", "skipped"}.
+{"value", "candidates", "val_mAA_max"}, "line_coverage": share or null, "refined": bool,
+"test_pairs", "val_pairs", "skipped"}.
 """
 
 from __future__ import annotations
@@ -181,7 +183,8 @@ def _paired(a: np.ndarray, b: np.ndarray, seed: int) -> dict[str, float]:
 
 
 def build_report(test: dict[str, Any], val: dict[str, Any] | None,
-                 line_coverage: float | None = None, seed: int = 0) -> dict[str, Any]:
+                 line_coverage: float | None = None, seed: int = 0,
+                 refined: bool = False) -> dict[str, Any]:
     """The report (module docstring) from per-pair held-out errors.
 
     Args:
@@ -190,6 +193,7 @@ def build_report(test: dict[str, Any], val: dict[str, Any] | None,
       val: the same of the validation pairs with at least fsnet and magsac (the
         correspondence filter's threshold is chosen there); None: the paper's 100.
       line_coverage: the model config's line coverage, if measured.
+      refined: whether `test` and `val` hold refined selections (recorded as `refined`).
     """
     ncorr = np.asarray(test["num_correspondences"])
     errors = {m: _max_errors(test, m) for m in EVALUATED_METHODS}
@@ -233,6 +237,7 @@ def build_report(test: dict[str, Any], val: dict[str, Any] | None,
                                   "candidates": list(CORRESP_THRESHOLDS),
                                   "val_mAA_max": val_scores},
             "line_coverage": None if line_coverage is None else float(line_coverage),
+            "refined": bool(refined),
             "test_pairs": int(len(ncorr)),
             "val_pairs": 0 if val is None else int(len(val["pairs"])),
             "skipped": {"test": len(test.get("skipped", {})),
@@ -241,7 +246,7 @@ def build_report(test: dict[str, Any], val: dict[str, Any] | None,
 
 def selection_report(scorer: Any, test_entries: Sequence[Any], val_entries: Sequence[Any],
                      loss: Any, line_coverage: float | None = None,
-                     progress: bool = False) -> dict[str, Any]:
+                     progress: bool = False, refine: bool = False) -> dict[str, Any]:
     """Runs the evaluation on the validation pairs (FSNet, MAGSAC++: the correspondence
     filter's threshold) and the test pairs (`EVALUATED_METHODS`), then `build_report`.
 
@@ -249,14 +254,17 @@ def selection_report(scorer: Any, test_entries: Sequence[Any], val_entries: Sequ
       scorer: an `FSNetScorer` with the weights to report on.
       test_entries, val_entries: `input_pipeline.PoolEntry` lists (pools with ground truth).
       loss: the training loss (`losses.LossSpec` or a built-in name): how outputs rank.
+      refine: refine every method's selection on its inliers, on both splits (the paper's
+        protocol); False: the pools' own errors of the picks. Random, the ceiling ladder and
+        smallest RE1 are the pools' own errors either way.
     """
     from fsnet_jax.training.validation import held_out_errors
 
-    val = held_out_errors(scorer, val_entries, ("fsnet", "magsac"), loss,
+    val = held_out_errors(scorer, val_entries, ("fsnet", "magsac"), loss, refine=refine,
                           progress=progress) if val_entries else None
-    test = held_out_errors(scorer, test_entries, EVALUATED_METHODS, loss, progress=progress,
-                           hooks={POOL_ERRORS_HOOK: _pool_errors_hook})
-    return build_report(test, val, line_coverage)
+    test = held_out_errors(scorer, test_entries, EVALUATED_METHODS, loss, refine=refine,
+                           progress=progress, hooks={POOL_ERRORS_HOOK: _pool_errors_hook})
+    return build_report(test, val, line_coverage, refined=refine)
 
 
 def format_report(report: dict[str, Any]) -> str:
@@ -264,7 +272,8 @@ def format_report(report: dict[str, Any]) -> str:
     differences, the ladder), for logs and READMEs."""
     head = "| method | " + " | ".join(f"{s} ({report['splits'][s]['fsnet']['pairs']})"
                                        for s in REPORT_SPLITS) + " |"
-    lines = ["mAA@10 / AUC@10 of the picked hypothesis per split (pairs), test pairs:", "",
+    picked = "refined pick" if report.get("refined") else "picked hypothesis"
+    lines = [f"mAA@10 / AUC@10 of the {picked} per split (pairs), test pairs:", "",
              head, "|" + " --- |" * (len(REPORT_SPLITS) + 1)]
     for m in REPORT_METHODS:
         cells = [f"{report['splits'][s][m]['mAA_max']:.3f} / {report['splits'][s][m]['auc10']:.3f}"

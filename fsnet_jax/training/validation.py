@@ -233,10 +233,12 @@ def main(argv: Sequence[str] | None = None,
     p.add_argument("--workdir", required=True, help="training workdir (holds config.json)")
     p.add_argument("--weights", help="exported model folder (default WORKDIR/model_best)")
     p.add_argument("--pools", nargs="+", help="pool folders (default: the run's val_pools)")
-    p.add_argument("--baselines", nargs="*", default=list(DEFAULT_FINAL_METHODS),
-                   choices=["ransac", "magsac"], help="also select with these")
+    p.add_argument("--baselines", nargs="*", default=None, choices=["ransac", "magsac"],
+                   help="also select with these (default: both; the report of --out always "
+                   "has both)")
     p.add_argument("--refine", action="store_true",
-                   help="refine the selections (default: as the run's config, normally not)")
+                   help="refine the selections on their inliers, as the paper's protocol does "
+                   "(default: as the run's config, normally not: the pools' own errors)")
     p.add_argument("--chunk-size", type=int, default=100, help="hypotheses per scoring call")
     p.add_argument("--out", help="write the held-out selection report (per split and method, "
                    "paired bootstrap against MAGSAC++, ceiling ladder, line coverage) to this "
@@ -255,6 +257,17 @@ def _validate_command(args: argparse.Namespace) -> int:
 
     if args.chunk_size < 1:
         raise InputError(f"--chunk-size: expected >= 1, got {args.chunk_size}")
+    # Given but unusable: refused rather than ignored (the report's pairs are --test-pools and
+    # its methods fixed).
+    if args.out and args.pools:
+        raise InputError("--pools: not used with --out (the report's pairs are --test-pools; "
+                         "the correspondence filter's threshold is chosen on the run's "
+                         "val_pools)")
+    if args.out and args.baselines is not None:
+        raise InputError("--baselines: not used with --out (the report always has ransac and "
+                         "magsac)")
+    if not args.out and args.test_pools:
+        raise InputError("--test-pools: only with --out (the validation metrics read --pools)")
     workdir = Path(args.workdir)
     if not (workdir / "config.json").is_file():
         raise InputError(f"--workdir {workdir}: not a training run (no config.json)")
@@ -273,7 +286,9 @@ def _validate_command(args: argparse.Namespace) -> int:
                             run["data"].get("image_root") or None)
     ev = (run.get("evals") or {}).get("validation") or evals_config().validation.to_dict()
     result = validate(FSNetScorer(config, variables, chunk_size=args.chunk_size), entries,
-                      resolve_loss(run), args.baselines, progress=True,
+                      resolve_loss(run),
+                      list(DEFAULT_FINAL_METHODS) if args.baselines is None else args.baselines,
+                      progress=True,
                       methods=tuple(ev["methods"]), refine=args.refine or bool(ev["refine"]))
     write_json(workdir / "validation.json", result)
     print(json.dumps({m: v["all"] for m, v in result["splits"].items()}, indent=2))
@@ -305,9 +320,11 @@ def _write_report(args: argparse.Namespace, run: dict[str, Any],
                     "the correspondence filter's threshold is also chosen (pass --test-pools)")
     test_entries, _ = list_pools(test_pools, 1, image_root)
     coverage = entries_line_coverage(config, test_entries)
+    ev = (run.get("evals") or {}).get("validation") or {}
     report = selection_report(FSNetScorer(config, variables, chunk_size=args.chunk_size),
                               test_entries, val_entries, resolve_loss(run),
-                              None if coverage is None else coverage["coverage"], progress=True)
+                              None if coverage is None else coverage["coverage"], progress=True,
+                              refine=args.refine or bool(ev.get("refine", False)))
     write_json(out, report)
     print(format_report(report))
     return 0

@@ -331,7 +331,7 @@ def test_pipeline_is_deterministic_across_workers_and_restores(pools, tmp_path):
     assert batches[0]["image_a"].shape == (4, 64, 64, 3)
 
 
-def test_validation_and_logs(pools, tmp_path):
+def test_validation_and_logs(pools, tmp_path, capsys):
     from fsnet_jax.training.metrics_log import read_metrics
     from fsnet_jax.training.trainer import train
 
@@ -361,6 +361,15 @@ def test_validation_and_logs(pools, tmp_path):
     assert json.dumps(offline["splits"], sort_keys=True) == json.dumps(report["splits"],
                                                                        sort_keys=True)
     assert offline["line_coverage"] is not None
+    assert report["refined"] is False and offline["refined"] is False
+    # Arguments the report cannot use are refused before any work (exit 2), not ignored.
+    run_args = ["--workdir", str(tmp_path / "val"),
+                "--weights", str(tmp_path / "val" / "model_last")]
+    for extra, named in ((["--out", str(out), "--baselines", "magsac"], "--baselines"),
+                         (["--out", str(out), "--pools", str(pools)], "--pools"),
+                         (["--test-pools", str(pools)], "--test-pools")):
+        assert validation.main(run_args + extra) == 2
+        assert named in capsys.readouterr().err
     val = summary["final_validation"]
     assert val["val_pairs"] == 4 and val["val_skipped"] == 0
     # Hypothesis 0 of every pool is exact, so the oracle picks errors of 0.

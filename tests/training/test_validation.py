@@ -103,3 +103,30 @@ def test_held_out_errors_per_pair_and_method(val_entries):
     oracle = np.maximum(out["errors"]["oracle"]["err_R"], out["errors"]["oracle"]["err_t"])
     fsnet = np.maximum(out["errors"]["fsnet"]["err_R"], out["errors"]["fsnet"]["err_t"])
     assert np.all(oracle <= fsnet + 1e-9)
+
+
+def test_selection_report_refines_both_splits_when_asked(val_entries, monkeypatch):
+    """`refine=True` reaches the evaluation of the validation and the test pairs (it was
+    dropped before: `validation --out --refine` reported unrefined picks) and is recorded."""
+    from fsnet_jax.training import validation
+    from fsnet_jax.training.report import format_report, selection_report
+
+    calls = []
+    real = validation.held_out_errors
+
+    def recording(*args, **kwargs):
+        calls.append(kwargs.get("refine"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(validation, "held_out_errors", recording)
+    pairs = val_entries[:2]
+    refined = selection_report(_ConstantScorer(), pairs, pairs, "soft_l1", refine=True)
+    assert calls == [True, True] and refined["refined"] is True
+    assert "refined pick" in format_report(refined)
+    plain = selection_report(_ConstantScorer(), pairs, pairs, "soft_l1")
+    assert calls[2:] == [False, False] and plain["refined"] is False
+    # Refinement moves the picks' errors off the pools' own (the oracle's pick is exact up to
+    # the matches' 0.1 px noise, so its refined pose differs from the pool's hypothesis).
+    errs = [real(_ConstantScorer(), pairs, ("magsac",), "soft_l1", refine=r)["errors"]["magsac"]
+            for r in (False, True)]
+    assert not np.array_equal(errs[0]["err_R"], errs[1]["err_R"])
