@@ -15,12 +15,16 @@ DEFAULT_FINAL_METHODS = ("ransac", "magsac")
 def evals_config() -> ml_collections.ConfigDict:
     """The default `config.evals` (big_vision style): {'validation': {methods (every
     validation), final_methods (added at the end of training), refine (False: selection
-    alone)}}."""
+    alone)}, 'report': {refine}}: the held-out report at the end of training
+    (`training.report`) refines every method's pick on its inliers, the paper's protocol
+    (False: the picks' own pool errors)."""
     evals = ml_collections.ConfigDict()
     evals.validation = ml_collections.ConfigDict()
     evals.validation.methods = DEFAULT_VALIDATION_METHODS
     evals.validation.final_methods = DEFAULT_FINAL_METHODS
     evals.validation.refine = False
+    evals.report = ml_collections.ConfigDict()
+    evals.report.refine = True
     return evals
 
 

@@ -311,7 +311,7 @@ def train(config: ml_collections.ConfigDict, workdir: str | os.PathLike,
         report = selection_report(scorer, data.test_entries, data.val_entries, loss,
                                   None if coverage is None else coverage["coverage"],
                                   progress=bool(config.progress),
-                                  refine=bool(config.evals.validation.refine))
+                                  refine=bool(config.evals.report.refine))
         write_json(workdir / REPORT_NAME, report)
         log.info("held-out report (%s):\n%s", workdir / REPORT_NAME, format_report(report))
         summary["report"] = {split: {m: report["splits"][split][m]["mAA_max"]

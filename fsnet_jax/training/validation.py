@@ -236,9 +236,11 @@ def main(argv: Sequence[str] | None = None,
     p.add_argument("--baselines", nargs="*", default=None, choices=["ransac", "magsac"],
                    help="also select with these (default: both; the report of --out always "
                    "has both)")
-    p.add_argument("--refine", action="store_true",
-                   help="refine the selections on their inliers, as the paper's protocol does "
-                   "(default: as the run's config, normally not: the pools' own errors)")
+    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
+                   help="refine the selections on their inliers, the paper's protocol, or not "
+                   "(the picks' own pool errors); default: as the run's config "
+                   "(evals.report.refine for --out, normally yes; evals.validation.refine "
+                   "otherwise, normally not)")
     p.add_argument("--chunk-size", type=int, default=100, help="hypotheses per scoring call")
     p.add_argument("--out", help="write the held-out selection report (per split and method, "
                    "paired bootstrap against MAGSAC++, ceiling ladder, line coverage) to this "
@@ -289,7 +291,8 @@ def _validate_command(args: argparse.Namespace) -> int:
                       resolve_loss(run),
                       list(DEFAULT_FINAL_METHODS) if args.baselines is None else args.baselines,
                       progress=True,
-                      methods=tuple(ev["methods"]), refine=args.refine or bool(ev["refine"]))
+                      methods=tuple(ev["methods"]),
+                      refine=bool(ev["refine"]) if args.refine is None else args.refine)
     write_json(workdir / "validation.json", result)
     print(json.dumps({m: v["all"] for m, v in result["splits"].items()}, indent=2))
     print(f"FSNet mAA@10 {result['val_maa']:.4f} against random {result['val_maa_random']:.4f}: "
@@ -320,11 +323,12 @@ def _write_report(args: argparse.Namespace, run: dict[str, Any],
                     "the correspondence filter's threshold is also chosen (pass --test-pools)")
     test_entries, _ = list_pools(test_pools, 1, image_root)
     coverage = entries_line_coverage(config, test_entries)
-    ev = (run.get("evals") or {}).get("validation") or {}
+    # A run configured before `evals.report` existed reported unrefined picks.
+    configured = bool(((run.get("evals") or {}).get("report") or {}).get("refine", False))
     report = selection_report(FSNetScorer(config, variables, chunk_size=args.chunk_size),
                               test_entries, val_entries, resolve_loss(run),
                               None if coverage is None else coverage["coverage"], progress=True,
-                              refine=args.refine or bool(ev.get("refine", False)))
+                              refine=configured if args.refine is None else args.refine)
     write_json(out, report)
     print(format_report(report))
     return 0

@@ -361,7 +361,14 @@ def test_validation_and_logs(pools, tmp_path, capsys):
     assert json.dumps(offline["splits"], sort_keys=True) == json.dumps(report["splits"],
                                                                        sort_keys=True)
     assert offline["line_coverage"] is not None
-    assert report["refined"] is False and offline["refined"] is False
+    # Both refine the picks, the paper's protocol (`evals.report.refine`); --no-refine reports
+    # the picks' own pool errors.
+    assert report["refined"] is True and offline["refined"] is True
+    plain = tmp_path / "offline_unrefined.json"
+    assert validation.main(["--workdir", str(tmp_path / "val"), "--weights",
+                            str(tmp_path / "val" / "model_last"), "--out", str(plain),
+                            "--no-refine"]) == 0
+    assert json.loads(plain.read_text())["refined"] is False
     # Arguments the report cannot use are refused before any work (exit 2), not ignored.
     run_args = ["--workdir", str(tmp_path / "val"),
                 "--weights", str(tmp_path / "val" / "model_last")]
