@@ -176,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="also the estimator alone with these estimate_relative_pose options, "
                    "as method magsac_NAME (e.g. 'thr033:threshold_px=0.33'); repeatable")
     p.add_argument("--max-pairs", type=int, help="the first N pairs of the index only")
-    p.add_argument("--seed", type=int, default=0, help="subsampling and estimator seed")
+    # No default here (0, below): --report-from must see whether it was given, to refuse it.
+    p.add_argument("--seed", type=int, help="subsampling and estimator seed (default 0)")
     p.add_argument("--out", help="results .json (report and per-pair records)")
     p.add_argument("--report-from", help="rebuild the report from this earlier --out (or its "
                    ".partial.json) and exit")
@@ -195,6 +196,14 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         p.error(f"--methods: unknown {unknown}")
     if args.report_from:
+        # The report is rebuilt from the file's records alone: what runs the methods is unused.
+        unused = [flag for flag, value in (("--out", args.out), ("--pools", args.pools),
+                                           ("--weights", args.weights),
+                                           ("--max-pairs", args.max_pairs),
+                                           ("--seed", args.seed)) if value is not None]
+        if unused:
+            p.error(f"{' / '.join(unused)}: not used with --report-from (it rebuilds the report "
+                    "from the file's records)")
         data = json.loads(Path(args.report_from).read_text())
         print(markdown(report(data["records"], methods, sizes, data.get("skipped", {}))))
         return 0
@@ -202,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--pools is required")
     if not args.weights and any(m in FSNET_METHODS for m in methods):
         p.error("--weights is required by the FSNet methods")
+    if args.seed is None:
+        args.seed = 0
     folder = Path(args.pools)
     entries = read_pool_index(folder)  # pools without hypotheses still hold their matches
     if args.max_pairs:

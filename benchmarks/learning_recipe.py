@@ -33,6 +33,7 @@ from pathlib import Path
 from fsnet_jax.atomic_io import check_output_file, write_json
 from fsnet_jax.errors import EXIT_INTERRUPTED, InputError, Terminated
 from fsnet_jax.runtime.worker_pools import run_command
+from fsnet_jax.training.sweep.plan import check_seed_overrides
 
 REPO = Path(__file__).resolve().parents[1]
 MAX_MINUTES = 90.0
@@ -76,6 +77,12 @@ def main(argv: list[str] | None = None) -> int:
     bad = [o for o in overrides if not o.startswith("--config.")]
     if bad:
         p.error(f"unrecognised arguments {bad} (only --config.key=value overrides pass through)")
+    try:
+        # The overrides follow each seed folder's --config.seed on its command line: a seed
+        # override would give every folder the same seed.
+        check_seed_overrides(overrides)
+    except InputError as err:
+        p.error(str(err))
     seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
     root = Path(args.workdir)
     out = Path(args.out or REPO / "benchmarks" / "results" / f"learning_recipe_{_commit()}.json")

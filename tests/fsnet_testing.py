@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import types
 from pathlib import Path
 
 import jax
@@ -15,6 +17,15 @@ from fsnet_jax.config import small_model_config
 
 # The fixture is read in place from the shared folder beside the checkout, never copied.
 FIXTURE_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "fixtures" / "official_fsnet"
+
+
+def load_benchmark(name: str) -> types.ModuleType:
+    """The script `benchmarks/<name>.py` as a module (the scripts are not a package)."""
+    spec = importlib.util.spec_from_file_location(
+        name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def official_fixture() -> Path:

@@ -15,6 +15,7 @@ from pathlib import Path
 from fsnet_jax.commands.inputs import (
     add_correspondence_arguments,
     add_two_view_arguments,
+    check_both_intrinsics,
     check_correspondence_arguments,
 )
 from fsnet_jax.deprecations import choice_with_renames
@@ -61,8 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from fsnet_jax.preprocessing import read_image
 
     # Arguments first, each error naming its own flag, then the outputs, then the inputs.
-    if (args.K0 is None) != (args.K1 is None):
-        raise InputError("--K0 and --K1: give both intrinsics or neither")
+    check_both_intrinsics(args)
     if args.method != "magsac" and not args.weights:
         raise InputError(f"--method {args.method} needs --weights (an FSNet checkpoint)")
     if args.plot and Path(args.plot).suffix.lower() not in (".jpg", ".jpeg", ".png"):

@@ -18,6 +18,7 @@ import numpy as np
 from fsnet_jax.commands.inputs import (
     add_correspondence_arguments,
     add_two_view_arguments,
+    check_both_intrinsics,
     check_correspondence_arguments,
 )
 from fsnet_jax.deprecations import add_renamed_argument
@@ -86,8 +87,7 @@ def run(args: argparse.Namespace) -> int:
     # Arguments first (each error naming its flag), then the outputs, then the inputs.
     if args.num < 1:
         raise InputError(f"--num: expected at least 1 hypothesis, got {args.num}")
-    if (args.K0 is None) != (args.K1 is None):
-        raise InputError("--K0 and --K1: give both intrinsics or neither")
+    check_both_intrinsics(args)
     if args.T_0to1 and args.K0 is None:
         raise InputError("--T-0to1 needs --K0 and --K1: the pose errors of the hypotheses are "
                          "measured with the intrinsics")

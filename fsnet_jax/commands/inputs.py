@@ -99,6 +99,13 @@ def add_two_view_arguments(parser: argparse.ArgumentParser, intrinsics_use: str)
     add_renamed_argument(parser, "--K1", "--K-b", help="3x3 intrinsics of image 1 (text file)")
 
 
+def check_both_intrinsics(args: argparse.Namespace) -> None:
+    """InputError unless `--K0` and `--K1` (`add_two_view_arguments`) are given together: every
+    use of intrinsics needs both cameras', so one alone could only be ignored."""
+    if (args.K0 is None) != (args.K1 is None):
+        raise InputError("--K0 and --K1: give both intrinsics or neither")
+
+
 def add_correspondence_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of a command's correspondences: `--matches`, else SIFT's settings; `--strict`."""
     parser.add_argument("--matches", help=".npz with keypoints0, keypoints1 [M, 2] (pixels), "

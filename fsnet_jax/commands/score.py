@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fsnet_jax.commands.inputs import add_two_view_arguments
+from fsnet_jax.commands.inputs import add_two_view_arguments, check_both_intrinsics
 from fsnet_jax.errors import InputError, InputWarning
 
 
@@ -122,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
     if args.fundamentals and (args.K0 or args.K1):
         raise InputError("--K0 / --K1 serve --essentials only (fundamental matrices are in "
                          "pixels already); drop them or pass --essentials")
+    # One of them alone would be ignored: an essential pool's own K0 and K1 would be used.
+    check_both_intrinsics(args)
     if args.out:
         check_output_file(args.out, "--out")
     if args.plot:

@@ -19,6 +19,20 @@ from fsnet_jax.deprecations import add_renamed_argument
 from fsnet_jax.errors import InputError, check_at_least
 
 DATASETS = ("pairs", "scannet", "megadepth")
+DEFAULT_DEPTH_SUFFIX = ".png"
+# The dataset flags each reader of `dataset_records` uses (--dataset, --pairs-file and --limit
+# are checked on their own): any other given with a dataset would be ignored, so it is refused.
+DATASET_FLAGS: dict[str, tuple[str, ...]] = {
+    "--root": DATASETS,
+    "--images": ("pairs",),
+    "--depth": ("pairs",),
+    "--depth-suffix": ("pairs",),
+    "--index": ("scannet", "megadepth"),
+    "--intrinsics": ("scannet",),
+    "--overlap": ("scannet", "megadepth"),
+    "--max-pairs-per-scene": ("scannet", "megadepth"),
+    "--matches": DATASETS,
+}
 
 
 def add_dataset_arguments(group: argparse._ActionsContainer, required: bool) -> None:
@@ -37,8 +51,9 @@ def add_dataset_arguments(group: argparse._ActionsContainer, required: bool) -> 
                        "(default: images/ beside the pairs file, or ROOT/images)")
     group.add_argument("--depth", help="pairs: folder of depth maps named like the images "
                        "(default: a depth/ folder beside --images, when it exists)")
-    group.add_argument("--depth-suffix", default=".png", help="pairs: depth file suffix (.png "
-                       "uint16 mm, .h5, .npy metres; default .png)")
+    # No default here: a --depth-suffix given with scannet / megadepth must be seen to be refused.
+    group.add_argument("--depth-suffix", help="pairs: depth file suffix (.png uint16 mm, .h5, "
+                       f".npy metres; default {DEFAULT_DEPTH_SUFFIX})")
     add_renamed_argument(group, "--index", "--scene-info",
                          help="scannet: index .npz or folder of them (default ROOT/index); "
                          "megadepth: scene-info .npz or folder (default ROOT/scene_info)")
@@ -59,9 +74,23 @@ def chosen_dataset(args: argparse.Namespace) -> str | None:
     return args.dataset or ("pairs" if args.pairs_file else None)
 
 
+def given_dataset_flags(args: argparse.Namespace) -> list[str]:
+    """The flags of DATASET_FLAGS the command line gave (those with a value)."""
+    return [flag for flag in DATASET_FLAGS
+            if getattr(args, flag[2:].replace("-", "_")) is not None]
+
+
 def check_dataset_arguments(args: argparse.Namespace) -> None:
-    """InputError naming the flag for dataset flags that are missing, contradictory or bad."""
+    """InputError naming the flag for dataset flags that are missing, contradictory, bad, or
+    that the chosen dataset's reader does not use."""
     dataset = chosen_dataset(args)
+    for flag in given_dataset_flags(args):
+        if dataset is None:  # only evaluate's --dataset is optional
+            raise InputError(f"{flag}: needs --dataset (or --pairs-file); without them "
+                             "evaluate runs the embedded synthetic benchmark")
+        if dataset not in DATASET_FLAGS[flag]:
+            raise InputError(f"{flag}: not used with --dataset {dataset} (it serves --dataset "
+                             f"{' / '.join(DATASET_FLAGS[flag])})")
     if dataset == "pairs" and args.pairs_file is None and args.root is None:
         raise InputError("--dataset pairs needs --pairs-file or --root")
     if dataset in ("scannet", "megadepth") and args.root is None:
@@ -94,7 +123,9 @@ def dataset_records(args: argparse.Namespace) -> tuple[list, dict[str, Any]]:
         depth = Path(args.depth) if args.depth else images.parent / "depth"
         if not args.depth and not depth.is_dir():
             depth = None
-        records = readers.read_pairs_file(pairs_file, images, depth, args.depth_suffix)
+        records = readers.read_pairs_file(
+            pairs_file, images, depth,
+            DEFAULT_DEPTH_SUFFIX if args.depth_suffix is None else args.depth_suffix)
         stat = pairs_file.stat()
         desc = {"source": "pairs", "pairs": str(pairs_file.resolve()),
                 "images": str(images.resolve()),

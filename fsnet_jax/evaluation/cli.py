@@ -21,6 +21,7 @@ from fsnet_jax.data.arguments import (
     check_dataset_arguments,
     chosen_dataset,
     dataset_records,
+    given_dataset_flags,
 )
 from fsnet_jax.errors import InputError, check_at_least, run_reporting_errors
 from fsnet_jax.evaluation.analyses import ANALYSIS_NAMES, NEEDS_FSNET
@@ -34,6 +35,10 @@ from fsnet_jax.metrics import LOW_CORRESPONDENCE_MAX
 
 # Where `train.py --config configs/synthetic_cpu.py` keeps its run unless told otherwise.
 DEFAULT_TRAIN_WORKDIR = "runs/synthetic_cpu"
+# Defaults of --workers and --seed, filled in after `_check_args` (which refuses them with
+# --pools, so it must see whether they were given).
+DEFAULT_WORKERS = 2
+DEFAULT_SEED = 0
 # Exports of a training workdir (`fsnet_jax.training.trainer`), best first: converted-format
 # checkpoints (config.json + variables/).
 _EXPORT_CANDIDATES = ("model_best", "model_last", "")
@@ -64,8 +69,9 @@ def build_parser(prog: str = "evaluate.py") -> argparse.ArgumentParser:
                      f"(default {BENCHMARK_PAIRS_PER_SCENE})")
     src.add_argument("--cache", help="where generated data and built pools are kept "
                      "(default $FSNET_JAX_CACHE or ~/.cache/fsnet_jax)")
-    src.add_argument("--workers", type=int, default=2,
-                     help="processes for data generation and pool building (default 2)")
+    src.add_argument("--workers", type=int,
+                     help="processes for data generation and pool building "
+                     f"(default {DEFAULT_WORKERS})")
 
     m = p.add_argument_group("methods")
     m.add_argument("--methods", nargs="+", metavar="METHOD",
@@ -105,8 +111,8 @@ def build_parser(prog: str = "evaluate.py") -> argparse.ArgumentParser:
     o = p.add_argument_group("output")
     o.add_argument("--out", help="results JSON; Markdown, LaTeX and plots go beside it "
                    "(default CACHE/results/<source>/results.json)")
-    o.add_argument("--seed", type=int, default=0, help="seed of data generation and hypothesis "
-                   "sampling (default 0)")
+    o.add_argument("--seed", type=int, help="seed of data generation and hypothesis "
+                   f"sampling (default {DEFAULT_SEED})")
     o.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -138,6 +144,13 @@ def _check_args(args: argparse.Namespace) -> None:
     dataset = chosen_dataset(args)
     if dataset and args.pools:
         raise InputError(f"--dataset {dataset} and --pools: give at most one data source")
+    if args.pools:
+        # The pools are evaluated as they were built: what builds or generates data is unused.
+        building = {"--num": args.num, "--seed": args.seed, "--workers": args.workers}
+        unused = [*given_dataset_flags(args), *(f for f, v in building.items() if v is not None)]
+        if unused:
+            raise InputError(f"{' / '.join(unused)}: not used with --pools (the pools are "
+                             "evaluated as they were built)")
     check_dataset_arguments(args)
     for flag, value, low in (("--num", args.num, 1), ("--workers", args.workers, 1),
                              ("--candidate-k", args.candidate_k, 1),
@@ -200,6 +213,8 @@ def run(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     _check_args(args)
+    args.workers = DEFAULT_WORKERS if args.workers is None else args.workers
+    args.seed = DEFAULT_SEED if args.seed is None else args.seed
     weights, weights_from = _weights(args)
     if args.methods:
         methods = check_methods(args.methods)

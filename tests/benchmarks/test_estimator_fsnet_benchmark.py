@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -43,6 +44,20 @@ def test_regime_membership(bench):
     assert bench.subsample(24, 25, 0, "p") is None  # fewer matches than the regime: left out
     np.testing.assert_array_equal(bench.subsample(25, 25, 0, "p"), np.arange(25))
     np.testing.assert_array_equal(bench.subsample(7, "all", 0, "p"), np.arange(7))
+
+
+@pytest.mark.parametrize("flags", [["--out", "again.json"], ["--pools", "pools"],
+                                   ["--weights", "model_last"], ["--max-pairs", "3"],
+                                   ["--seed", "1"]])
+def test_report_from_refuses_the_flags_it_ignores(bench, flags, tmp_path, capsys):
+    # They used to be ignored: the report is rebuilt from the earlier file's records alone.
+    earlier = tmp_path / "earlier.json"
+    earlier.write_text(json.dumps({"skipped": {}, "records": []}))
+    with pytest.raises(SystemExit) as stop:
+        bench.main(["--report-from", str(earlier), *flags])
+    assert stop.value.code == 2
+    assert f"{flags[0]}: not used with --report-from" in capsys.readouterr().err
+    assert bench.main(["--report-from", str(earlier)]) == 0  # alone, as before
 
 
 PINNED_FIRST_FIVE = [2, 4, 6, 9, 12]

@@ -93,6 +93,24 @@ def test_score_reads_a_pool(pair_files, weights, tmp_path):
     assert json.loads((tmp_path / "r.json").read_text())["num_hypotheses"] == 12
 
 
+@pytest.mark.parametrize("given", ["--K0", "--K1"])
+def test_one_intrinsics_without_the_other_is_refused(pair_files, weights, tmp_path, capsys,
+                                                     given):
+    # With an essential pool that holds its own K0 and K1, one flag alone used to be ignored.
+    from fsnet_jax.hypotheses import generate_pool, save_pool
+
+    rng = np.random.default_rng(5)
+    x0 = rng.uniform([0, 0], [W, H], (40, 2))
+    pool = generate_pool(x0, x0 + rng.normal(0, 1, x0.shape), kind="essential", num=4, seed=0,
+                         K0=K, K1=K)
+    save_pool(tmp_path / "pool.npz", pool)
+    d = pair_files
+    assert run_cli("score", "--weights", weights, "--image0", d / "a.png", "--image1",
+                   d / "b.jpg", "--essentials", tmp_path / "pool.npz", given, d / "K.txt",
+                   "--no-progress") == 2
+    assert "--K0 and --K1: give both intrinsics or neither" in capsys.readouterr().err
+
+
 def test_convert_then_score_with_the_directory(pair_files, weights, tmp_path):
     d = pair_files
     out = tmp_path / "converted"

@@ -206,6 +206,20 @@ def test_cli_build_pools(dataset, tmp_path, capsys):
               "--matches", str(tmp_path / "nowhere")])
 
 
+@pytest.mark.parametrize("dataset_name,flags", [
+    ("pairs", ["--overlap", "0.1", "0.9"]), ("pairs", ["--max-pairs-per-scene", "2"]),
+    ("pairs", ["--index", "index"]), ("pairs", ["--intrinsics", "intrinsics.npz"]),
+    ("scannet", ["--images", "images"]), ("scannet", ["--depth", "depth"]),
+    ("scannet", ["--depth-suffix", ".npy"]), ("megadepth", ["--images", "images"]),
+    ("megadepth", ["--depth", "depth"]), ("megadepth", ["--depth-suffix", ".npy"]),
+    ("megadepth", ["--intrinsics", "intrinsics.npz"])])
+def test_flags_of_another_dataset_are_refused(dataset_name, flags, tmp_path):
+    # The dataset's reader never reads them: they used to be ignored.
+    with pytest.raises(InputError, match=f"^{flags[0]}: not used with --dataset {dataset_name}"):
+        _cli(["build-pools", "--dataset", dataset_name, "--root", str(tmp_path), "--out",
+              str(tmp_path / "out"), *flags])
+
+
 def test_hypotheses_and_build_pools_make_the_same_pool_for_a_pair_and_seed(dataset, tmp_path):
     """One image-to-SIFT path and one seed rule: `fsnet-jax hypotheses` on a pair gives the pool
     `build-pools` gives it."""

@@ -156,6 +156,32 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys):
     assert "pools.json" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("flags", [["--root"], ["--matches"], ["--index"], ["--images"],
+                                   ["--depth"], ["--intrinsics"], ["--overlap", "0.1", "0.9"],
+                                   ["--max-pairs-per-scene", "2"], ["--depth-suffix", ".npy"]])
+def test_dataset_flags_without_a_dataset_are_refused(flags, tmp_path, capsys):
+    # They used to be ignored: the embedded synthetic benchmark ran instead.
+    value = flags[1:] or [str(tmp_path)]
+    assert main([flags[0], *value, "--cache", str(tmp_path / "cache"), "--synthetic-scenes", "1",
+                 "--synthetic-pairs-per-scene", "1", "--num", "8", "--methods", "ransac",
+                 "--train-workdir", str(tmp_path / "none"), "--no-progress"]) == 2
+    assert f"{flags[0]}: needs --dataset (or --pairs-file)" in capsys.readouterr().err
+    assert not (tmp_path / "cache").exists()
+
+
+@pytest.mark.parametrize("flags", [["--num", "8"], ["--matches"], ["--root"], ["--index"],
+                                   ["--overlap", "0.1", "0.9"], ["--max-pairs-per-scene", "2"],
+                                   ["--seed", "1"], ["--workers", "1"]])
+def test_pools_refuse_the_flags_that_build_pools(flags, tmp_path, capsys):
+    value = flags[1:] or [str(tmp_path)]
+    assert main(["--pools", str(tmp_path), flags[0], *value,
+                 "--train-workdir", str(tmp_path / "none")]) == 2
+    assert f"{flags[0]}: not used with --pools" in capsys.readouterr().err
+    # Their defaults are not refused: --pools alone gets as far as reading the (absent) pools.
+    assert main(["--pools", str(tmp_path), "--train-workdir", str(tmp_path / "none")]) == 2
+    assert "pools.json" in capsys.readouterr().err
+
+
 def test_training_export_is_found_in_the_workdir(tmp_path):
     assert find_training_export(tmp_path / "absent") is None
     assert find_training_export(tmp_path) is None

@@ -120,6 +120,32 @@ def test_bad_loss_in_a_sweep_fails_before_any_run(tmp_path):
     assert not (tmp_path / "sw" / "data").exists() and not (tmp_path / "sw" / "runs").exists()
 
 
+def test_overrides_the_runs_would_drop_are_refused(tmp_path):
+    # Every run's command sets the cell's values and its seeds after the shared overrides, which
+    # used to be dropped silently.
+    config = tmp_path / "cfg.py"
+    config.write_text("from fsnet_jax.training.defaults import base_config\n"
+                      "def get_config():\n    return base_config()\n")
+    for override, expected in (("--config.seed=3", "--config.seed: set per run by --seeds"),
+                               ("--config.data.seed=3",
+                                "--config.data.seed: set per run by --seeds"),
+                               ("--config.loss=ce", "--config.loss: set per cell by --sweep")):
+        with pytest.raises(InputError, match=f"^{expected}"):
+            sweep_plan.plan_sweep(str(config), tmp_path / "sweep", ["loss=soft_l1,l1"], [0],
+                                  ["--config.learning_rate=0.001", override])
+
+
+@pytest.mark.parametrize("flags,expected", [
+    (["--parallel", "2"], "--parallel: not used with --report"),
+    (["--shard", "0/2"], "--shard: not used with --report"),
+    (["--seeds", "0,1"], "--seeds: not used with --report alone"),
+    (["--config.learning_rate=0.001"], "--config.learning_rate: not used with --report alone"),
+])
+def test_report_refuses_the_flags_it_ignores(flags, expected, tmp_path, capsys):
+    assert sweep_cli.main(["--workdir", str(tmp_path / "sw"), "--report", *flags]) == 2
+    assert expected in capsys.readouterr().err
+
+
 def _seed_bootstrap_by_hand(a, b, metric_by_hand, resamples):
     # paired_difference's resampling: seeds and pairs drawn together for both sides.
     rng = np.random.default_rng(0)

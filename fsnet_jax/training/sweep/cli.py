@@ -28,6 +28,7 @@ pools) with its loss's selection cost; the per-pair errors are cached in
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import os
@@ -49,11 +50,13 @@ log = logging.getLogger(__name__)
 
 SPEC_NAME = "sweep.json"
 _SHARD_DONE = -1  # this shard's runs are done, others are not: no report yet
+# Defaults of --seeds and --shard, filled in after `_check_args` (which must see whether they
+# were given: --report refuses them).
+DEFAULT_SEEDS = "0"
+DEFAULT_SHARD = "0/1"
 
 
 def _parse_args(argv: Sequence[str], prog: str):
-    import argparse
-
     p = argparse.ArgumentParser(
         prog=prog, description=__doc__.split("\n\n")[0],
         epilog="Any --config.KEY=VALUE is passed to every run (as to train.py).")
@@ -62,12 +65,13 @@ def _parse_args(argv: Sequence[str], prog: str):
     p.add_argument("--workdir", required=True, help="sweep folder DIR (runs under DIR/runs)")
     p.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="one grid axis; repeat for a grid")
-    p.add_argument("--seeds", default="0", help="comma-separated seeds per cell (default 0)")
+    p.add_argument("--seeds", help="comma-separated seeds per cell "
+                   f"(default {DEFAULT_SEEDS})")
     p.add_argument("--report", action="store_true",
                    help="only (re)write the report of the runs in an existing DIR")
-    p.add_argument("--parallel", type=int, default=0,
+    p.add_argument("--parallel", type=int,
                    help="runs at a time (default: one per visible GPU, else 1)")
-    p.add_argument("--shard", default="0/1", metavar="I/N",
+    p.add_argument("--shard", metavar="I/N",
                    help="on host I of N sharing DIR, run every N-th run from the I-th")
     p.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
     p.add_argument("--chunk_size", type=int, default=100, help="hypotheses per scoring call")
@@ -79,6 +83,24 @@ def _parse_args(argv: Sequence[str], prog: str):
         overrides.append(a)
     args.overrides, args.prog = overrides, prog
     return args, p
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """InputError naming a flag given with --report that it would ignore: --report trains
+    nothing, and alone (no --config or --sweep) it reports the runs DIR/sweep.json plans."""
+    if not args.report:
+        return
+    for flag, value in (("--parallel", args.parallel), ("--shard", args.shard)):
+        if value is not None:
+            raise InputError(f"{flag}: not used with --report (it trains nothing)")
+    if args.config or args.sweep:
+        return
+    given = [*(["--seeds"] if args.seeds is not None else []),
+             *(a.partition("=")[0] for a in args.overrides)]
+    if given:
+        raise InputError(f"{given[0]}: not used with --report alone (the runs, seeds and "
+                         "overrides are read from WORKDIR/sweep.json; give --config too to "
+                         "plan them from the flags)")
 
 
 def main(argv: Sequence[str] | None = None,
@@ -107,6 +129,7 @@ def _main(argv: Sequence[str] | None, prog: str) -> int:
     args, parser = _parse_args(sys.argv[1:] if argv is None else [str(a) for a in argv], prog)
     root = Path(args.workdir)
     try:
+        _check_args(args)
         check_output_dir(root, "--workdir")
     except InputError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
@@ -124,7 +147,8 @@ def _main(argv: Sequence[str] | None, prog: str) -> int:
             if not args.config:
                 parser.error("--config is required (except with --report on an existing DIR)")
             spec = {"config": args.config, "sweep": args.sweep,
-                    "seeds": parse_seeds(args.seeds), "overrides": args.overrides}
+                    "seeds": parse_seeds(DEFAULT_SEEDS if args.seeds is None else args.seeds),
+                    "overrides": args.overrides}
         runs, configs = plan_sweep(spec["config"], root, spec["sweep"], spec["seeds"],
                                    spec["overrides"])
         if not args.report:
@@ -174,12 +198,13 @@ def _use_xla_cache(folder: Path) -> dict[str, Any]:
 
 
 def _run(root: Path, runs: list[Run], configs: dict, spec: dict, args) -> int:
+    shard = DEFAULT_SHARD if args.shard is None else args.shard
     try:
-        i, n = (int(x) for x in args.shard.split("/"))
+        i, n = (int(x) for x in shard.split("/"))
         if not 0 <= i < n:
             raise ValueError
     except ValueError as err:
-        raise InputError(f"--shard: expected I/N with 0 <= I < N, got {args.shard!r}") from err
+        raise InputError(f"--shard: expected I/N with 0 <= I < N, got {shard!r}") from err
     mine = runs[i::n]
     todo = [r for r in mine if not is_finished(r, configs[r.name])]
     for r in mine:

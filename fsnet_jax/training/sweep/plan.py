@@ -18,6 +18,8 @@ import ml_collections
 from fsnet_jax.errors import InputError
 
 SUMMARY_NAME = "train_summary.json"
+# The config keys every run sets from --seeds (after any --config.KEY override, which they win).
+SEED_KEYS = ("seed", "data.seed")
 REPO = Path(__file__).resolve().parents[3]
 
 
@@ -60,7 +62,7 @@ def parse_sweep(specs: Sequence[str]) -> list[tuple[str, list[str]]]:
             raise InputError(f"--sweep: expected KEY=V1,V2,..., got {spec!r}")
         if key in seen:
             raise InputError(f"--sweep: key {key!r} given twice")
-        if key in ("seed", "data.seed"):
+        if key in SEED_KEYS:
             raise InputError(f"--sweep: {key!r} is set per run by --seeds")
         seen.add(key)
         parts, depth, cur = [], 0, ""
@@ -89,6 +91,20 @@ def parse_seeds(text: str) -> list[int]:
     if not seeds or len(set(seeds)) != len(seeds):
         raise InputError(f"--seeds: expected distinct integers, got {text!r}")
     return seeds
+
+
+def override_key(flag: str) -> str:
+    """The config key of a `--config.KEY=VALUE` flag ('data.seed' for '--config.data.seed=3')."""
+    return flag.removeprefix("--config.").partition("=")[0]
+
+
+def check_seed_overrides(overrides: Sequence[str]) -> None:
+    """InputError naming a `--config.seed` / `--config.data.seed` override: each run's seeds
+    come from --seeds and are set after the overrides, which they would silently replace."""
+    for flag in overrides:
+        if override_key(flag) in SEED_KEYS:
+            raise InputError(f"--config.{override_key(flag)}: set per run by --seeds; use "
+                             "--seeds")
 
 
 def _safe(text: str) -> str:
@@ -134,7 +150,8 @@ def plan_sweep(config_arg: str, workdir: str | os.PathLike, sweeps: Sequence[str
       workdir: the sweep folder DIR.
       sweeps: `--sweep` values (`parse_sweep`).
       seeds: the seeds.
-      overrides: `--config.key=value` flags shared by every run.
+      overrides: `--config.key=value` flags shared by every run (InputError for a seed or a
+        swept key, which every run sets after them).
 
     Returns:
       (runs, {run name: its config}); every run's loss is resolved (`losses.resolve_loss`) so a
@@ -144,6 +161,14 @@ def plan_sweep(config_arg: str, workdir: str | os.PathLike, sweeps: Sequence[str
 
     root = Path(workdir)
     axes = parse_sweep(sweeps)
+    # A cell's value follows the shared overrides on every run's command line, so an override
+    # of a swept key would be dropped: refused instead.
+    check_seed_overrides(overrides)
+    swept = {key for key, _ in axes}
+    for flag in overrides:
+        if override_key(flag) in swept:
+            raise InputError(f"--config.{override_key(flag)}: set per cell by --sweep "
+                             f"{override_key(flag)}=...; give its values there")
     runs, configs = [], {}
     grid = itertools.product(*[[(k, v) for v in values] for k, values in axes]) if axes else [()]
     for cell_overrides in grid:
