@@ -24,20 +24,22 @@ The recipe (every choice measured; BENCHMARKS.md, "Learning on synthetic scenes"
   report: 2386 pairs, of which 1898 with a pool, 729 of them in the 0-25 split; the others have
   too few SIFT correspondences for a pool).
 The end of training writes WORKDIR/report.json (`fsnet_jax.training.report`): FSNet, the
-correspondence and candidate filters, MAGSAC++, RANSAC, random and oracle per split, with the
-paired bootstrap of FSNet minus MAGSAC++. A second seed with the same `data_dir` reuses the data
+correspondence and candidate filters, MAGSAC++, RANSAC, random and oracle per split, every pick
+refined on its inliers as in the paper (`evals.report.refine`), with the paired bootstrap of
+FSNet minus MAGSAC++. A second seed with the same `data_dir` reuses the data
 (a variant with other data settings is refused there: give it its own `data_dir`).
 
 Variants (the argument):
 - none: the recipe above for 2 CPU cores: the data, then 3500 steps of 16 pairs x 4 hypotheses
   at a peak learning rate of 1e-3 (measured: 41-45 minutes a run with the data cached, the
-  report on the test pairs 2 of them; the data about 20 more; BENCHMARKS.md).
+  refined report on the test pairs 3-4 of them; with the data 75 minutes beside other jobs;
+  BENCHMARKS.md).
 - `ablation`: the loss ablation's cells on the recipe and its data, shorter (1500 steps at 5e-4,
   measured 20-25 minutes a run with the data cached) so that several cells x 2 seeds fit a CPU
   day, without `pair_ranking` (it ranks by RE1 whatever the pose loss); the sweep's report
-  scores the test pairs (over seeds 0 and 1: the label-blind sanity cell -3.3 [-4.6, -2.1]
-  points of mAA@10 against soft-L1; RE1, CE, L1 -0.3 to -0.8, intervals reaching 0;
-  BENCHMARKS.md).
+  scores the test pairs (over seeds 0 and 1, on the 622 of 160 test scenes: the label-blind
+  sanity cell -3.3 [-4.6, -2.1] points of mAA@10 against soft-L1; RE1, CE, L1 -0.3 to -0.8,
+  intervals reaching 0; BENCHMARKS.md).
   With runs side by side (`--parallel 2`) add `--config.data.workers=0`: an idle input worker
   per run holds about 0.9 GB.
 
@@ -99,8 +101,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
                          "'ablation', 'gpu', 'smoke' or none)")
     c = base_config()
     c.total_steps = 3500
-    # 12 -> 16 pairs raised held-out mAA@10 0.093 / 0.091 -> 0.098 / 0.110 (seeds 0 / 1, paired
-    # over both: +1.2 [-0.6, +3.2] points), 0-25 0.059 / 0.074 -> 0.067 / 0.057 (BENCHMARKS.md).
+    # 12 -> 16 pairs raised test mAA@10 0.095 / 0.095 -> 0.104 / 0.100 (seeds 0 / 1, 1898 test
+    # pairs; on 622: 0.093 / 0.091 -> 0.098 / 0.110, paired +1.2 [-0.6, +3.2] points), 0-25
+    # 0.055 / 0.061 -> 0.056 / 0.052 (BENCHMARKS.md).
     c.batch_size = 16
     # At 12 pairs, 5e-4 -> 1e-3 raised held-out mAA@10 0.081 / 0.066 -> 0.096 / 0.100 (seeds
     # 0 / 1); 2e-3 gave 0.099 on seed 0 but 0.047 against 0.058 on the 0-25 split (BENCHMARKS.md).
