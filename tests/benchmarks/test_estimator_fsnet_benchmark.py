@@ -3,13 +3,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fsnet_testing import load_benchmark
 
 BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
 
@@ -18,11 +18,7 @@ BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
 def bench():
     sys.path.insert(0, str(BENCHMARKS))  # the script imports its sibling estimator_peers
     try:
-        spec = importlib.util.spec_from_file_location("estimator_fsnet",
-                                                      BENCHMARKS / "estimator_fsnet.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        yield module
+        yield load_benchmark("estimator_fsnet")
     finally:
         sys.path.remove(str(BENCHMARKS))
 

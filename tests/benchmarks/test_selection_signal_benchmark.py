@@ -3,27 +3,21 @@ correspondences, and the command writes its JSON on a real pool folder."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fsnet_testing import load_benchmark
 
 from fsnet_jax.hypotheses import save_pool, write_pool_index
 from fsnet_jax.hypotheses.storage import pool_index_entry
 from fsnet_jax.metrics import mean_average_accuracy
 
-BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
-
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("selection_signal",
-                                                  BENCHMARKS / "selection_signal.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("selection_signal")
 
 
 def test_summarise_by_split(bench):
